@@ -1,0 +1,2 @@
+"""deburr: learning-guided force-feedback MPC for robotic deburring (simulated)."""
+__version__ = "0.1.0"
