@@ -74,7 +74,13 @@ def build_spec(robot: RobotModel, scene: Scene | None, params: WorldParams | Non
         act.gainprm[0] = 1.0
 
     solref = [-params.contact_stiffness, -params.contact_damping]
+    link_count: dict[str, int] = {}
     for g in spec.geoms:
+        if not g.name:  # the Panda's mesh geoms come unnamed from the URDF
+            body = g.parent.name
+            k = link_count.get(body, 0)
+            link_count[body] = k + 1
+            g.name = f"{body}_collision" if k == 0 else f"{body}_collision{k}"
         g.contype, g.conaffinity = ROBOT_GROUP, SCENE_GROUP
         g.rgba = [0.85, 0.85, 0.88, 1.0]
     tip = spec.geom("tool_tip_collision")
