@@ -1,0 +1,295 @@
+"""The force-feedback OCP: built once (:func:`build_ocp`), then updated and solved every MPC cycle.
+
+Build separate from solve: references (``set_references``), weights (``set_phase_weights``) and the
+contact anchor (``set_anchor``) change in place, per node, without rebuilding the problem.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import crocoddyl  # noqa: F401  (must be imported before mim_solvers: it loads the shared libraries)
+import mim_solvers
+import numpy as np
+
+from deburr.contact.action import SoftContactActionModel
+from deburr.contact.soft import ContactParams, SoftContactDynamics
+from deburr.models.errors import ConfigError
+from deburr.models.robot import RobotModel
+from deburr.ocp.constraints import CollisionConstraint, JointLimitConstraint, TorqueLimitConstraint
+from deburr.ocp.phases import DEBURRING, PhaseWeights
+from deburr.ocp.residuals import (
+    GravityControlResidual,
+    NormalForceResidual,
+    OrientationResidual,
+    StateResidual,
+    TangentialForceResidual,
+    TipPositionResidual,
+)
+
+
+@dataclass
+class OCPConfig:
+    contact: str = "3d"  # "1d" | "3d"
+    dt: float = 0.02  # [s] node spacing
+    n_nodes: int = 15  # number of running nodes N (N + 1 states)
+    stiffness: tuple[float, float, float] = (3000.0, 3000.0, 3000.0)  # [N/m] K, world axes
+    damping: tuple[float, float, float] = (100.0, 100.0, 100.0)  # [N s/m] B, world axes
+    kappa: float = 0.0  # [1/s] pull of lambda towards the anchored spring law
+    normal: tuple[float, float, float] = (0.0, 0.0, 1.0)  # contact direction n (hole axis), world
+    contact_frame: str = "tool_tip"
+    weights: PhaseWeights = field(default_factory=lambda: DEBURRING)
+    collision_pairs: tuple[tuple[str, str], ...] = ()  # (robot capsule, scene solid) names
+    collision_eps: float = 0.01  # [m] signed-distance margin
+    torque_limits: bool = True
+    joint_limits: bool = True
+    joint_limit_margin: float = 0.02  # [rad]
+    max_sqp_iters: int = 3
+    max_qp_iters: int = 25
+    termination_tolerance: float = 1e-4  # KKT residual
+    eps_abs: float = 1e-4  # QP absolute tolerance
+    eps_rel: float = 0.0  # QP relative tolerance
+
+    def __post_init__(self) -> None:
+        if self.contact not in ("1d", "3d"):
+            raise ConfigError(f"OCPConfig.contact must be '1d' or '3d', got {self.contact!r}")
+        if not (isinstance(self.dt, (int, float)) and 0 < self.dt <= 1.0):
+            raise ConfigError(f"OCPConfig.dt must be in (0, 1] [s], got {self.dt!r}")
+        if not (isinstance(self.n_nodes, int) and 1 <= self.n_nodes <= 1000):
+            raise ConfigError(f"OCPConfig.n_nodes must be an integer in [1, 1000], got {self.n_nodes!r}")
+        for name in ("max_sqp_iters", "max_qp_iters"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ConfigError(f"OCPConfig.{name} must be an integer >= 1, got {v!r}")
+        for name in ("termination_tolerance", "eps_abs", "eps_rel", "collision_eps", "joint_limit_margin"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+                raise ConfigError(f"OCPConfig.{name} must be a number >= 0, got {v!r}")
+        if not isinstance(self.weights, PhaseWeights):
+            raise ConfigError("OCPConfig.weights must be a PhaseWeights")
+        self.collision_pairs = tuple(tuple(p) for p in self.collision_pairs)
+
+    def contact_params(self) -> ContactParams:
+        return ContactParams(kind=self.contact, stiffness=tuple(self.stiffness), damping=tuple(self.damping),
+                             kappa=self.kappa, normal=tuple(self.normal), frame=self.contact_frame)
+
+
+@dataclass
+class SolveResult:
+    xs: np.ndarray  # (N+1, nx)
+    us: np.ndarray  # (N, nu)
+    iters: int
+    qp_iters: int
+    kkt: float
+    cost: float
+    ok: bool  # finite solution (usable)
+    converged: bool  # the solver's own convergence flag
+    time_ms: float  # wall time of the solve call [ms]
+
+    def force(self, n: np.ndarray | None = None, m: int | None = None) -> np.ndarray:
+        """Predicted lambda along the horizon (N+1, m)."""
+        m = m or (self.xs.shape[1] - 14)
+        return self.xs[:, 14:14 + m]
+
+
+class NodeTerms:
+    """The cost terms and constraints of one node (references and weights are updated in place)."""
+
+    def __init__(self, dyn: SoftContactDynamics, terminal: bool):
+        self.position = TipPositionResidual(dyn)
+        self.orientation = OrientationResidual(dyn)
+        self.normal_force = NormalForceResidual(dyn)
+        self.tangential_force = TangentialForceResidual(dyn) if dyn.m == 3 else None
+        self.state = StateResidual(dyn)
+        self.control = None if terminal else GravityControlResidual(dyn)
+        self.terminal = terminal
+
+    def costs(self) -> list:
+        return [t for t in (self.position, self.orientation, self.normal_force, self.tangential_force,
+                            self.state, self.control) if t is not None]
+
+    def apply(self, w: PhaseWeights) -> None:
+        if self.terminal:
+            self.position.set_weight(w.position_terminal)
+            self.orientation.set_weight(w.orientation_terminal)
+            self.normal_force.set_weight(w.normal_force_terminal)
+            if self.tangential_force is not None:
+                self.tangential_force.set_weight(w.tangential_force_terminal)
+            s = w.state_terminal_scale
+            self.state.set_block_weights(s * w.state_q, s * w.state_v, s * w.state_lambda)
+        else:
+            self.position.set_weight(w.position)
+            self.orientation.set_weight(w.orientation)
+            self.normal_force.set_weight(w.normal_force)
+            if self.tangential_force is not None:
+                self.tangential_force.set_weight(w.tangential_force)
+            self.state.set_block_weights(w.state_q, w.state_v, w.state_lambda)
+            self.control.set_weight(w.control)
+
+
+class OCP:
+    """The shooting problem, its CSQP solver and per-node handles on references and weights."""
+
+    def __init__(self, robot: RobotModel, collision_model, config: OCPConfig, x0: np.ndarray):
+        self.robot = robot
+        self.config = config
+        self.dyn = SoftContactDynamics(robot.model, config.contact_params())
+        dyn = self.dyn
+        self.nx, self.nu, self.m, self.N = dyn.nx, dyn.nv, dyn.m, config.n_nodes
+        x0 = self._check_x(x0, "x0")
+        if config.collision_pairs and collision_model is None:
+            raise ConfigError("OCPConfig.collision_pairs is set but no collision model was given")
+        self.nodes: list[NodeTerms] = []
+        running = []
+        for k in range(self.N + 1):
+            terminal = k == self.N
+            terms = NodeTerms(dyn, terminal)
+            terms.apply(config.weights)
+            cons = []
+            if config.torque_limits and not terminal:
+                cons.append(TorqueLimitConstraint(dyn, robot.torque_limit))
+            if config.joint_limits:
+                cons.append(JointLimitConstraint(dyn, robot.q_lower, robot.q_upper, config.joint_limit_margin))
+            if config.collision_pairs:
+                cons.append(CollisionConstraint(dyn, collision_model, config.collision_pairs, config.collision_eps))
+            model = SoftContactActionModel(dyn, config.dt, terms.costs(), cons, terminal=terminal)
+            self.nodes.append(terms)
+            if terminal:
+                self.terminal_model = model
+            else:
+                running.append(model)
+        self.running_models = running
+        self.problem = crocoddyl.ShootingProblem(x0, running, self.terminal_model)
+        self.solver = mim_solvers.SolverCSQP(self.problem)
+        self.solver.max_qp_iters = config.max_qp_iters
+        self.solver.termination_tolerance = config.termination_tolerance
+        self.solver.eps_abs = config.eps_abs
+        self.solver.eps_rel = config.eps_rel
+        self.solver.with_callbacks = False
+        self.last: SolveResult | None = None
+        x_ref = np.tile(x0, (self.N + 1, 1))
+        self.set_references(x_ref=x_ref)
+
+    # ---------------------------------------------------------------------------------------------
+    def _check_x(self, x, name):
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.shape != (self.nx,) or not np.all(np.isfinite(x)):
+            raise ConfigError(f"{name} must be {self.nx} finite numbers (q, v, lambda), got shape {x.shape}")
+        return x
+
+    def _per_node(self, arr, name, shape):
+        a = np.asarray(arr, dtype=float)
+        if a.shape == shape:
+            a = np.broadcast_to(a, (self.N + 1,) + shape)
+        if a.shape != (self.N + 1,) + shape or not np.all(np.isfinite(a)):
+            raise ConfigError(f"{name} must have shape {(self.N + 1,) + shape} (or {shape}), got {np.shape(arr)}")
+        return a
+
+    def models(self) -> list[SoftContactActionModel]:
+        return self.running_models + [self.terminal_model]
+
+    def set_phase_weights(self, node_weights) -> None:
+        """One PhaseWeights for every node, or a list of N+1 of them."""
+        if isinstance(node_weights, PhaseWeights):
+            node_weights = [node_weights] * (self.N + 1)
+        node_weights = list(node_weights)
+        if len(node_weights) != self.N + 1 or not all(isinstance(w, PhaseWeights) for w in node_weights):
+            raise ConfigError(f"set_phase_weights needs {self.N + 1} PhaseWeights, got {len(node_weights)}")
+        for terms, w in zip(self.nodes, node_weights):
+            terms.apply(w)
+
+    def set_references(self, p_ref=None, R_ref=None, f_ref=None, n=None, x_ref=None) -> None:
+        """Per-node references: p_ref (N+1, 3) [m], R_ref (N+1, 3, 3) tip_to_world, f_ref (N+1,) [N]
+        normal force (environment on robot, along n), n (3,) contact direction, x_ref (N+1, nx)."""
+        if n is not None:
+            n = np.asarray(n, dtype=float).reshape(3)
+            self.dyn.set_normal(n)
+            for terms in self.nodes:
+                terms.normal_force.n = self.dyn.n.copy()
+                if terms.tangential_force is not None:
+                    terms.tangential_force.n = self.dyn.n.copy()
+        if p_ref is not None:
+            p = self._per_node(p_ref, "p_ref", (3,))
+            for terms, pk in zip(self.nodes, p):
+                terms.position.p_ref = pk.copy()
+        if R_ref is not None:
+            R = self._per_node(R_ref, "R_ref", (3, 3))
+            for terms, Rk in zip(self.nodes, R):
+                terms.orientation.R_ref = Rk.copy()
+        if f_ref is not None:
+            f = np.asarray(f_ref, dtype=float)
+            f = np.broadcast_to(f, (self.N + 1,)) if f.ndim == 0 else f
+            if f.shape != (self.N + 1,) or not np.all(np.isfinite(f)):
+                raise ConfigError(f"f_ref must be a number or have shape ({self.N + 1},), got {np.shape(f_ref)}")
+            for terms, fk in zip(self.nodes, f):
+                terms.normal_force.f_ref = float(fk)
+        if x_ref is not None:
+            x = self._per_node(x_ref, "x_ref", (self.nx,))
+            for terms, xk in zip(self.nodes, x):
+                terms.state.x_ref = xk.copy()
+
+    def set_anchor(self, p_c) -> None:
+        """Anchor p_c [m] (world) of the spring law (used by the kappa consistency term)."""
+        self.dyn.set_anchor(p_c)
+
+    # ---------------------------------------------------------------------------------------------
+    def tau_ref(self, x: np.ndarray) -> np.ndarray:
+        """Gravity compensation of state x: g(q) - J^T f [N m]."""
+        ctx = self.dyn.create_context()
+        self.dyn.kinematics(ctx, self._check_x(x, "x"))
+        return self.nodes[0].control.tau_ref(ctx)
+
+    def default_guess(self, x0: np.ndarray):
+        u0 = self.tau_ref(x0)
+        return [x0.copy() for _ in range(self.N + 1)], [u0.copy() for _ in range(self.N)]
+
+    def solve(self, x0, xs_init=None, us_init=None, max_sqp_iters: int | None = None) -> SolveResult:
+        x0 = self._check_x(x0, "x0")
+        self.problem.x0 = x0
+        if xs_init is None or us_init is None:
+            xs_g, us_g = self.default_guess(x0)
+            xs_init = xs_g if xs_init is None else xs_init
+            us_init = us_g if us_init is None else us_init
+        xs_init = [np.asarray(x, dtype=float).copy() for x in xs_init]
+        us_init = [np.asarray(u, dtype=float).copy() for u in us_init]
+        if len(xs_init) != self.N + 1 or len(us_init) != self.N:
+            raise ConfigError(f"warm start needs {self.N + 1} states and {self.N} controls, "
+                              f"got {len(xs_init)} and {len(us_init)}")
+        xs_init[0] = x0.copy()
+        iters = max_sqp_iters or self.config.max_sqp_iters
+        t0 = time.perf_counter()
+        converged = bool(self.solver.solve(xs_init, us_init, iters, False))
+        elapsed = (time.perf_counter() - t0) * 1e3
+        xs = np.array([np.array(x) for x in self.solver.xs])
+        us = np.array([np.array(u) for u in self.solver.us])
+        res = SolveResult(xs=xs, us=us, iters=int(self.solver.iter), qp_iters=int(self.solver.qp_iters),
+                          kkt=float(self.solver.KKT), cost=float(self.solver.cost),
+                          ok=bool(np.all(np.isfinite(xs)) and np.all(np.isfinite(us))), converged=converged,
+                          time_ms=elapsed)
+        self.last = res
+        return res
+
+    def shift_warm_start(self, result: SolveResult | None = None):
+        """Warm start for the next cycle: drop the first node, repeat the last (lists of arrays)."""
+        res = result or self.last
+        if res is None:
+            raise RuntimeError("shift_warm_start needs a previous solve")
+        xs = [x.copy() for x in res.xs[1:]] + [res.xs[-1].copy()]
+        us = [u.copy() for u in res.us[1:]] + [res.us[-1].copy()]
+        return xs, us
+
+    def calc_diff_time_ms(self, xs, us, repeats: int = 20) -> float:
+        """Mean time [ms] of one problem calc + calcDiff at (xs, us)."""
+        xs = [np.asarray(x, dtype=float) for x in xs]
+        us = [np.asarray(u, dtype=float) for u in us]
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            self.problem.calc(xs, us)
+            self.problem.calcDiff(xs, us)
+        return (time.perf_counter() - t0) * 1e3 / repeats
+
+
+def build_ocp(robot: RobotModel, collision_model, config: OCPConfig, x0: np.ndarray) -> OCP:
+    """Build the soft-contact OCP (weights from ``config.weights`` on every node)."""
+    return OCP(robot, collision_model, config, x0)

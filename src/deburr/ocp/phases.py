@@ -1,0 +1,89 @@
+"""Task-phase weight sets (paper, "Task-phase weighting") and their smooth blend.
+
+Costs are ``0.5 * w * ||r||^2`` (Crocoddyl's convention). Starting values: the authors' public
+polishing OCP (force 0.01 / terminal 0.05, translation 65 / terminal 100, rotation 20,
+gravity-compensated control 1e-4, state 0.02).
+
+* trajectory following: state reference active, no force, no pose;
+* pre-contact: pose tracking up, less state reference;
+* insertion: normal force up, tangential force weight large (0.1, twice the deburring value),
+  orientation kept, Q_q = 0, position held laterally with half the pre-contact weight;
+* deburring: circular p_ref tracked, normal force, tangential force suppressed, orientation kept.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+
+import numpy as np
+
+from deburr.models.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class PhaseWeights:
+    """Weights of one node's cost terms (running values; ``*_terminal`` on the terminal node)."""
+
+    position: float = 0.0  # [1/m^2] tool-tip translation e_p
+    position_terminal: float = 0.0  # [1/m^2]
+    orientation: float = 0.0  # [1/rad^2] e_R
+    orientation_terminal: float = 0.0  # [1/rad^2]
+    normal_force: float = 0.0  # [1/N^2] e_par
+    normal_force_terminal: float = 0.0  # [1/N^2]
+    tangential_force: float = 0.0  # [1/N^2] e_perp (3D only)
+    tangential_force_terminal: float = 0.0  # [1/N^2]
+    state_q: float = 0.0  # [1/rad^2] q - q_ref
+    state_v: float = 0.0  # [s^2/rad^2] v - v_ref
+    state_lambda: float = 0.0  # [1/N^2] lambda - lambda_ref (force-rate-like regularisation)
+    state_terminal_scale: float = 1.0  # [-] terminal state weight = scale * running
+    control: float = 1e-4  # [1/(N m)^2] u - tau_ref(q, lambda)
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
+                raise ConfigError(f"PhaseWeights.{f.name} must be a finite number >= 0, got {v!r}")
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+TRAJECTORY_FOLLOWING = PhaseWeights(
+    state_q=0.02, state_v=0.02, state_lambda=0.0, control=1e-4,
+)
+PRE_CONTACT = PhaseWeights(
+    position=65.0, position_terminal=100.0, orientation=20.0, orientation_terminal=20.0,
+    state_q=0.002, state_v=0.02, control=1e-4,
+)
+INSERTION = PhaseWeights(
+    position=30.0, position_terminal=30.0, orientation=20.0, orientation_terminal=20.0,
+    normal_force=0.01, normal_force_terminal=0.05, tangential_force=0.1, tangential_force_terminal=0.1,
+    state_q=0.0, state_v=0.02, control=1e-4,
+)
+DEBURRING = PhaseWeights(
+    position=65.0, position_terminal=100.0, orientation=20.0, orientation_terminal=20.0,
+    normal_force=0.01, normal_force_terminal=0.05, tangential_force=0.05, tangential_force_terminal=0.05,
+    state_q=0.0, state_v=0.02, control=1e-4,
+)
+
+PHASES: dict[str, PhaseWeights] = {
+    "trajectory_following": TRAJECTORY_FOLLOWING,
+    "pre_contact": PRE_CONTACT,
+    "insertion": INSERTION,
+    "deburring": DEBURRING,
+}
+
+
+def phase(name: str) -> PhaseWeights:
+    try:
+        return PHASES[name]
+    except KeyError:
+        raise ConfigError(f"unknown phase '{name}', allowed: {sorted(PHASES)}") from None
+
+
+def blend(a: PhaseWeights, b: PhaseWeights, s: float) -> PhaseWeights:
+    """Weights moving smoothly from ``a`` (s=0) to ``b`` (s=1): a smoothstep of s in [0, 1]."""
+    if not np.isfinite(s) or not 0.0 <= s <= 1.0:
+        raise ConfigError(f"blend parameter s must be in [0, 1], got {s!r}")
+    t = s * s * (3.0 - 2.0 * s)  # C1 smoothstep
+    return replace(a, **{f.name: (1.0 - t) * getattr(a, f.name) + t * getattr(b, f.name) for f in fields(a)})
