@@ -47,6 +47,7 @@ def _grid(n: int, ncols: int | None = None, size=(4.2, 3.6)):
                              squeeze=False)
     for ax in axes.flat[n:]:
         ax.set_visible(False)
+    fig.subplots_adjust(wspace=0.45, hspace=0.4)
     return fig, list(axes.flat[:n])
 
 
@@ -57,17 +58,31 @@ def _panel_mask(log: RunLog, hole: int, phases: Sequence[int] | None) -> np.ndar
     return m
 
 
+def hole_plane_basis(n: np.ndarray) -> np.ndarray:
+    """(2, 3) orthonormal rows spanning the plane orthogonal to the unit axis ``n``."""
+    n = np.asarray(n, dtype=float) / np.linalg.norm(n)
+    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = a - (a @ n) * n
+    e1 /= np.linalg.norm(e1)
+    return np.stack([e1, np.cross(n, e1)])
+
+
 def plot_xy_force(panels: Sequence[Panel], path: str | Path,
                   phases: Sequence[int] | None = (Phase.INSERTION, Phase.DEBURRING),
                   use_true_force: bool = False, half_width_m: float | None = None,
-                  suptitle: str | None = None) -> Path:
+                  suptitle: str | None = None, plane: str = "xy") -> Path:
     """Force-coloured tip x-y trajectory, one panel each (the paper's Scenario 1 figure).
 
     Colour = normal force n^T lambda [N] (measured, or true with ``use_true_force``), one colour
     scale and colourbar shared by all panels; hole centre marked; reference tip path of the
     deburring phase dashed; obstacle traces from ``meta["obstacle_segments_xy"]``
     (list of [[x0, y0], [x1, y1]] [m]) drawn as red lines.
+
+    ``plane="xy"`` projects on world x-y (the paper's view); ``plane="hole"`` on the plane
+    orthogonal to the hole axis, centred on the hole (for tilted holes; obstacles not drawn).
     """
+    if plane not in ("xy", "hole"):
+        raise ValueError(f"plot_xy_force: plane must be 'xy' or 'hole', got {plane!r}")
     fig, axes = _grid(len(panels))
     data = []
     for title, log, hole in panels:
@@ -81,18 +96,24 @@ def plot_xy_force(panels: Sequence[Panel], path: str | Path,
     norm = Normalize(vmin=vmin, vmax=vmax)
     lc = None
     for ax, (title, log, hole), (m, par) in zip(axes, panels, data):
-        c = log.hole_center(hole)
-        xy = log.tip_pos[m, :2]
+        c3 = log.hole_center(hole)
+        if plane == "xy":
+            proj = lambda p: np.asarray(p)[..., :2]  # noqa: E731
+        else:
+            basis = hole_plane_basis(log.hole_axis(hole))  # (2, 3)
+            proj = lambda p: (np.asarray(p) - c3) @ basis.T  # noqa: E731
+        c = proj(c3)
+        xy = proj(log.tip_pos[m])
         if len(xy) >= 2:
             seg = np.stack([xy[:-1], xy[1:]], axis=1)  # (M-1, 2, 2)
             lc = LineCollection(seg, cmap="viridis", norm=norm, linewidths=2.0)
             lc.set_array(0.5 * (par[:-1] + par[1:]))
             ax.add_collection(lc)
-        ref = log.p_ref[(log.hole_index == hole) & (log.phase == Phase.DEBURRING), :2]
+        ref = proj(log.p_ref[(log.hole_index == hole) & (log.phase == Phase.DEBURRING)])
         if len(ref):
             ax.plot(ref[:, 0], ref[:, 1], "k--", lw=0.8, label="reference")
         ax.plot(c[0], c[1], "r+", ms=12, mew=2, label="hole centre")
-        for s in log.meta.get("obstacle_segments_xy", []) or []:
+        for s in (log.meta.get("obstacle_segments_xy", []) or []) if plane == "xy" else []:
             s = np.asarray(s, dtype=float)
             ax.plot(s[:, 0], s[:, 1], color="tab:red", lw=2.5, label="obstacle")
         pts = np.vstack([xy, ref, c[None, :2]]) if len(xy) or len(ref) else c[None, :2]
@@ -102,8 +123,8 @@ def plot_xy_force(panels: Sequence[Panel], path: str | Path,
         ax.set_aspect("equal")
         ax.xaxis.set_major_locator(MaxNLocator(4))
         ax.yaxis.set_major_locator(MaxNLocator(5))
-        ax.set_xlabel("x [m]")
-        ax.set_ylabel("y [m]")
+        ax.set_xlabel("x [m]" if plane == "xy" else "in hole plane, e1 [m]")
+        ax.set_ylabel("y [m]" if plane == "xy" else "in hole plane, e2 [m]")
         ax.set_title(title, fontsize=10)
         h, lab = ax.get_legend_handles_labels()
         uniq = dict(zip(lab, h))
