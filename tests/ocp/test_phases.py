@@ -1,0 +1,71 @@
+"""Task-phase weights: each phase changes exactly the weights the paper says it does."""
+
+from dataclasses import fields
+
+import pytest
+
+from deburr.models.errors import ConfigError
+from deburr.ocp.phases import DEBURRING, INSERTION, PHASES, PRE_CONTACT, TRAJECTORY_FOLLOWING, PhaseWeights, blend
+
+
+def changed(a: PhaseWeights, b: PhaseWeights) -> set[str]:
+    return {f.name for f in fields(a) if getattr(a, f.name) != getattr(b, f.name)}
+
+
+def test_trajectory_following_tracks_state_only():
+    w = TRAJECTORY_FOLLOWING
+    assert w.state_q > 0 and w.state_v > 0
+    for name in ("position", "position_terminal", "orientation", "orientation_terminal", "normal_force",
+                 "normal_force_terminal", "tangential_force", "tangential_force_terminal"):
+        assert getattr(w, name) == 0.0, name
+
+
+def test_pre_contact_raises_pose_and_lowers_state_reference():
+    assert changed(TRAJECTORY_FOLLOWING, PRE_CONTACT) == {
+        "position", "position_terminal", "orientation", "orientation_terminal", "state_q"}
+    assert PRE_CONTACT.position > 0 and PRE_CONTACT.orientation > 0
+    assert PRE_CONTACT.state_q < TRAJECTORY_FOLLOWING.state_q
+    assert PRE_CONTACT.normal_force == 0 and PRE_CONTACT.tangential_force == 0
+
+
+def test_insertion_builds_force_keeps_orientation_and_drops_configuration():
+    assert changed(PRE_CONTACT, INSERTION) == {
+        "normal_force", "normal_force_terminal", "tangential_force", "tangential_force_terminal", "state_q",
+        "position", "position_terminal"}
+    assert INSERTION.normal_force > 0 and INSERTION.tangential_force > 0
+    assert INSERTION.orientation == PRE_CONTACT.orientation > 0
+    assert INSERTION.state_q == 0.0
+
+
+def test_deburring_tracks_circle_with_force_and_tangential_suppression():
+    assert changed(INSERTION, DEBURRING) == {"position", "position_terminal", "tangential_force",
+                                             "tangential_force_terminal"}
+    assert DEBURRING.position > INSERTION.position
+    assert DEBURRING.normal_force > 0 and DEBURRING.tangential_force > 0 and DEBURRING.orientation > 0
+    assert DEBURRING.state_q == 0.0
+
+
+def test_published_starting_values():
+    assert DEBURRING.normal_force == 0.01 and DEBURRING.normal_force_terminal == 0.05
+    assert DEBURRING.position == 65.0 and DEBURRING.position_terminal == 100.0
+    assert DEBURRING.orientation == 20.0 and DEBURRING.control == 1e-4
+    assert TRAJECTORY_FOLLOWING.state_q == 0.02
+    assert set(PHASES) == {"trajectory_following", "pre_contact", "insertion", "deburring"}
+
+
+def test_blend_is_smooth_and_hits_the_ends():
+    a, b = PRE_CONTACT, INSERTION
+    assert blend(a, b, 0.0) == a and blend(a, b, 1.0) == b
+    mid = blend(a, b, 0.5)
+    assert mid.normal_force == pytest.approx(0.5 * (a.normal_force + b.normal_force))
+    vals = [blend(a, b, s / 20).normal_force for s in range(21)]
+    assert all(y >= x for x, y in zip(vals, vals[1:]))
+    # zero slope at both ends (smoothstep)
+    assert blend(a, b, 1e-3).normal_force - a.normal_force < 1e-4 * b.normal_force
+    with pytest.raises(ConfigError, match="blend"):
+        blend(a, b, 1.5)
+
+
+def test_bad_weight_is_rejected():
+    with pytest.raises(ConfigError, match="position"):
+        PhaseWeights(position=-1.0)
