@@ -1,0 +1,186 @@
+"""Inverse kinematics of the tool tip from many seeds, to the pre-contact pose of a hole.
+
+Pre-contact pose of a hole (conventions of :mod:`deburr.models.scene`): the tip centre lies on the
+hole axis ``standoff`` [m] out of the surface, the tool's +z axis is ``-hole.axis``; the rotation
+about the tool axis is free (the tool is axisymmetric), so the IK solves a 5D task (position and
+the direction of the tool axis) and every seed may find a different roll.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from deburr.models.robot import RobotModel
+from deburr.models.scene import Hole, frame_from_axis
+from deburr.planning.collision import CollisionChecker
+
+
+class UnreachableHoleError(ValueError):
+    """No collision-free IK solution within the joint limits reaches the hole."""
+
+    def __init__(self, hole: str, detail: str):
+        self.hole = hole
+        super().__init__(f"hole '{hole}' is unreachable: {detail}")
+
+
+def tool_rotation(axis: np.ndarray, roll: float = 0.0) -> np.ndarray:
+    """tool_to_world rotation with tool z = -axis, rotated by ``roll`` [rad] about the tool axis."""
+    r = frame_from_axis(-np.asarray(axis, float))
+    c, s = np.cos(roll), np.sin(roll)
+    return r @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def precontact_pose(hole: Hole, standoff: float = 0.03, roll: float = 0.0) -> pin.SE3:
+    """tool_to_world target: tip ``standoff`` [m] out of the surface on the axis, tool z = -axis."""
+    return pin.SE3(tool_rotation(hole.axis, roll), hole.center + standoff * hole.axis)
+
+
+ROT_WEIGHT = 0.1  # [m/rad] weight of the axis error against the position error
+
+
+def _residual(robot: RobotModel, data: pin.Data, q: np.ndarray, target: pin.SE3, free_roll: bool, jac: bool):
+    """Stacked residual [p - p*, w (z - z*)] (+ w (x - x*) without free roll) and its Jacobian."""
+    pin.framesForwardKinematics(robot.model, data, q)
+    cur = data.oMf[robot.tip_frame]
+    cols = [2] if free_roll else [2, 0]
+    r = [cur.translation - target.translation]
+    r += [ROT_WEIGHT * (cur.rotation[:, c] - target.rotation[:, c]) for c in cols]
+    if not jac:
+        return np.concatenate(r), None
+    pin.computeJointJacobians(robot.model, data, q)
+    j6 = pin.getFrameJacobian(robot.model, data, robot.tip_frame, pin.LOCAL_WORLD_ALIGNED)
+    rows = [j6[:3]] + [-ROT_WEIGHT * pin.skew(cur.rotation[:, c]) @ j6[3:] for c in cols]
+    return np.concatenate(r), np.vstack(rows)
+
+
+def pose_errors(robot: RobotModel, q: np.ndarray, target: pin.SE3, data: pin.Data | None = None):
+    """(position error [m], tool-axis angle error [rad], roll error [rad]) of the tip at q."""
+    data = data or robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, q)
+    cur = data.oMf[robot.tip_frame]
+    e_pos = float(np.linalg.norm(cur.translation - target.translation))
+    e_axis = float(np.arccos(np.clip(cur.rotation[:, 2] @ target.rotation[:, 2], -1.0, 1.0)))
+    e_rot = float(np.linalg.norm(pin.log3(cur.rotation.T @ target.rotation)))
+    return e_pos, e_axis, e_rot
+
+
+def solve_ik(robot: RobotModel, target: pin.SE3, q_init: np.ndarray, free_roll: bool = True,
+             max_iter: int = 100, tol_pos: float = 1e-4, tol_rot: float = 1e-3,
+             data: pin.Data | None = None) -> tuple[np.ndarray, bool]:
+    """Bounded Gauss-Newton (trust-region reflective, scipy) on the tip pose error.
+
+    With ``free_roll`` only the tool axis (z of frame tool_tip) is constrained, not the rotation
+    about it. Joint limits are hard bounds. Returns (q, converged) with tolerances ``tol_pos`` [m]
+    on the position and ``tol_rot`` [rad] on the axis (and on the full rotation without free roll)."""
+    from scipy.optimize import least_squares
+
+    data = data or robot.model.createData()
+    lo, hi = robot.q_lower, robot.q_upper
+    eps = 1e-9
+    q0 = np.clip(np.asarray(q_init, float), lo + eps, hi - eps)
+    res = least_squares(
+        lambda q: _residual(robot, data, q, target, free_roll, False)[0],
+        q0,
+        jac=lambda q: _residual(robot, data, q, target, free_roll, True)[1],
+        bounds=(lo, hi), method="trf", xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=max_iter,
+    )
+    q = np.clip(res.x, lo, hi)
+    e_pos, e_axis, e_rot = pose_errors(robot, q, target, data)
+    ok = e_pos < tol_pos and e_axis < tol_rot and (free_roll or e_rot < tol_rot)
+    return q, bool(ok)
+
+
+def straight_line_ik(robot: RobotModel, q_start: np.ndarray, targets: list[pin.SE3], free_roll: bool = True,
+                     data: pin.Data | None = None) -> np.ndarray | None:
+    """Follow a sequence of nearby poses by IK continuation; None when a pose is not reached."""
+    qs, q = [], np.asarray(q_start, float)
+    for tgt in targets:
+        q, ok = solve_ik(robot, tgt, q, free_roll=free_roll, max_iter=30, data=data)
+        if not ok:
+            return None
+        qs.append(q.copy())
+    return np.array(qs)
+
+
+@dataclass
+class IKSolution:
+    q: np.ndarray  # (7,) pre-contact configuration [rad]
+    q_seated: np.ndarray  # (7,) configuration with the tip seated in the countersink [rad]
+    clearance: float  # [m] smallest robot-scene distance at q
+    roll: float  # [rad] roll of the tool about its axis relative to tool_rotation(axis, 0)
+
+
+@dataclass
+class IKReport:
+    n_seeds: int
+    n_converged: int
+    n_in_limits: int
+    n_collision_free: int
+    n_seatable: int
+    n_distinct: int
+
+
+def insertion_poses(hole: Hole, tip_radius: float, standoff: float, rot: np.ndarray, step: float = 0.005):
+    """Poses along the straight insertion from the pre-contact point to the seated tip centre."""
+    p0 = hole.center + standoff * hole.axis
+    p1 = hole.seated_tip_center(tip_radius)
+    n = max(2, int(np.ceil(np.linalg.norm(p1 - p0) / step)) + 1)
+    return [pin.SE3(rot, p0 + s * (p1 - p0)) for s in np.linspace(0.0, 1.0, n)]
+
+
+def ik_many(robot: RobotModel, checker: CollisionChecker, hole: Hole, n_seeds: int = 64, standoff: float = 0.03,
+            rng: np.random.Generator | None = None, extra_seeds: list[np.ndarray] | None = None,
+            dedup_dist: float = 0.3, contact_margin: float = 0.0) -> tuple[list[IKSolution], IKReport]:
+    """Collision-free pre-contact IK solutions of ``hole`` from ``n_seeds`` seeds, deduplicated.
+
+    Seeds are uniform in the joint limits (plus ``extra_seeds``, e.g. the start configuration).
+    A solution is kept when it converged, lies within the joint limits, is valid for ``checker``
+    (margin included) and the straight insertion to the seated tip is reachable and at least
+    ``contact_margin`` [m] from the scene (tip-plate pairs are not checked). Solutions closer than
+    ``dedup_dist`` [rad] (joint-space norm) to a kept one are dropped. Raises
+    :class:`UnreachableHoleError` naming the hole when none is left."""
+    rng = rng or np.random.default_rng(0)
+    data = robot.model.createData()
+    lo, hi = robot.q_lower, robot.q_upper
+    seeds = list(extra_seeds or []) + [rng.uniform(lo, hi) for _ in range(n_seeds)]
+    target = precontact_pose(hole, standoff)
+    z_rot0 = target.rotation
+    rep = IKReport(len(seeds), 0, 0, 0, 0, 0)
+    sols: list[IKSolution] = []
+    for seed in seeds:
+        q, ok = solve_ik(robot, target, seed, free_roll=True, data=data)
+        if not ok:
+            continue
+        rep.n_converged += 1
+        if not checker.in_limits(q):
+            continue
+        rep.n_in_limits += 1
+        if checker.collides(q):
+            continue
+        rep.n_collision_free += 1
+        if any(np.linalg.norm(q - s.q) < dedup_dist for s in sols):
+            continue
+        rot = robot.tip_pose(q, data).rotation
+        path = straight_line_ik(robot, q, insertion_poses(hole, robot.tool.tip_radius, standoff, rot), False, data)
+        if path is None or not all(checker.in_limits(p) for p in path):
+            continue
+        if min(checker.min_distance(p)[0] for p in path) < contact_margin:
+            continue
+        rep.n_seatable += 1
+        x0 = z_rot0[:, 0]
+        roll = float(np.arctan2(rot[:, 0] @ z_rot0[:, 1], rot[:, 0] @ x0))
+        sols.append(IKSolution(q, path[-1], checker.min_distance(q)[0], roll))
+    rep.n_distinct = len(sols)
+    if not sols:
+        raise UnreachableHoleError(
+            hole.name,
+            f"of {rep.n_seeds} IK seeds {rep.n_converged} converged to the pre-contact pose "
+            f"(tip {standoff} m out on the axis, tool z = -axis), {rep.n_in_limits} within joint limits, "
+            f"{rep.n_collision_free} collision-free (margin {checker.margin} m), {rep.n_seatable} could insert "
+            f"to the seated position; hole centre {np.round(hole.center, 4).tolist()} at "
+            f"{np.linalg.norm(hole.center[:2]):.3f} m from the base z axis",
+        )
+    return sols, rep
