@@ -39,7 +39,7 @@ def test_continuous_dynamics_derivatives(rot_model, kind, kappa, frame):
     for _ in range(3):
         x, u = random_point(rng, dyn.m)
         err = dynamics_errors(dyn, x, u)
-        tol = 1e-6 * max(1.0, err["scale"])
+        tol = 1e-4  # entries reach 1e4 (d lambda_dot / d q); central differences with h = 1e-6
         for key in ("da_dx", "da_du", "dlambda_dot_dx", "dlambda_dot_du"):
             assert err[key] < tol, (key, err)
 
