@@ -79,7 +79,7 @@ def plot_xy_force(panels: Sequence[Panel], path: str | Path,
     (list of [[x0, y0], [x1, y1]] [m]) drawn as red lines.
 
     ``plane="xy"`` projects on world x-y (the paper's view); ``plane="hole"`` on the plane
-    orthogonal to the hole axis, centred on the hole (for tilted holes; obstacles not drawn).
+    orthogonal to the hole axis, centred on the hole, in mm (for tilted holes; no obstacles).
     """
     if plane not in ("xy", "hole"):
         raise ValueError(f"plot_xy_force: plane must be 'xy' or 'hole', got {plane!r}")
@@ -101,7 +101,7 @@ def plot_xy_force(panels: Sequence[Panel], path: str | Path,
             proj = lambda p: np.asarray(p)[..., :2]  # noqa: E731
         else:
             basis = hole_plane_basis(log.hole_axis(hole))  # (2, 3)
-            proj = lambda p: (np.asarray(p) - c3) @ basis.T  # noqa: E731
+            proj = lambda p: 1e3 * ((np.asarray(p) - c3) @ basis.T)  # noqa: E731  [mm]
         c = proj(c3)
         xy = proj(log.tip_pos[m])
         if len(xy) >= 2:
@@ -117,14 +117,16 @@ def plot_xy_force(panels: Sequence[Panel], path: str | Path,
             s = np.asarray(s, dtype=float)
             ax.plot(s[:, 0], s[:, 1], color="tab:red", lw=2.5, label="obstacle")
         pts = np.vstack([xy, ref, c[None, :2]]) if len(xy) or len(ref) else c[None, :2]
-        hw = half_width_m or max(0.005, 1.15 * float(np.max(np.abs(pts - c[:2]))))
+        scale = 1.0 if plane == "xy" else 1e3  # axis unit per metre
+        hw = (half_width_m * scale if half_width_m else
+              max(0.005 * scale, 1.15 * float(np.max(np.abs(pts - c[:2])))))
         ax.set_xlim(c[0] - hw, c[0] + hw)
         ax.set_ylim(c[1] - hw, c[1] + hw)
         ax.set_aspect("equal")
-        ax.xaxis.set_major_locator(MaxNLocator(4))
+        ax.xaxis.set_major_locator(MaxNLocator(3))
         ax.yaxis.set_major_locator(MaxNLocator(5))
-        ax.set_xlabel("x [m]" if plane == "xy" else "in hole plane, e1 [m]")
-        ax.set_ylabel("y [m]" if plane == "xy" else "in hole plane, e2 [m]")
+        ax.set_xlabel("x [m]" if plane == "xy" else "in hole plane, e1 [mm]")
+        ax.set_ylabel("y [m]" if plane == "xy" else "in hole plane, e2 [mm]")
         ax.set_title(title, fontsize=10)
         h, lab = ax.get_legend_handles_labels()
         uniq = dict(zip(lab, h))
