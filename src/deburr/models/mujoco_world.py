@@ -26,18 +26,33 @@ class WorldParams:
     """Physical parameters of the simulated world that the MPC does not know."""
 
     timestep: float = 0.001  # [s] physics step
-    joint_damping: tuple[float, ...] = (0.1,) * 7  # [N m s/rad] viscous joint friction
-    joint_frictionloss: tuple[float, ...] = (0.05,) * 7  # [N m] dry joint friction
-    armature: tuple[float, ...] = (0.0,) * 7  # [kg m^2] rotor inertia
-    contact_stiffness: float = 2.0e4  # [N/m] tip-hole contact (negative solref)
-    contact_damping: float = 50.0  # [N s/m]
+    # Joint friction left over after the Panda's link-side torque loop (the MPC assumes none):
+    # viscous and dry (Coulomb) friction of the order of a few tenths of N m on the big joints.
+    joint_damping: tuple[float, ...] = (0.2, 0.2, 0.2, 0.2, 0.1, 0.1, 0.1)  # [N m s/rad] viscous
+    joint_frictionloss: tuple[float, ...] = (0.3, 0.3, 0.3, 0.3, 0.15, 0.15, 0.15)  # [N m] dry
+    # Reflected rotor inertia that the torque loop does not hide (the MPC assumes none): a few
+    # percent of the link inertia on joints 1-4, comparable to it on the wrist.
+    armature: tuple[float, ...] = (0.04, 0.04, 0.04, 0.04, 0.01, 0.01, 0.01)  # [kg m^2]
+    # MuJoCo contacts are mass-normalised: a negative solref sets the reference acceleration
+    # a_ref = -b v - k r, so k is in [1/s^2] and b in [1/s]. The force/penetration stiffness this
+    # gives depends on the contact's effective mass (measured in the scenario-1 seat with 30 N:
+    # about 1e7 N/m; see deburr.sim.seat).
+    contact_stiffness: float = 2.0e4  # [1/s^2] reference stiffness of the tip-hole contact
+    contact_damping: float = 50.0  # [1/s] reference damping of the tip-hole contact
     friction: float = 0.6  # [-] Coulomb friction at the tip
     cone: str = "elliptic"
 
     def __post_init__(self) -> None:
         for name in ("joint_damping", "joint_frictionloss", "armature"):
-            if len(getattr(self, name)) != 7:
-                raise ValueError(f"WorldParams.{name} needs 7 values, got {getattr(self, name)!r}")
+            v = getattr(self, name)
+            if len(v) != 7 or not all(np.isfinite(x) and x >= 0 for x in v):
+                raise ValueError(f"WorldParams.{name} needs 7 finite values >= 0, got {v!r}")
+        for name, lo in (("timestep", 0.0), ("contact_stiffness", 0.0), ("contact_damping", 0.0), ("friction", 0.0)):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > lo):
+                raise ValueError(f"WorldParams.{name} must be a finite number > {lo}, got {v!r}")
+        if self.cone not in ("elliptic", "pyramidal"):
+            raise ValueError(f"WorldParams.cone must be 'elliptic' or 'pyramidal', got {self.cone!r}")
 
 
 def _quat(rot: np.ndarray) -> np.ndarray:
