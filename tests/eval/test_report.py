@@ -86,3 +86,18 @@ def test_report_scenario3_prior_vs_no_prior(tmp_path):
     assert doc["prior"]["success_rate"] == 1.0
     assert np.isclose(doc["no_prior"]["success_rate"], 2 / 3)
     assert "time_to_reach_s" in doc["prior"]["holes"][0]
+
+
+def test_report_from_saved_runs_uses_scenario_paper_numbers(tmp_path):
+    from deburr.eval.report import report_from_runs
+
+    runs = {}
+    for name, log, _ in _scenario1_conditions():
+        d = tmp_path / "runs" / name.replace(", ", "_").replace(" ", "")
+        log.save(d)
+        runs[name] = d
+    page = report_from_runs(tmp_path / "rep", "Scenario 1", runs).read_text()
+    _no_network(page)
+    assert "5.35" in page and "tool slides out" in page
+    doc = json.loads((tmp_path / "rep" / "metrics.json").read_text())
+    assert set(doc) == set(runs)

@@ -158,7 +158,8 @@ def plot_force_timeseries(panels: Sequence[Panel], path: str | Path,
     """Normal force (measured and true), |tangential| force, the cone bound mu*lambda_par and
     f_ref over the hole's steps, phases shaded, first slip marked; one row per panel."""
     n = len(panels)
-    fig, axes = plt.subplots(n, 1, figsize=(9, 2.8 * n), squeeze=False, sharex=False)
+    fig, axes = plt.subplots(n, 1, figsize=(9, 2.8 * n), squeeze=False)
+    fig.subplots_adjust(hspace=0.45)
     for ax, (title, log, hole) in zip(axes[:, 0], panels):
         m = log.hole_index == hole
         t = log.t[m]

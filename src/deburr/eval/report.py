@@ -365,3 +365,23 @@ def write_report(out_dir: str | Path, title: str,
     path = out / "report.html"
     path.write_text(page, encoding="utf-8")
     return path
+
+
+PAPER_REFERENCE: dict[int, dict] = {1: PAPER_SCENARIO1, 2: PAPER_SCENARIO2, 3: PAPER_SCENARIO3}
+
+
+def report_from_runs(out_dir: str | Path, title: str, runs: dict[str, str | Path],
+                     paper_reference: dict | None = None, video: str | Path | None = None,
+                     **kwargs) -> Path:
+    """Load each saved run (``{condition name: run directory}``), compute :func:`run_metrics`
+    and call :func:`write_report`. Without ``paper_reference`` the paper's numbers of the first
+    run's ``meta["scenario"]`` are used (see :data:`PAPER_REFERENCE`)."""
+    from deburr.eval.metrics import run_metrics
+
+    conditions = []
+    for name, d in runs.items():
+        log = RunLog.load(d)
+        conditions.append((name, log, run_metrics(log)))
+    if paper_reference is None and conditions:
+        paper_reference = PAPER_REFERENCE.get(conditions[0][1].meta.get("scenario"))
+    return write_report(out_dir, title, conditions, paper_reference, video, **kwargs)
