@@ -239,9 +239,12 @@ def refine_approach(robot: RobotModel, checker: CollisionChecker, path: np.ndarr
         "kkt": float(solver.KKT), "constraint_norm": float(solver.constraint_norm),
         "build_time": t_build, "solve_time": time.perf_counter() - t0 - t_build, "path_length": seg_len,
     }
-    # dynamic consistency: the knots must be the Euler rollout of the torques (closed gaps)
-    roll = np.array([np.array(x) for x in problem.rollout([u for u in us])])
-    info["defect"] = float(np.max(np.abs(roll - xs)))
+    # dynamic consistency: each knot must follow from the previous one and its torque (closed gaps)
+    defect = 0.0
+    for k, (m_k, d_k) in enumerate(zip(problem.runningModels, problem.runningDatas)):
+        m_k.calc(d_k, xs[k], us[k])
+        defect = max(defect, float(np.max(np.abs(np.array(d_k.xnext) - xs[k + 1]))))
+    info["defect"] = defect
     traj = Trajectory(tk, xs[:, :nq], xs[:, nq:], us)
     problems = check_approach(robot, traj, path[-1], cfg)
     if info["defect"] > 1e-3:
