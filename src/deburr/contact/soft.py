@@ -117,8 +117,11 @@ class SoftContactDynamics:
         self.nx = self.nq + self.nv + self.m
         self.frame_id = model.getFrameId(params.frame)
         self.joint_id = model.frames[self.frame_id].parentJoint
-        self.K = np.diag(np.asarray(params.stiffness, dtype=float))  # [N/m]
-        self.B = np.diag(np.asarray(params.damping, dtype=float))  # [N s/m]
+        self.K_active = np.diag(np.asarray(params.stiffness, dtype=float))  # [N/m]
+        self.B_active = np.diag(np.asarray(params.damping, dtype=float))  # [N s/m]
+        self.K = self.K_active.copy()  # [N/m] in use (zero while the contact is inactive)
+        self.B = self.B_active.copy()  # [N s/m]
+        self.contact_active = True
         self.kappa = float(params.kappa)  # [1/s]
         self.set_normal(np.asarray(params.normal, dtype=float))
         self.anchor = np.zeros(3) if anchor is None else np.asarray(anchor, dtype=float).copy()  # [m] world
@@ -131,6 +134,13 @@ class SoftContactDynamics:
             raise ConfigError(f"contact normal must be a non-zero 3-vector, got {n!r}")
         self.n = n / norm
         self.S = self.n.reshape(3, 1) if self.m == 1 else np.eye(3)  # (3, m): f = S lambda
+
+    def set_contact_active(self, active: bool) -> None:
+        """Switch the spring-damper on or off. Off (free motion), K = B = 0: the force state keeps
+        its initial value (zero in free space) and exerts no spring on the arm."""
+        self.contact_active = bool(active)
+        self.K = self.K_active.copy() if active else np.zeros((3, 3))
+        self.B = self.B_active.copy() if active else np.zeros((3, 3))
 
     def set_anchor(self, p_c: np.ndarray) -> None:
         p_c = np.asarray(p_c, dtype=float).reshape(3)
@@ -167,7 +177,7 @@ class SoftContactDynamics:
         """Anchor p_c [m] making the spring law reproduce the measured force: p(q0) + K^-1 (f0 + B J v0)."""
         p, vlin = self._kinematics_qv(q0, v0)
         f0 = self.S @ np.asarray(lambda0, dtype=float).reshape(self.m)
-        return p + np.linalg.solve(self.K, f0 + self.B @ vlin)
+        return p + np.linalg.solve(self.K_active, f0 + self.B_active @ vlin)
 
     # ---------------------------------------------------------------------------------------------
     def kinematics(self, ctx: NodeContext, x: np.ndarray) -> None:

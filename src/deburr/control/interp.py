@@ -1,0 +1,65 @@
+"""Torque commands between MPC solutions: linear interpolation at 1 kHz, and the safe fallback.
+
+A solution of the OCP solved from the state at ``t_solve`` is a torque plan ``us[k]`` on the nodes
+``t_solve + k dt``. It reaches the motors only once the solve has finished (``t_apply``); from then
+on the command at time t is the plan linearly interpolated at ``t - t_solve``, which is what the
+paper's 1 kHz interpolation does. Beyond the plan's end the last torque is held.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+
+@dataclass
+class TorquePlan:
+    t_solve: float  # [s] time of the state the plan was computed from
+    dt: float  # [s] node spacing
+    us: np.ndarray  # (N, 7) [N m]
+
+    def __post_init__(self) -> None:
+        self.us = np.asarray(self.us, dtype=float)
+        if self.us.ndim != 2 or not np.all(np.isfinite(self.us)):
+            raise ValueError("a torque plan must be a finite (N, nu) array")
+
+    def torque(self, t: float) -> np.ndarray:
+        s = (t - self.t_solve) / self.dt
+        if s <= 0.0:
+            return self.us[0].copy()
+        k = int(s)
+        if k >= len(self.us) - 1:
+            return self.us[-1].copy()
+        a = s - k
+        return (1.0 - a) * self.us[k] + a * self.us[k + 1]
+
+
+class SafeHold:
+    """Safe command: gravity compensation plus joint damping, holding the arm where it is.
+
+    tau = g(q) - D v - K_p (q - q_hold), with q_hold latched when the fallback engages."""
+
+    def __init__(self, model: pin.Model, damping: float = 5.0, stiffness: float = 50.0, torque_limit=None):
+        self.model = model
+        self.data = model.createData()
+        self.damping = damping  # [N m s/rad]
+        self.stiffness = stiffness  # [N m/rad]
+        self.torque_limit = None if torque_limit is None else np.asarray(torque_limit, float)
+        self.q_hold: np.ndarray | None = None
+
+    def engage(self, q: np.ndarray) -> None:
+        self.q_hold = np.array(q, dtype=float)
+
+    def release(self) -> None:
+        self.q_hold = None
+
+    def torque(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        if self.q_hold is None:
+            self.engage(q)
+        tau = pin.computeGeneralizedGravity(self.model, self.data, q) - self.damping * v
+        tau -= self.stiffness * (q - self.q_hold)
+        if self.torque_limit is not None:
+            tau = np.clip(tau, -self.torque_limit, self.torque_limit)
+        return tau

@@ -1,0 +1,125 @@
+"""The closed loop: the simulated world at 1 kHz, the MPC at its own rate, solve time accounted.
+
+Per physics step (1 ms):
+
+1. measure (q, v, F/T), filter the force with the 10 Hz Butterworth;
+2. if no solve is in flight and the next solve is due, solve from this measurement. With
+   ``solve_timing="measured"`` the plan reaches the motors only ``ceil(solve time / 1 ms)`` steps
+   later (the measured wall time of the solve); if that exceeds the MPC period the deadline is
+   missed and counted, and the next solve starts when this one is done;
+3. apply the active plan, linearly interpolated at 1 kHz; a failed, non-finite or out-of-limit
+   solve never reaches the motors: the safe hold (gravity compensation + damping) takes over,
+   is counted, and the MPC retries at its next tick.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from tqdm import tqdm
+
+from deburr.control.interp import SafeHold, TorquePlan
+from deburr.control.mpc import ForceFeedbackMPC
+from deburr.eval.runlog import NO_HOLE, RunLogRecorder
+from deburr.sim.filters import Butterworth
+from deburr.sim.world import World
+from deburr.task.timeline import DEBURRING, INSERTION, RETRACT, HoleTask
+
+
+@dataclass
+class LoopStats:
+    wall_s: float
+    sim_s: float
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.wall_s / self.sim_s if self.sim_s > 0 else float("nan")
+
+
+def _active_task(tasks: list[HoleTask], t: float) -> tuple[int, HoleTask]:
+    for i, task in enumerate(tasks):
+        if t < task.t0 + task.duration:
+            return i, task
+    return len(tasks) - 1, tasks[-1]
+
+
+def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], recorder: RunLogRecorder,
+                    duration: float | None = None, video=None, clearance_every: int = 10,
+                    progress: bool = True, label: str = "closed loop") -> LoopStats:
+    settings = mpc.settings
+    dt_sim = world.dt
+    period_steps = max(1, int(round(settings.period / dt_sim)))
+    duration = duration if duration is not None else tasks[-1].t0 + tasks[-1].duration
+    n_steps = int(round(duration / dt_sim))
+    filt = Butterworth(cutoff_hz=10.0, rate_hz=1.0 / dt_sim, channels=3)
+    hold = SafeHold(world.robot.model, torque_limit=world.robot.torque_limit)
+    plan: TorquePlan | None = None
+    pending: tuple[int, TorquePlan | None] | None = None  # (step at which it applies, plan)
+    next_solve = 0
+    clearance = float("nan")
+    tip_ok, slipped_any = True, False
+    passes_done = {i: set() for i in range(len(tasks))}
+    bar = tqdm(total=n_steps, desc=label, unit="ms", disable=not progress, mininterval=1.0,
+               bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} ms sim [{elapsed}<{remaining}, {rate_fmt}]")
+    wall0 = time.perf_counter()
+    for step in range(n_steps):
+        t = step * dt_sim
+        meas = world.measure()
+        lam = filt(meas.lambda_raw)
+        hi, task = _active_task(tasks, t)
+        # -- MPC ------------------------------------------------------------------------------
+        if pending is None and step >= next_solve:
+            out = mpc.compute(t, meas.q, meas.v, lam, task)
+            ms = out.result.time_ms if out.result is not None else 0.0
+            delay = 0 if settings.solve_timing == "ideal" else max(1, math.ceil(ms * 1e-3 / dt_sim - 1e-9))
+            miss = settings.solve_timing == "measured" and delay > period_steps
+            fallback = out.plan is None
+            recorder.solve(t, ms, out.result.iters if out.result else 0, out.result.qp_iters if out.result else 0,
+                           deadline_miss=miss, fallback=fallback)
+            pending = (step + delay, out.plan)
+            next_solve = step + max(period_steps, delay)
+        if pending is not None and step >= pending[0]:
+            plan = pending[1]
+            pending = None
+            if plan is None:
+                hold.engage(meas.q)
+            else:
+                hold.release()
+        tau = plan.torque(t) if plan is not None else hold.torque(meas.q, meas.v)
+        # -- record (state of this step, before it advances) ----------------------------------
+        ref = task.at(t)
+        if step % clearance_every == 0:
+            clearance = world.min_clearance()[0]
+            hc = world.hole_contact(task.hole)
+            tip_ok = hc.in_hole
+            seated_phase = ref.phase in (INSERTION, DEBURRING) and t - task.t0 - task.bounds[INSERTION] > 0.5
+            if seated_phase and hc.slipped:
+                slipped_any = True
+            if ref.phase == DEBURRING and hc.in_hole:
+                passes_done[hi].add(task.pass_index(t))
+        recorder.step(
+            t, meas.q, meas.v, tau, world.tip_center(), world.true_tip_force(), lam, ref.p_ref, ref.f_ref,
+            ref.phase, hi if ref.phase != 0 else NO_HOLE, clearance, world.other_collision(), tip_ok,
+            slipped_any,
+        )
+        if video is not None:
+            video.capture(world.data)
+        world.step(tau)
+        if step % 100 == 0:
+            bar.update(100 if step else 1)
+    bar.update(n_steps - bar.n)
+    bar.close()
+    wall = time.perf_counter() - wall0
+    lim = world.limits
+    recorder.count("torque_clips", int(lim.torque_clipped.sum()))
+    recorder.count("torque_rate_violations", int(lim.torque_rate.sum()))
+    recorder.count("velocity_violations", int(lim.velocity.sum()))
+    recorder.meta["passes_completed"] = [
+        len(passes_done[i]) == len(tasks[i].timing.tilts_deg) for i in range(len(tasks))
+    ]
+    recorder.meta["wall_time_s"] = wall
+    recorder.meta["realtime_factor"] = wall / duration
+    return LoopStats(wall, duration)

@@ -1,0 +1,164 @@
+"""The force-feedback MPC controller: measurement in, torque plan out.
+
+:class:`ForceFeedbackMPC` wraps the soft-contact OCP of :mod:`deburr.ocp` with what a control loop
+needs: the state ``x0 = (q, v, lambda)`` from a measurement (lambda = filtered F/T force), the
+task's references on every node, the phase weights blended in time, the warm start shifted by the
+time elapsed since the last solve, and a verdict on the solution (finite, within torque limits).
+It knows nothing about the simulator, so the same object can be wrapped for a real robot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from deburr.control.interp import TorquePlan
+from deburr.models.errors import ConfigError
+from deburr.models.robot import RobotModel
+from deburr.ocp import PHASES, OCPConfig, SolveResult, blend, build_ocp
+from deburr.task.timeline import DEBURRING, INSERTION, PRECONTACT, RETRACT, TRAJECTORY, TaskRef
+
+# timeline phase -> OCP phase weights (the retract reuses the insertion weights: force ramping down)
+PHASE_WEIGHTS = {
+    TRAJECTORY: PHASES["trajectory_following"],
+    PRECONTACT: PHASES["pre_contact"],
+    INSERTION: PHASES["insertion"],
+    DEBURRING: PHASES["deburring"],
+    RETRACT: PHASES["insertion"],
+}
+
+
+@dataclass
+class MPCSettings:
+    contact: str = "3d"  # "1d" | "3d"
+    rate_hz: float = 200.0  # [Hz] solve rate
+    horizon_s: float = 0.3  # [s]
+    n_nodes: int = 15
+    max_sqp_iters: int = 3
+    max_qp_iters: int = 150
+    stiffness: float = 3000.0  # [N/m] K of the soft-contact model, every axis
+    damping: float = 100.0  # [N s/m] B
+    collision_pairs: tuple[tuple[str, str], ...] = ()
+    collision_eps: float = 0.01  # [m]
+    solve_timing: str = "measured"  # "measured": a plan reaches the motors after its solve time; "ideal": at once
+
+    def __post_init__(self) -> None:
+        if self.contact not in ("1d", "3d"):
+            raise ConfigError(f"MPC contact must be '1d' or '3d', got {self.contact!r}")
+        if self.solve_timing not in ("measured", "ideal"):
+            raise ConfigError(f"solve_timing must be 'measured' or 'ideal', got {self.solve_timing!r}")
+        if not (self.rate_hz > 0 and self.horizon_s > 0 and self.n_nodes >= 1):
+            raise ConfigError("MPC rate_hz, horizon_s and n_nodes must be positive")
+
+    @property
+    def dt(self) -> float:
+        """[s] node spacing of the OCP."""
+        return self.horizon_s / self.n_nodes
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+@dataclass
+class StepOutput:
+    plan: TorquePlan | None  # None: the solve failed; the caller must fall back
+    result: SolveResult | None
+    reason: str = ""  # why the plan was rejected
+    refs: list = field(default_factory=list)
+
+
+class ForceFeedbackMPC:
+    def __init__(self, robot: RobotModel, collision_model, settings: MPCSettings, q0: np.ndarray):
+        self.robot = robot
+        self.settings = settings
+        s = settings
+        self.m = 1 if s.contact == "1d" else 3
+        cfg = OCPConfig(
+            contact=s.contact, dt=s.dt, n_nodes=s.n_nodes, stiffness=(s.stiffness,) * 3, damping=(s.damping,) * 3,
+            collision_pairs=tuple(s.collision_pairs), collision_eps=s.collision_eps,
+            max_sqp_iters=s.max_sqp_iters, max_qp_iters=s.max_qp_iters,
+        )
+        x0 = np.concatenate([q0, np.zeros(7), np.zeros(self.m)])
+        self.ocp = build_ocp(robot, collision_model, cfg, x0)
+        self.N = s.n_nodes
+        self._last: tuple[float, SolveResult] | None = None
+        self.n = np.array([0.0, 0.0, 1.0])
+
+    # ------------------------------------------------------------------------------------------
+    def x0(self, q: np.ndarray, v: np.ndarray, force_world: np.ndarray) -> np.ndarray:
+        lam = np.array([self.n @ force_world]) if self.m == 1 else np.asarray(force_world, float)
+        return np.concatenate([q, v, lam])
+
+    def _warm_start(self, t: float, x0: np.ndarray):
+        if self._last is None:
+            return None, None
+        t_prev, res = self._last
+        dt = self.settings.dt
+        shift = (t - t_prev) / dt  # nodes elapsed since the last solve
+        ks = np.arange(self.N + 1) + shift
+        grid = np.arange(self.N + 1)
+        xs = np.array([np.interp(ks, grid, res.xs[:, j]) for j in range(res.xs.shape[1])]).T
+        ugrid = np.arange(self.N)
+        us = np.array([np.interp(ks[:-1], ugrid, res.us[:, j]) for j in range(res.us.shape[1])]).T
+        xs[0] = x0
+        return list(xs), list(us)
+
+    def _set_references(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task) -> list[TaskRef]:
+        dt, N = self.settings.dt, self.N
+        refs = [task.at(t + k * dt) for k in range(N + 1)]
+        n = task.n
+        self.n = n
+        in_contact = refs[0].in_contact
+        dyn = self.ocp.dyn
+        # the contact model is active only while the tip is meant to be in the hole
+        dyn.set_contact_active(in_contact)
+        if in_contact:
+            p_c = dyn.anchor_from_measurement(q, v, self.x0(q, v, force_world)[14:])
+            dyn.set_anchor(p_c)
+            k_n = float(n @ dyn.K_active @ n)
+        p_ref = np.empty((N + 1, 3))
+        for k, r in enumerate(refs):
+            p = r.p_ref
+            if in_contact:
+                # along the axis, the spring model needs the tip f_ref / K beyond its anchor to press
+                # with f_ref: put the reference there (in-plane reference unchanged)
+                p = p - n * (n @ p) + n * (n @ p_c - r.f_ref / k_n)
+            p_ref[k] = p
+        x_ref = np.zeros((N + 1, 14 + self.m))
+        for k, r in enumerate(refs):
+            x_ref[k, :7] = r.q_ref
+            if self.m == 1:
+                x_ref[k, 14] = r.f_ref
+            else:
+                x_ref[k, 14:] = n * r.f_ref
+        self.ocp.set_references(
+            p_ref=p_ref, R_ref=np.array([r.R_ref for r in refs]), f_ref=np.array([r.f_ref for r in refs]), n=n,
+            x_ref=x_ref,
+        )
+        weights = [blend(PHASE_WEIGHTS[r.prev_phase], PHASE_WEIGHTS[r.phase], r.blend) for r in refs]
+        self.ocp.set_phase_weights(weights)
+        return refs
+
+    def compute(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task) -> StepOutput:
+        """Solve from the measured state at time t; return the torque plan, or None with a reason."""
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(np.isfinite(force_world))):
+            return StepOutput(None, None, "non-finite measurement")
+        refs = self._set_references(t, q, v, force_world, task)
+        x0 = self.x0(q, v, force_world if refs[0].in_contact else np.zeros(3))
+        xs, us = self._warm_start(t, x0)
+        try:
+            res = self.ocp.solve(x0, xs, us)
+        except (RuntimeError, ValueError, ArithmeticError) as exc:
+            self._last = None
+            return StepOutput(None, None, f"solver error: {exc}", refs)
+        if not res.ok:
+            self._last = None
+            return StepOutput(None, res, "non-finite solution", refs)
+        lim = self.robot.torque_limit
+        if np.any(np.abs(res.us) > lim * 1.05):
+            self._last = None
+            return StepOutput(None, res, "torque plan beyond the limits", refs)
+        self._last = (t, res)
+        return StepOutput(TorquePlan(t, self.settings.dt, np.clip(res.us, -lim, lim)), res, "", refs)

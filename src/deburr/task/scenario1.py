@@ -1,0 +1,133 @@
+"""Scenario 1 of the paper: one accessible hole, 1D vs 3D contact, without and with a wall.
+
+One condition = one closed-loop run in the simulated world: approach (joint-space reference from
+the start configuration to an IK solution of the pre-contact pose), pre-contact, insertion to
+30 N, two circular passes (7.5 deg and 15 deg, 5 s each), retract. With the wall, the MPC carries
+the paper's collision constraint between the forearm capsule and the wall plane.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from deburr.control.loop import run_closed_loop
+from deburr.control.mpc import ForceFeedbackMPC, MPCSettings
+from deburr.eval.runlog import RunLogRecorder
+from deburr.models.errors import ConfigError
+from deburr.models.geometry import build_collision_model
+from deburr.models.mujoco_world import WorldParams
+from deburr.models.robot import FOREARM, Q_HOME, RobotModel, build_robot
+from deburr.models.scene import Scene, load_scene
+from deburr.planning.ik import UnreachableHoleError, precontact_pose, solve_ik
+from deburr.sim.world import SensorNoise, World
+from deburr.task.timeline import HoleTask, TaskTiming, smoothstep
+
+WALL_TAG = "wall"
+
+
+@dataclass(frozen=True)
+class Condition:
+    contact: str  # "1d" | "3d"
+    obstacle: bool
+
+    @property
+    def name(self) -> str:
+        return f"{self.contact.upper()} {'with wall' if self.obstacle else 'no wall'}"
+
+    @property
+    def slug(self) -> str:
+        return f"{self.contact}_{'wall' if self.obstacle else 'nowall'}"
+
+
+ALL_CONDITIONS = [Condition("1d", False), Condition("1d", True), Condition("3d", False), Condition("3d", True)]
+
+
+def approach_path(q_start: np.ndarray, q_goal: np.ndarray, duration: float, n: int = 32):
+    """Baseline joint reference: straight joint-space interpolation with a smooth time law."""
+    t = np.linspace(0.0, duration, n)
+    s = np.array([smoothstep(ti / duration) for ti in t])
+    return q_start + s[:, None] * (q_goal - q_start), t
+
+
+def plan_hole(robot: RobotModel, scene: Scene, hole_index: int, q_start: np.ndarray, timing: TaskTiming,
+              q_path: np.ndarray | None = None, t_path: np.ndarray | None = None, t0: float = 0.0) -> HoleTask:
+    """The task of one hole; without a given joint path, the baseline interpolation to an IK solution."""
+    hole = scene.holes[hole_index]
+    hole.check_tip(robot.tool.tip_radius)
+    if q_path is None:
+        target = precontact_pose(hole, standoff=timing.standoff)
+        best = None
+        for seed in (q_start, Q_HOME):
+            q_pre, ok = solve_ik(robot, target, seed)
+            if ok and (best is None or np.linalg.norm(q_pre - q_start) < np.linalg.norm(best - q_start)):
+                best = q_pre
+        if best is None:
+            raise UnreachableHoleError(hole.name, "no IK solution for the pre-contact pose from the start configuration")
+        q_path, t_path = approach_path(q_start, best, timing.approach)
+    tool_x = robot.tip_pose(q_path[-1]).rotation[:, 0]
+    return HoleTask(hole, robot.tool.tip_radius, q_path, t_path, timing, t0=t0, tool_x=tool_x)
+
+
+def run_condition(cond: Condition, out: Path, scene: Scene | str = "scenario1", repetition: int = 0,
+                  timing: TaskTiming | None = None, settings: MPCSettings | None = None,
+                  world_params: WorldParams | None = None, video: bool = True, progress: bool = True,
+                  duration: float | None = None) -> Path:
+    """Run one condition into ``out`` (run log, meta); returns the run directory."""
+    robot = build_robot()
+    scene = load_scene(scene) if isinstance(scene, str) else scene
+    has_wall = any(o.tag == WALL_TAG for o in scene.obstacles)
+    if cond.obstacle and not has_wall:
+        raise ConfigError(f"scene '{scene.name}' has no obstacle tagged '{WALL_TAG}' for --obstacle")
+    if not cond.obstacle:
+        scene = scene.without_tag(WALL_TAG)
+    timing = timing or TaskTiming()
+    q_start = scene.start_q if scene.start_q is not None else Q_HOME
+    task = plan_hole(robot, scene, 0, q_start, timing)
+    cm = build_collision_model(robot, scene)
+    pairs = tuple((FOREARM, o.name) for o in scene.obstacles if o.tag == WALL_TAG) if cond.obstacle else ()
+    settings = settings or MPCSettings()
+    settings = replace(settings, contact=cond.contact, collision_pairs=pairs)
+    world = World(robot, scene, world_params or WorldParams(), SensorNoise(), seed=repetition)
+    world.reset(q_start)
+    mpc = ForceFeedbackMPC(robot, cm, settings, q_start)
+    hole = task.hole
+    meta = {
+        "scenario": 1, "condition": cond.name, "contact": cond.contact, "obstacle": cond.obstacle,
+        "repetition": repetition, "mpc_rate_hz": settings.rate_hz, "horizon_s": settings.horizon_s,
+        "n_nodes": settings.n_nodes, "max_sqp_iters": settings.max_sqp_iters, "max_qp_iters": settings.max_qp_iters,
+        "solve_timing": settings.solve_timing, "collision_pairs": [list(p) for p in pairs], "mu": 0.6,
+        "holes": [{"name": hole.name, "center": hole.center.tolist(), "axis": hole.axis.tolist()}],
+        "scene": scene.name, "tilts_deg": list(timing.tilts_deg), "pass_duration_s": timing.pass_duration,
+        "phase_bounds_s": (task.bounds + task.t0).tolist(),
+    }
+    rec = RunLogRecorder(capacity_steps=int(task.duration * 1000) + 10, meta=meta)
+    out.mkdir(parents=True, exist_ok=True)
+    recorder = None
+    if video:
+        from deburr.sim.render import RenderError, VideoRecorder
+
+        try:
+            recorder = VideoRecorder(world.model, out / "run.mp4", fps=25, width=640, height=360)
+        except RenderError as exc:
+            print(f"deburr: no video ({exc})")
+    try:
+        run_closed_loop(world, mpc, [task], rec, duration=duration, video=recorder, progress=progress,
+                        label=cond.name)
+    finally:
+        if recorder is not None:
+            recorder.close()
+    log = rec.finish()
+    log.save(out)
+    return out
+
+
+def write_scenario1_report(out: Path, runs: dict[str, Path], video: Path | None = None) -> dict:
+    from deburr.eval.report import report_from_runs
+
+    report_from_runs(out, "Scenario 1: accessible single hole (simulated)", {k: str(v) for k, v in runs.items()},
+                     video=video)
+    return json.loads((out / "metrics.json").read_text())

@@ -1,0 +1,177 @@
+"""The deburring task of the paper for one hole, as a time-indexed schedule of references.
+
+Phases (the paper's four, plus a retract):
+
+0. trajectory following: the joint-space reference ``x_ref(t)`` (a prior sample, or the baseline
+   interpolation) carries the arm from the start configuration to the pre-contact configuration;
+1. pre-contact: the tool tip goes to ``standoff`` metres above the seat on the hole axis, tool axis
+   along ``-n``, then down to the seat;
+2. insertion: the normal force reference ramps to ``force`` (30 N) at ``force_rate`` [N/s];
+3. deburring: circular passes, the tool axis tilted by each angle of ``tilts_deg`` (7.5 and 15 deg)
+   away from ``-n`` and precessing once around it per ``pass_duration`` (5 s), the tip pivoting in
+   the seat (so the flange traces a circle in a plane orthogonal to ``n``);
+4. retract: the force reference ramps down and the tip lifts back to the stand-off point.
+
+Transitions between phases are blended over ``blend`` seconds (a smoothstep), so that the weights
+the OCP sees change smoothly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from deburr.models.scene import Hole, frame_from_axis
+
+TRAJECTORY, PRECONTACT, INSERTION, DEBURRING, RETRACT = range(5)
+PHASE_NAMES = ("trajectory_following", "pre_contact", "insertion", "deburring", "retract")
+
+
+def smoothstep(s: float) -> float:
+    s = min(max(s, 0.0), 1.0)
+    return s * s * (3.0 - 2.0 * s)
+
+
+def axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation matrix of ``angle`` [rad] about the unit ``axis`` (Rodrigues)."""
+    k = np.asarray(axis, float)
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * kx + (1.0 - math.cos(angle)) * (kx @ kx)
+
+
+@dataclass(frozen=True)
+class TaskTiming:
+    approach: float = 3.0  # [s] trajectory following
+    precontact: float = 1.5  # [s] to the stand-off point, then down to the seat
+    insertion: float = 1.5  # [s]
+    pass_duration: float = 5.0  # [s] per circular pass
+    tilts_deg: tuple[float, ...] = (7.5, 15.0)  # [deg] tool tilt of each pass
+    tilt_ramp: float = 0.5  # [s] tilt ramps in at the start of each pass
+    retract: float = 1.5  # [s]
+    blend: float = 0.3  # [s] phase-weight blending
+    standoff: float = 0.03  # [m] pre-contact distance of the tip from the seat, along n
+    force: float = 30.0  # [N] normal force reference
+    force_rate: float = 60.0  # [N/s] force ramp
+
+    @property
+    def deburring(self) -> float:
+        return self.pass_duration * len(self.tilts_deg)
+
+    @property
+    def total(self) -> float:
+        return self.approach + self.precontact + self.insertion + self.deburring + self.retract
+
+
+@dataclass(frozen=True)
+class TaskRef:
+    """References at one instant."""
+
+    phase: int  # the phase that holds at t
+    prev_phase: int  # the phase blended from
+    blend: float  # 0 = prev_phase weights, 1 = phase weights
+    p_ref: np.ndarray  # (3,) tip position [m]
+    R_ref: np.ndarray  # (3, 3) tool_to_world
+    f_ref: float  # [N] normal force
+    q_ref: np.ndarray  # (7,) joint reference
+    in_contact: bool  # the contact model is active (insertion, deburring, retract)
+
+
+@dataclass
+class HoleTask:
+    """Schedule for one hole, starting at ``t0``.
+
+    ``q_path`` (K, 7) with times ``t_path`` (K,) relative to t0 is the joint reference of the
+    trajectory-following phase (it ends at the pre-contact configuration ``q_path[-1]``)."""
+
+    hole: Hole
+    tip_radius: float
+    q_path: np.ndarray
+    t_path: np.ndarray
+    timing: TaskTiming = field(default_factory=TaskTiming)
+    t0: float = 0.0
+    tool_x: np.ndarray | None = None  # tool x axis at pre-contact (fixes the free rotation about n)
+
+    def __post_init__(self) -> None:
+        self.n = np.asarray(self.hole.axis, float)
+        self.seat = self.hole.seated_tip_center(self.tip_radius)
+        r0 = frame_from_axis(-self.n)
+        if self.tool_x is not None:
+            x = self.tool_x - r0[:, 2] * (self.tool_x @ r0[:, 2])
+            if np.linalg.norm(x) > 1e-6:
+                x /= np.linalg.norm(x)
+                r0 = np.column_stack([x, np.cross(r0[:, 2], x), r0[:, 2]])
+        self.R0 = r0  # nominal tool_to_world: z along -n
+        self.e1, self.e2 = r0[:, 0], r0[:, 1]  # in-plane directions of the hole
+        tm = self.timing
+        self.bounds = np.cumsum([0.0, tm.approach, tm.precontact, tm.insertion, tm.deburring, tm.retract])
+
+    @property
+    def duration(self) -> float:
+        return float(self.bounds[-1])
+
+    def phase_at(self, t: float) -> int:
+        s = t - self.t0
+        k = int(np.searchsorted(self.bounds, s, side="right") - 1)
+        return min(max(k, 0), RETRACT)
+
+    def _q_ref(self, s: float) -> np.ndarray:
+        s = min(max(s, self.t_path[0]), self.t_path[-1])
+        return np.array([np.interp(s, self.t_path, self.q_path[:, j]) for j in range(self.q_path.shape[1])])
+
+    def tilt_rotation(self, s_deb: float) -> np.ndarray:
+        """tool_to_world during deburring, ``s_deb`` seconds into the deburring phase."""
+        tm = self.timing
+        k = min(int(s_deb // tm.pass_duration), len(tm.tilts_deg) - 1)
+        s_pass = s_deb - k * tm.pass_duration
+        prev = 0.0 if k == 0 else tm.tilts_deg[k - 1]
+        tilt = math.radians(prev + (tm.tilts_deg[k] - prev) * smoothstep(s_pass / tm.tilt_ramp))
+        phi = 2.0 * math.pi * s_pass / tm.pass_duration
+        k_axis = math.cos(phi) * self.e1 + math.sin(phi) * self.e2  # horizontal tilt axis, no spin
+        return axis_angle(k_axis, tilt) @ self.R0
+
+    def pass_index(self, t: float) -> int:
+        """Index of the circular pass under way at t (-1 outside the deburring phase)."""
+        if self.phase_at(t) != DEBURRING:
+            return -1
+        s_deb = t - self.t0 - self.bounds[DEBURRING]
+        return min(int(s_deb // self.timing.pass_duration), len(self.timing.tilts_deg) - 1)
+
+    def at(self, t: float) -> TaskRef:
+        tm = self.timing
+        s = t - self.t0
+        phase = self.phase_at(t)
+        s_phase = s - self.bounds[phase]
+        blend = smoothstep(s_phase / tm.blend) if phase > TRAJECTORY else 1.0
+        prev = max(phase - 1, TRAJECTORY)
+        standoff_point = self.seat + tm.standoff * self.n
+        R = self.R0
+        f = 0.0
+        if phase == TRAJECTORY:
+            p = standoff_point
+        elif phase == PRECONTACT:
+            # hold the stand-off point for the first half, then descend to the seat
+            down = smoothstep((s_phase - 0.5 * tm.precontact) / (0.5 * tm.precontact))
+            p = standoff_point + (self.seat - standoff_point) * down
+        elif phase == INSERTION:
+            p = self.seat.copy()
+            f = min(tm.force, tm.force_rate * s_phase)
+        elif phase == DEBURRING:
+            p = self.seat.copy()
+            f = tm.force
+            R = self.tilt_rotation(s_phase)
+        else:
+            f = max(0.0, tm.force - tm.force_rate * s_phase)
+            lift = smoothstep((s_phase - tm.force / tm.force_rate) / max(tm.retract - tm.force / tm.force_rate, 1e-3))
+            p = self.seat + (standoff_point - self.seat) * lift
+        in_contact = phase in (INSERTION, DEBURRING) or (phase == RETRACT and f > 0.0)
+        return TaskRef(phase, prev, blend, p, R, f, self._q_ref(s), in_contact)
+
+    def flange_circle(self, t: np.ndarray, lever: float) -> np.ndarray:
+        """Nominal path (N, 3) of a point ``lever`` metres up the tool axis from the tip."""
+        out = []
+        for ti in np.atleast_1d(t):
+            r = self.at(float(ti))
+            out.append(r.p_ref - lever * r.R_ref[:, 2])
+        return np.array(out)
