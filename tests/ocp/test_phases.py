@@ -22,9 +22,10 @@ def test_trajectory_following_tracks_state_only():
 
 def test_pre_contact_raises_pose_and_lowers_state_reference():
     assert changed(TRAJECTORY_FOLLOWING, PRE_CONTACT) == {
-        "position", "position_terminal", "orientation", "orientation_terminal", "state_q"}
+        "position", "position_terminal", "orientation", "orientation_terminal", "state_q", "state_v"}
     assert PRE_CONTACT.position > 0 and PRE_CONTACT.orientation > 0
     assert PRE_CONTACT.state_q < TRAJECTORY_FOLLOWING.state_q
+    assert PRE_CONTACT.state_v < TRAJECTORY_FOLLOWING.state_v
     assert PRE_CONTACT.normal_force == 0 and PRE_CONTACT.tangential_force == 0
 
 
@@ -49,7 +50,7 @@ def test_published_starting_values():
     assert DEBURRING.normal_force == 0.01 and DEBURRING.normal_force_terminal == 0.05
     assert DEBURRING.position == 65.0 and DEBURRING.position_terminal == 100.0
     assert DEBURRING.orientation == 20.0 and DEBURRING.control == 1e-4
-    assert TRAJECTORY_FOLLOWING.state_q == 0.02
+    assert TRAJECTORY_FOLLOWING.state_q == 10.0  # tracking weight (see phases.py), not posture regularisation
     assert set(PHASES) == {"trajectory_following", "pre_contact", "insertion", "deburring"}
 
 

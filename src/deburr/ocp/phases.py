@@ -48,8 +48,12 @@ class PhaseWeights:
         return asdict(self)
 
 
+# Trajectory following tracks a moving joint reference (the prior or the baseline path), so its
+# state weight is a tracking weight, not the posture regularisation (0.02) of the published
+# polishing OCP: with 0.02 the closed loop lagged the reference by more than 20 cm over 2 s
+# (measured in Scenario 1); 10 / 0.5 follow it to within a few mm.
 TRAJECTORY_FOLLOWING = PhaseWeights(
-    state_q=0.02, state_v=0.02, state_lambda=0.0, control=1e-4,
+    state_q=10.0, state_v=0.5, state_lambda=0.0, control=1e-4,
 )
 PRE_CONTACT = PhaseWeights(
     position=65.0, position_terminal=100.0, orientation=20.0, orientation_terminal=20.0,

@@ -12,4 +12,7 @@ holes:
     countersink_angle_deg: 120
     countersink_diameter: 0.012
 obstacles:
-  - {type: plane, name: wall, tag: wall, point: [0.0, 0.0, 0.62], normal: [0.0, 0.0, -1.0]}
+  # A vertical wall on the robot's left (+y side), parallel to the x-z plane. Seated with the tool
+  # vertical, the forearm capsule (link5) is 4.6 cm from it; the nominal 7.5 deg pass comes within
+  # 0.7 cm (inside the 1 cm margin) and the nominal 15 deg pass would cross it by 2.4 cm.
+  - {type: plane, name: wall, tag: wall, point: [0.0, 0.235, 0.0], normal: [0.0, -1.0, 0.0]}
