@@ -157,9 +157,10 @@ def run_task(spec: dict) -> dict:
     hole = scene.holes[hole_id]
     checker = CollisionChecker(robot, scene, margin=cfg.plan_margin)
     strict = CollisionChecker(robot, scene, margin=cfg.check_margin, cm=checker.cm)
-    nominal = NOMINAL_STARTS[int(rng.integers(len(NOMINAL_STARTS)))]
+    nominals = ([base.start_q] if base.start_q is not None else []) + list(NOMINAL_STARTS)
     q0 = None
     for _ in range(50):
+        nominal = nominals[int(rng.integers(len(nominals)))]
         cand = np.clip(nominal + rng.normal(0.0, cfg.start_sigma, 7), robot.q_lower + 0.05, robot.q_upper - 0.05)
         if checker.is_valid(cand):
             q0 = cand

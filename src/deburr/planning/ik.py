@@ -13,12 +13,13 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from deburr.models.errors import ConfigError
 from deburr.models.robot import RobotModel
 from deburr.models.scene import Hole, frame_from_axis
 from deburr.planning.collision import CollisionChecker
 
 
-class UnreachableHoleError(ValueError):
+class UnreachableHoleError(ConfigError):
     """No collision-free IK solution within the joint limits reaches the hole."""
 
     def __init__(self, hole: str, detail: str):
