@@ -40,26 +40,90 @@ def _cmd_verify(args) -> int:
     return verify_main(args.json)
 
 
-def _cmd_run(args) -> int:
-    from deburr.ocp.demo import run_demo
+def _print_summary(metrics: dict) -> None:
+    rows = metrics.items() if "normal_force_rmse_N" not in metrics else [("run", metrics)]
+    print(f"{'condition':<24} {'RMSE [N]':>9} {'|Ft|/Fn max':>11} {'cone viol [s]':>13} {'slip':>5} "
+          f"{'collision':>9} {'clear [mm]':>10} {'success':>7} {'solve p50/p99 [ms]':>19} {'misses':>6} {'fallb':>5}")
+    for name, m in rows:
+        t = m["mpc_solve_ms"]
+        print(f"{name:<24} {m['normal_force_rmse_N']:>9.2f} {m['tangential_to_normal_max']:>11.2f} "
+              f"{m['friction_cone_violation_s']:>13.2f} {str(m['slip']):>5} {str(m['collision']):>9} "
+              f"{1e3 * m['min_clearance_m']:>10.1f} {str(m['success']):>7} {t['p50']:>9.1f}/{t['p99']:<9.1f} "
+              f"{m['deadline_misses']:>6} {m['fallbacks']:>5}")
 
-    print("deburr run: the closed loop is not built yet; running the soft-contact OCP demo "
-          "(tool tip pressed into one hole with 30 N, solved by CSQP).")
-    run_demo(contact=args.contact)
+
+def _cmd_scenario(args) -> int:
+    from pathlib import Path
+
+    from deburr.control.mpc import MPCSettings
+    from deburr.task.scenario1 import ALL_CONDITIONS, Condition, run_condition, write_scenario1_report
+
+    if args.number != 1:
+        raise ConfigError(f"scenario {args.number} is not available in this version; available: 1")
+    if args.repetitions < 1:
+        raise ConfigError("--repetitions must be >= 1")
+    out = Path(args.out)
+    conds = ALL_CONDITIONS if args.all else [Condition(args.contact, args.obstacle)]
+    settings = MPCSettings(solve_timing=args.solve_timing)
+    runs, video = {}, None
+    for cond in conds:
+        for rep in range(args.repetitions):
+            name = cond.name if args.repetitions == 1 else f"{cond.name} (rep {rep + 1})"
+            d = out / cond.slug / f"rep{rep + 1}"
+            run_condition(cond, d, scene=args.scene, repetition=rep, settings=settings,
+                          video=not args.no_video and rep == 0, duration=args.duration)
+            runs[name] = d
+            if (d / "run.mp4").exists() and (video is None or cond.obstacle):
+                video = d / "run.mp4"
+    metrics = write_scenario1_report(out, runs, video=video)
+    _print_summary(metrics)
+    print(f"deburr: wrote {out / 'report.html'} and {out / 'metrics.json'}")
     return 0
+
+
+def _cmd_run(args) -> int:
+    print("deburr run: Scenario 1, 3D contact model, with the wall (collision constraint forearm-wall), "
+          f"simulated; results in {args.out}/")
+    args.number, args.all, args.contact, args.obstacle, args.repetitions = 1, False, "3d", True, 1
+    args.scene = "scenario1"
+    return _cmd_scenario(args)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="deburr", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("run", help="the main job")
-    p.add_argument("--contact", choices=["1d", "3d"], default="3d")
+    def closed_loop_flags(p):
+        p.add_argument("--out", default="runs/latest", help="output directory (default: runs/latest)")
+        p.add_argument("--no-video", action="store_true", help="do not render the MP4")
+        p.add_argument("--solve-timing", choices=["measured", "ideal"], default="measured",
+                       help="measured: a torque plan reaches the motors after its measured solve time "
+                            "(default); ideal: at once (for development, said so in the report)")
+        p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+
+    p = sub.add_parser("run", help="the main job: Scenario 1, 3D contact, with the wall")
+    closed_loop_flags(p)
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("scenario", help="run a scenario of the paper in the simulated world")
+    p.add_argument("number", type=int, choices=[1], help="scenario number")
+    p.add_argument("--contact", choices=["1d", "3d"], default="3d")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--obstacle", dest="obstacle", action="store_true", default=True, help="with the wall (default)")
+    g.add_argument("--no-obstacle", dest="obstacle", action="store_false", help="without the wall")
+    p.add_argument("--all", action="store_true", help="run the four conditions (1D/3D x no wall/wall)")
+    p.add_argument("--repetitions", type=int, default=1)
+    p.add_argument("--scene", default="scenario1", help="shipped scene name or YAML file (first hole is used)")
+    closed_loop_flags(p)
+    p.set_defaults(func=_cmd_scenario)
 
     p = sub.add_parser("verify", help="check every derivative against finite differences, and the two worlds agree")
     p.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     p.set_defaults(func=_cmd_verify)
+
+    from deburr.planning.cli import add_dataset_parser
+
+    add_dataset_parser(sub)
 
     p = sub.add_parser("scene", help="validate and describe a scene (shipped name or YAML file)")
     p.add_argument("scene", nargs="?")
@@ -72,7 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        handler = getattr(args, "handler", None) or args.func
+        return int(handler(args) or 0)
     except ConfigError as exc:
         print(f"deburr: error: {exc}", file=sys.stderr)
         return 2

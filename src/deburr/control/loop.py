@@ -29,6 +29,9 @@ from deburr.sim.world import World
 from deburr.task.timeline import DEBURRING, INSERTION, RETRACT, HoleTask
 
 
+SLIP_PERSIST_S = 0.05  # [s] how long the tip must stay out of its seat to count as a slip
+
+
 @dataclass
 class LoopStats:
     wall_s: float
@@ -60,7 +63,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     pending: tuple[int, TorquePlan | None] | None = None  # (step at which it applies, plan)
     next_solve = 0
     clearance = float("nan")
-    tip_ok, slipped_any = True, False
+    tip_ok, slipped_any, slip_run = True, False, 0
     passes_done = {i: set() for i in range(len(tasks))}
     bar = tqdm(total=n_steps, desc=label, unit="ms", disable=not progress, mininterval=1.0,
                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} ms sim [{elapsed}<{remaining}, {rate_fmt}]")
@@ -96,7 +99,10 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
             hc = world.hole_contact(task.hole)
             tip_ok = hc.in_hole
             seated_phase = ref.phase in (INSERTION, DEBURRING) and t - task.t0 - task.bounds[INSERTION] > 0.5
-            if seated_phase and hc.slipped:
+            # a slip is the tip leaving the seat for good: the contact classification must say
+            # "slipped" for SLIP_PERSIST_S in a row (a single-sample bounce on the stiff seat is not)
+            slip_run = slip_run + 1 if (seated_phase and hc.slipped) else 0
+            if slip_run * clearance_every * dt_sim >= SLIP_PERSIST_S:
                 slipped_any = True
             if ref.phase == DEBURRING and hc.in_hole:
                 passes_done[hi].add(task.pass_index(t))
