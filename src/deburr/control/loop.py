@@ -67,11 +67,14 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     passes_done = {i: set() for i in range(len(tasks))}
     bar = tqdm(total=n_steps, desc=label, unit="ms", disable=not progress, mininterval=1.0,
                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} ms sim [{elapsed}<{remaining}, {rate_fmt}]")
+    q_good, v_good = world.data.qpos.copy(), np.zeros(7)
     wall0 = time.perf_counter()
     for step in range(n_steps):
         t = step * dt_sim
         meas = world.measure()
         lam = filt(meas.lambda_raw)
+        if np.all(np.isfinite(meas.q)) and np.all(np.isfinite(meas.v)):
+            q_good, v_good = meas.q, meas.v  # the fallback acts on the last finite joint reading
         hi, task = _active_task(tasks, t)
         # -- MPC ------------------------------------------------------------------------------
         if pending is None and step >= next_solve:
@@ -88,10 +91,10 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
             plan = pending[1]
             pending = None
             if plan is None:
-                hold.engage(meas.q)
+                hold.engage(q_good)
             else:
                 hold.release()
-        tau = plan.torque(t) if plan is not None else hold.torque(meas.q, meas.v)
+        tau = plan.torque(t) if plan is not None else hold.torque(q_good, v_good)
         # -- record (state of this step, before it advances) ----------------------------------
         ref = task.at(t)
         if step % clearance_every == 0:

@@ -1,0 +1,77 @@
+"""The deburring timeline, torque interpolation and the safe fallback."""
+
+import math
+
+import numpy as np
+import pytest
+
+from deburr.control.interp import SafeHold, TorquePlan
+from deburr.models.robot import Q_HOME, build_robot
+from deburr.models.scene import load_scene
+from deburr.task.timeline import DEBURRING, INSERTION, PRECONTACT, RETRACT, TRAJECTORY, HoleTask, TaskTiming
+
+
+@pytest.fixture(scope="module")
+def task():
+    hole = load_scene("scenario1").holes[0]
+    q_path = np.linspace(Q_HOME, Q_HOME + 0.1, 8)
+    t_path = np.linspace(0.0, 3.0, 8)
+    return HoleTask(hole, 0.005, q_path, t_path, TaskTiming())
+
+
+def test_phases_in_order(task):
+    b = task.bounds
+    assert [task.phase_at(b[k] + 1e-6) for k in range(5)] == [TRAJECTORY, PRECONTACT, INSERTION, DEBURRING, RETRACT]
+    assert task.duration == pytest.approx(3.0 + 1.5 + 1.5 + 10.0 + 1.5)
+
+
+def test_force_ramp_and_contact_flag(task):
+    t_ins = task.bounds[INSERTION]
+    assert task.at(t_ins + 0.1).f_ref == pytest.approx(6.0)  # 60 N/s
+    assert task.at(t_ins + 1.0).f_ref == pytest.approx(30.0)
+    assert not task.at(task.bounds[PRECONTACT] + 0.1).in_contact
+    assert task.at(t_ins + 0.01).in_contact
+    assert task.at(task.bounds[DEBURRING] + 2.0).f_ref == 30.0
+
+
+def test_passes_tilt_the_tool_without_spin(task):
+    t_deb = task.bounds[DEBURRING]
+    for k, tilt in enumerate((7.5, 15.0)):
+        for s in (1.0, 2.2, 3.7):  # after the tilt ramp
+            ref = task.at(t_deb + k * 5.0 + s)
+            z = ref.R_ref[:, 2]
+            angle = math.degrees(math.acos(np.clip(z @ -task.n, -1, 1)))
+            assert angle == pytest.approx(tilt, abs=1e-9)
+            np.testing.assert_allclose(ref.p_ref, task.seat)  # the tip pivots in the seat
+            # no spin about the hole axis: the tool x axis stays within the tilt of its start
+            assert ref.R_ref[:, 0] @ task.R0[:, 0] > math.cos(math.radians(tilt)) - 1e-9
+
+
+def test_precontact_descends_to_the_seat(task):
+    t_pre = task.bounds[PRECONTACT]
+    top = task.at(t_pre + 0.1).p_ref
+    bottom = task.at(task.bounds[INSERTION] - 1e-6).p_ref
+    np.testing.assert_allclose(top, task.seat + 0.03 * task.n, atol=1e-12)
+    np.testing.assert_allclose(bottom, task.seat, atol=1e-6)
+
+
+def test_torque_plan_interpolates_linearly():
+    us = np.array([[0.0] * 7, [1.0] * 7, [3.0] * 7])
+    plan = TorquePlan(1.0, 0.02, us)
+    np.testing.assert_allclose(plan.torque(1.0), 0.0)
+    np.testing.assert_allclose(plan.torque(1.01), 0.5)
+    np.testing.assert_allclose(plan.torque(1.03), 2.0)
+    np.testing.assert_allclose(plan.torque(5.0), 3.0)  # beyond the plan: hold the last
+    with pytest.raises(ValueError):
+        TorquePlan(0.0, 0.02, np.array([[np.nan] * 7]))
+
+
+def test_safe_hold_compensates_gravity_and_damps():
+    robot = build_robot()
+    hold = SafeHold(robot.model, torque_limit=robot.torque_limit)
+    import pinocchio as pin
+
+    g = pin.computeGeneralizedGravity(robot.model, robot.model.createData(), Q_HOME)
+    np.testing.assert_allclose(hold.torque(Q_HOME, np.zeros(7)), g, atol=1e-12)
+    v = np.full(7, 0.1)
+    assert np.all((hold.torque(Q_HOME, v) - g) < 0)  # opposes the motion
