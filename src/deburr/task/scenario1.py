@@ -14,16 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
-from deburr.control.loop import run_closed_loop
-from deburr.control.mpc import ForceFeedbackMPC, MPCSettings
-from deburr.eval.runlog import RunLogRecorder
+from deburr.control.mpc import MPCSettings
 from deburr.models.errors import ConfigError
-from deburr.models.geometry import build_collision_model
 from deburr.models.mujoco_world import WorldParams
 from deburr.models.robot import FOREARM, Q_HOME, RobotModel, build_robot
 from deburr.models.scene import Scene, load_scene
 from deburr.planning.ik import UnreachableHoleError, precontact_pose, solve_ik
-from deburr.sim.world import SensorNoise, World
+from deburr.task.runner import run_episode
 from deburr.task.timeline import HoleTask, TaskTiming, smoothstep
 
 WALL_TAG = "wall"
@@ -76,7 +73,7 @@ def run_condition(cond: Condition, out: Path, scene: Scene | str = "scenario1", 
                   timing: TaskTiming | None = None, settings: MPCSettings | None = None,
                   world_params: WorldParams | None = None, video: bool = True, progress: bool = True,
                   duration: float | None = None) -> Path:
-    """Run one condition into ``out`` (run log, meta); returns the run directory."""
+    """Run one condition into ``out`` (run log, meta, video); returns the run directory."""
     robot = build_robot()
     scene = load_scene(scene) if isinstance(scene, str) else scene
     has_wall = any(o.tag == WALL_TAG for o in scene.obstacles)
@@ -87,42 +84,12 @@ def run_condition(cond: Condition, out: Path, scene: Scene | str = "scenario1", 
     timing = timing or TaskTiming()
     q_start = scene.start_q if scene.start_q is not None else Q_HOME
     task = plan_hole(robot, scene, 0, q_start, timing)
-    cm = build_collision_model(robot, scene)
     pairs = tuple((FOREARM, o.name) for o in scene.obstacles if o.tag == WALL_TAG) if cond.obstacle else ()
-    settings = settings or MPCSettings()
-    settings = replace(settings, contact=cond.contact, collision_pairs=pairs)
-    world = World(robot, scene, world_params or WorldParams(), SensorNoise(), seed=repetition)
-    world.reset(q_start)
-    mpc = ForceFeedbackMPC(robot, cm, settings, q_start)
-    hole = task.hole
-    meta = {
-        "scenario": 1, "condition": cond.name, "contact": cond.contact, "obstacle": cond.obstacle,
-        "repetition": repetition, "mpc_rate_hz": settings.rate_hz, "horizon_s": settings.horizon_s,
-        "n_nodes": settings.n_nodes, "max_sqp_iters": settings.max_sqp_iters, "max_qp_iters": settings.max_qp_iters,
-        "solve_timing": settings.solve_timing, "collision_pairs": [list(p) for p in pairs], "mu": 0.6,
-        "holes": [{"name": hole.name, "center": hole.center.tolist(), "axis": hole.axis.tolist()}],
-        "scene": scene.name, "tilts_deg": list(timing.tilts_deg), "pass_duration_s": timing.pass_duration,
-        "phase_bounds_s": (task.bounds + task.t0).tolist(),
-    }
-    rec = RunLogRecorder(capacity_steps=int(task.duration * 1000) + 10, meta=meta)
-    out.mkdir(parents=True, exist_ok=True)
-    recorder = None
-    if video:
-        from deburr.sim.render import RenderError, VideoRecorder
-
-        try:
-            recorder = VideoRecorder(world.model, out / "run.mp4", fps=25, width=640, height=360)
-        except RenderError as exc:
-            print(f"deburr: no video ({exc})")
-    try:
-        run_closed_loop(world, mpc, [task], rec, duration=duration, video=recorder, progress=progress,
-                        label=cond.name)
-    finally:
-        if recorder is not None:
-            recorder.close()
-    log = rec.finish()
-    log.save(out)
-    return out
+    settings = replace(settings or MPCSettings(), contact=cond.contact, collision_pairs=pairs)
+    meta = {"scenario": 1, "condition": cond.name, "obstacle": cond.obstacle, "repetition": repetition,
+            "reference": "baseline joint interpolation to an IK solution"}
+    return run_episode(robot, scene, [task], settings, out, meta, q_start, world_params=world_params,
+                       seed=repetition, video=video, progress=progress, duration=duration, label=cond.name)
 
 
 def write_scenario1_report(out: Path, runs: dict[str, Path], video: Path | None = None) -> dict:

@@ -1,0 +1,86 @@
+"""One closed-loop episode in the simulated world: a sequence of hole tasks, recorded and saved.
+
+Shared by the three scenarios: they differ in the scene, the MPC settings, where the joint
+references of the approaches come from (baseline interpolation, the planner's dataset, the
+diffusion prior) and the disturbances; the episode itself is this one function.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from deburr.control.loop import run_closed_loop
+from deburr.control.mpc import ForceFeedbackMPC, MPCSettings
+from deburr.eval.metrics import force_manipulability
+from deburr.eval.runlog import RunLogRecorder
+from deburr.models.geometry import build_collision_model
+from deburr.models.mujoco_world import WorldParams
+from deburr.models.robot import RobotModel
+from deburr.models.scene import Scene
+from deburr.sim.world import Disturbance, SensorNoise, World
+from deburr.task.timeline import DEBURRING, HoleTask
+
+
+def tip_jacobian(robot: RobotModel, q: np.ndarray) -> np.ndarray:
+    """Linear Jacobian (3, 7) of the tool tip at q, world axes."""
+    data = robot.model.createData()
+    pin.computeJointJacobians(robot.model, data, q)
+    pin.framesForwardKinematics(robot.model, data, q)
+    return pin.getFrameJacobian(robot.model, data, robot.tip_frame, pin.LOCAL_WORLD_ALIGNED)[:3]
+
+
+def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], settings: MPCSettings, out: Path,
+                meta: dict, q_start: np.ndarray, world_params: WorldParams | None = None, seed: int = 0,
+                disturbances: tuple[Disturbance, ...] = (), video: bool = True, progress: bool = True,
+                duration: float | None = None, label: str = "closed loop", world_scene: Scene | None = None) -> Path:
+    """Run ``tasks`` from ``q_start`` and save the run log (and video) into ``out``.
+
+    ``world_scene`` (default ``scene``) is the scene the simulated world is built from: a different
+    one models a workpiece placed with a pose error the controller does not know."""
+    cm = build_collision_model(robot, scene)
+    world = World(robot, world_scene or scene, world_params or WorldParams(), SensorNoise(), seed=seed,
+                  disturbances=disturbances)
+    world.reset(q_start)
+    mpc = ForceFeedbackMPC(robot, cm, settings, q_start)
+    meta = dict(meta)
+    meta.update({
+        "mpc_rate_hz": settings.rate_hz, "horizon_s": settings.horizon_s, "n_nodes": settings.n_nodes,
+        "max_sqp_iters": settings.max_sqp_iters, "max_qp_iters": settings.max_qp_iters,
+        "solve_timing": settings.solve_timing, "contact": settings.contact,
+        "collision_pairs": [list(p) for p in settings.collision_pairs], "mu": 0.6, "scene": scene.name,
+        "holes": [{"name": t.hole.name, "center": t.hole.center.tolist(), "axis": t.hole.axis.tolist()}
+                  for t in tasks],
+        "phase_bounds_s": [(t.bounds + t.t0).tolist() for t in tasks],
+        "tilts_deg": list(tasks[0].timing.tilts_deg), "pass_duration_s": tasks[0].timing.pass_duration,
+        "disturbances": [{"body": d.body, "wrench": d.wrench.tolist(), "t_start": d.t_start, "t_end": d.t_end}
+                         for d in disturbances],
+    })
+    total = duration if duration is not None else tasks[-1].t0 + tasks[-1].duration
+    rec = RunLogRecorder(capacity_steps=int(total * 1000) + 10, capacity_solves=int(total * settings.rate_hz) + 10,
+                         meta=meta)
+    out.mkdir(parents=True, exist_ok=True)
+    recorder = None
+    if video:
+        from deburr.sim.render import RenderError, VideoRecorder
+
+        try:
+            recorder = VideoRecorder(world.model, out / "run.mp4", fps=25, width=640, height=360)
+        except RenderError as exc:
+            print(f"deburr: no video ({exc})")
+    try:
+        run_closed_loop(world, mpc, tasks, rec, duration=duration, video=recorder, progress=progress, label=label)
+    finally:
+        if recorder is not None:
+            recorder.close()
+    log = rec.finish()
+    # force manipulability at each hole's deburring pose (mid-deburring configuration of the run)
+    for i, t in enumerate(tasks):
+        k = int(np.searchsorted(log.t, t.t0 + t.bounds[DEBURRING] + 0.5 * t.timing.deburring))
+        if len(log.t):
+            q = log.q[min(k, len(log.t) - 1)]
+            log.meta["holes"][i]["force_manipulability"] = force_manipulability(tip_jacobian(robot, q))
+    log.save(out)
+    return out
