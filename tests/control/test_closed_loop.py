@@ -16,32 +16,39 @@ from deburr.sim.world import SensorNoise, World
 from deburr.task.scenario1 import plan_hole
 from deburr.task.timeline import TaskTiming
 
+FAULTY_SOLVES = (2, 3)  # the joint reading is NaN while the MPC makes its 3rd and 4th solve
 
-@pytest.mark.parametrize("timing", ["ideal", "measured"])
-def test_fallback_on_nan_measurement_and_recovery(timing):
+
+@pytest.mark.parametrize("timing, duration", [("ideal", 0.1), ("measured", 1.0)])
+def test_fallback_on_nan_measurement_and_recovery(timing, duration):
     robot = build_robot()
     scene = load_scene("scenario1").without_tag("wall")
     task = plan_hole(robot, scene, 0, Q_HOME, TaskTiming())
     world = World(robot, scene, noise=SensorNoise.none())
     world.reset(Q_HOME)
     mpc = ForceFeedbackMPC(robot, build_collision_model(robot, scene), MPCSettings(solve_timing=timing), Q_HOME)
-    real_measure = world.measure
+    solves = {"n": 0}
+    real_measure, real_compute = world.measure, mpc.compute
 
-    def faulty_measure():
+    def faulty_measure():  # a sensor fault, timed by the MPC's solve count (machine-speed independent)
         m = real_measure()
-        if 0.05 <= m.t < 0.10:
-            return replace(m, q=np.full(7, np.nan))
-        return m
+        return replace(m, q=np.full(7, np.nan)) if solves["n"] in FAULTY_SOLVES else m
 
-    world.measure = faulty_measure
+    def counting_compute(*args, **kwargs):
+        out = real_compute(*args, **kwargs)
+        solves["n"] += 1
+        return out
+
+    world.measure, mpc.compute = faulty_measure, counting_compute
     rec = RunLogRecorder()
-    run_closed_loop(world, mpc, [task], rec, duration=0.3, progress=False)
+    run_closed_loop(world, mpc, [task], rec, duration=duration, progress=False)
     log = rec.finish()
+    assert log.n_solves >= 6, "the run is too short to see the recovery"
     assert np.all(np.isfinite(log.tau))
-    bad = (log.solve_t >= 0.05) & (log.solve_t < 0.10)
-    assert bad.sum() >= 1 and np.all(log.fallback[bad])  # every solve in the faulty window fell back
-    assert not np.any(log.fallback[log.solve_t >= 0.15])  # and the MPC took over again afterwards
-    # the arm held still through the fault and followed the approach reference afterwards
-    assert np.max(np.abs(log.q[-1] - Q_HOME)) < 0.05
-    if timing == "measured":
+    assert np.all(log.fallback[list(FAULTY_SOLVES)])  # every solve on the faulty reading fell back
+    assert not np.any(log.fallback[5:])  # and the MPC took over again afterwards
+    assert not np.any(log.fallback[:2])
+    if timing == "ideal":  # the arm held still through the fault (the approach barely started)
+        assert np.max(np.abs(log.q[-1] - Q_HOME)) < 0.05
+    else:  # plans were delayed by their measured solve time
         assert np.all(log.solve_ms[~log.fallback] > 0)
