@@ -1,0 +1,176 @@
+// Native (C++) soft-contact action model of deburr, the same model as the Python reference
+// deburr.contact.action.SoftContactActionModel (with deburr.contact.soft, deburr.ocp.residuals and
+// deburr.ocp.constraints): semi-implicit Euler over the force-feedback dynamics
+//   a = M^-1 (tau - h + J^T f),  f = S lambda,
+//   lambda_dot = S^T (-K J v - B (J a + Jdot v)) - kappa (lambda - lambda_s),
+// Gauss-Newton costs 0.5 sum w r^2 and inequality constraints for CSQP.
+// Every formula below mirrors one line of the Python reference; a test holds them equal.
+#pragma once
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <pinocchio/multibody.hpp>
+#include <pinocchio/geometry.hpp>
+
+#include <crocoddyl/core/action-base.hpp>
+#include <crocoddyl/core/states/euclidean.hpp>
+
+namespace deburr {
+
+typedef Eigen::VectorXd VectorXd;
+typedef Eigen::MatrixXd MatrixXd;
+typedef Eigen::Vector3d Vector3d;
+typedef Eigen::Matrix3d Matrix3d;
+typedef Eigen::Matrix<double, 6, Eigen::Dynamic> Matrix6x;
+typedef Eigen::Matrix<double, 3, Eigen::Dynamic> Matrix3x;
+
+// Cost term kinds (residuals of deburr.ocp.residuals)
+enum CostKind {
+  COST_POSITION = 0,          // p(q) - p_ref [m]
+  COST_ORIENTATION = 1,       // log3(R_ref^T R(q)) [rad]
+  COST_NORMAL_FORCE = 2,      // n^T f - f_ref [N]
+  COST_TANGENTIAL_FORCE = 3,  // (I - n n^T) f [N]
+  COST_STATE = 4,             // x - x_ref
+  COST_GRAVITY_CONTROL = 5    // u - (g(q) - J^T f) [N m]
+};
+
+// Constraint kinds (deburr.ocp.constraints)
+enum ConstraintKind {
+  CON_TORQUE = 0,     // tau
+  CON_JOINT = 1,      // q
+  CON_COLLISION = 2   // signed distances d_ij(q)
+};
+
+// The continuous soft-contact dynamics' fixed description and its parameters (shared by all nodes).
+struct SoftContactDynamics {
+  SoftContactDynamics(const pinocchio::Model& model, std::size_t frame_id, int m);
+
+  // K, B [N/m], [N s/m] in use (zero when the contact is inactive), kappa [1/s], unit normal n, anchor [m]
+  void set_params(const Matrix3d& K, const Matrix3d& B, double kappa, const Vector3d& n,
+                  const Vector3d& anchor);
+
+  pinocchio::Model model;
+  int nq, nv, m, nx;
+  std::size_t frame_id;
+  std::size_t joint_id;
+  Matrix3d K, B;
+  double kappa;
+  Vector3d n;
+  MatrixXd S;  // (3, m): f = S lambda
+  Vector3d anchor;
+};
+
+// Robot-scene collision pairs evaluated through pinocchio's GeometryModel / coal.
+struct CollisionSet {
+  struct Pair {
+    std::size_t pair_index;  // index in geom_model.collisionPairs
+    std::size_t robot_geom;  // geometry index of the robot body
+    bool robot_first;        // whether the robot body is the pair's first object
+    std::size_t joint;       // parent joint of the robot body
+  };
+  explicit CollisionSet(const pinocchio::GeometryModel& gm);
+  void add_pair(std::size_t pair_index, std::size_t robot_geom, bool robot_first);
+
+  pinocchio::GeometryModel geom_model;
+  std::vector<Pair> pairs;
+  std::vector<std::size_t> robot_geoms;  // sorted, unique
+};
+
+struct CostTerm {
+  int kind;
+  int nr;
+  bool uses_control;
+  VectorXd weight;
+  Vector3d p_ref;
+  Matrix3d R_ref;
+  Vector3d n;
+  double f_ref;
+  VectorXd x_ref;
+};
+
+struct ConstraintTerm {
+  int kind;
+  int ng;
+  bool uses_control;
+};
+
+class SoftContactActionModel;
+
+struct SoftContactActionData : public crocoddyl::ActionDataAbstractTpl<double> {
+  EIGEN_MAKE_ALIGNED_OPERATOR_NEW
+  typedef crocoddyl::ActionDataAbstractTpl<double> Base;
+  explicit SoftContactActionData(SoftContactActionModel* model);
+
+  pinocchio::Data pdata;
+  std::vector<pinocchio::Force> fext;
+  std::unique_ptr<pinocchio::GeometryData> gdata;
+
+  VectorXd q, v, lam, tau, a, lamdot;
+  Vector3d f, p, vlin, omega, pdd;
+  Matrix3d R;
+  Matrix6x J;  // LOCAL_WORLD_ALIGNED frame Jacobian
+  // derivatives
+  MatrixXd da_dx, minv, dld_dx, dld_du;
+  Matrix6x dv_dq, dv_dv, dacc_v_dq, dacc_dq, dacc_dv, dacc_da, Jj;
+  MatrixXd dstatic;
+  Matrix3x dvl_dq;
+  // per-term residuals and Jacobians
+  std::vector<VectorXd> r_terms;
+  std::vector<bool> r_valid;
+  std::vector<MatrixXd> Rx, Ru;
+  std::vector<Vector3d> witness_p, witness_n;
+};
+
+class SoftContactActionModel : public crocoddyl::ActionModelAbstractTpl<double> {
+ public:
+  EIGEN_MAKE_ALIGNED_OPERATOR_NEW
+  typedef crocoddyl::ActionModelAbstractTpl<double> Base;
+  typedef crocoddyl::ActionDataAbstractTpl<double> ActionDataAbstract;
+  typedef crocoddyl::ActionModelBase ActionModelBase;
+
+  SoftContactActionModel(std::shared_ptr<SoftContactDynamics> dyn, double dt, bool terminal,
+                         const std::vector<int>& cost_kinds, const std::vector<int>& constraint_kinds,
+                         std::shared_ptr<CollisionSet> collision);
+
+  void calc(const std::shared_ptr<ActionDataAbstract>& data, const Eigen::Ref<const VectorXd>& x,
+            const Eigen::Ref<const VectorXd>& u) override;
+  void calc(const std::shared_ptr<ActionDataAbstract>& data, const Eigen::Ref<const VectorXd>& x) override;
+  void calcDiff(const std::shared_ptr<ActionDataAbstract>& data, const Eigen::Ref<const VectorXd>& x,
+                const Eigen::Ref<const VectorXd>& u) override;
+  void calcDiff(const std::shared_ptr<ActionDataAbstract>& data, const Eigen::Ref<const VectorXd>& x) override;
+  std::shared_ptr<ActionDataAbstract> createData() override;
+  bool checkData(const std::shared_ptr<ActionDataAbstract>& data) override;
+  std::shared_ptr<ActionModelBase> cloneAsDouble() const override;
+  std::shared_ptr<ActionModelBase> cloneAsFloat() const override;
+  void print(std::ostream& os) const override;
+
+  // weight (nr) and reference of cost term i: position p_ref (3), orientation R_ref (9, row-major),
+  // normal force (n (3), f_ref), tangential force n (3), state x_ref (nx), control: empty
+  void set_cost_params(std::size_t i, const VectorXd& weight, const VectorXd& ref);
+  void set_bounds(const VectorXd& lb, const VectorXd& ub);
+
+  const std::shared_ptr<SoftContactDynamics>& get_dynamics() const { return dyn_; }
+  double get_dt() const { return dt_; }
+  bool get_terminal() const { return terminal_; }
+  const std::vector<CostTerm>& get_costs() const { return costs_; }
+  const std::shared_ptr<CollisionSet>& get_collision() const { return collision_; }
+
+ private:
+  void kinematics(SoftContactActionData* d, const Eigen::Ref<const VectorXd>& x);
+  void frame_quantities(SoftContactActionData* d);
+  void dynamics(SoftContactActionData* d, const Eigen::Ref<const VectorXd>& x, const Eigen::Ref<const VectorXd>& u);
+  void dynamics_diff(SoftContactActionData* d);
+  void eval(SoftContactActionData* d, bool terminal);
+  void eval_diff(SoftContactActionData* d, bool terminal);
+
+  std::shared_ptr<SoftContactDynamics> dyn_;
+  double dt_;
+  bool terminal_;
+  std::vector<CostTerm> costs_;
+  std::vector<ConstraintTerm> constraints_;
+  std::shared_ptr<CollisionSet> collision_;
+};
+
+}  // namespace deburr
