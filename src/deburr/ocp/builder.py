@@ -7,6 +7,7 @@ contact anchor (``set_anchor``) change in place, per node, without rebuilding th
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import crocoddyl  # noqa: F401  (must be imported before mim_solvers: it loads the shared libraries)
@@ -50,6 +51,7 @@ class OCPConfig:
     termination_tolerance: float = 1e-4  # KKT residual
     eps_abs: float = 1e-4  # QP absolute tolerance
     eps_rel: float = 0.0  # QP relative tolerance
+    backend: str = "native"  # "native": C++ action models (deburr.native) | "python": the Python reference
 
     def __post_init__(self) -> None:
         if self.contact not in ("1d", "3d"):
@@ -66,6 +68,8 @@ class OCPConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise ConfigError(f"OCPConfig.{name} must be a number >= 0, got {v!r}")
+        if self.backend not in ("native", "python"):
+            raise ConfigError(f"OCPConfig.backend must be 'native' or 'python', got {self.backend!r}")
         if not isinstance(self.weights, PhaseWeights):
             raise ConfigError("OCPConfig.weights must be a PhaseWeights")
         self.collision_pairs = tuple(tuple(p) for p in self.collision_pairs)
@@ -91,6 +95,16 @@ class SolveResult:
         """Predicted lambda along the horizon (N+1, m)."""
         m = m or (self.xs.shape[1] - 14)
         return self.xs[:, 14:14 + m]
+
+
+def _native_module():
+    """deburr.native, or None (with a one-line warning) when the extension cannot be imported."""
+    try:
+        from deburr import native
+    except ImportError as exc:
+        warnings.warn(f"deburr: native extension unavailable ({exc}); using the Python backend", stacklevel=3)
+        return None
+    return native
 
 
 class NodeTerms:
@@ -134,7 +148,11 @@ class OCP:
     def __init__(self, robot: RobotModel, collision_model, config: OCPConfig, x0: np.ndarray):
         self.robot = robot
         self.config = config
-        self.dyn = SoftContactDynamics(robot.model, config.contact_params())
+        native = _native_module() if config.backend == "native" else None
+        self.backend = "native" if native is not None else "python"
+        # the Python dynamics and node terms are the source of every parameter; the native models copy them
+        dyn_cls = native.LinkedDynamics if native is not None else SoftContactDynamics
+        self.dyn = dyn_cls(robot.model, config.contact_params())
         dyn = self.dyn
         self.nx, self.nu, self.m, self.N = dyn.nx, dyn.nv, dyn.m, config.n_nodes
         x0 = self._check_x(x0, "x0")
@@ -160,7 +178,13 @@ class OCP:
             else:
                 running.append(model)
         self.running_models = running
-        self.problem = crocoddyl.ShootingProblem(x0, running, self.terminal_model)
+        self.native_models = None
+        if native is not None:
+            cache: dict = {}
+            self.native_models = [native.native_twin(m, self.dyn.native, cache) for m in running + [self.terminal_model]]
+            self.problem = crocoddyl.ShootingProblem(x0, self.native_models[:-1], self.native_models[-1])
+        else:
+            self.problem = crocoddyl.ShootingProblem(x0, running, self.terminal_model)
         self.solver = mim_solvers.SolverCSQP(self.problem)
         self.solver.max_qp_iters = config.max_qp_iters
         self.solver.termination_tolerance = config.termination_tolerance
@@ -198,6 +222,7 @@ class OCP:
             raise ConfigError(f"set_phase_weights needs {self.N + 1} PhaseWeights, got {len(node_weights)}")
         for terms, w in zip(self.nodes, node_weights):
             terms.apply(w)
+        self._sync_native()
 
     def set_references(self, p_ref=None, R_ref=None, f_ref=None, n=None, x_ref=None) -> None:
         """Per-node references: p_ref (N+1, 3) [m], R_ref (N+1, 3, 3) tip_to_world, f_ref (N+1,) [N]
@@ -228,6 +253,18 @@ class OCP:
             x = self._per_node(x_ref, "x_ref", (self.nx,))
             for terms, xk in zip(self.nodes, x):
                 terms.state.x_ref = xk.copy()
+        self._sync_native()
+
+    def _sync_native(self) -> None:
+        """Copy the Python terms' weights, references and bounds, and the dynamics' parameters, into the native
+        models (no-op for the Python backend)."""
+        if self.native_models is None:
+            return
+        from deburr.native import push_dynamics, push_params
+
+        push_dynamics(self.dyn, self.dyn.native)
+        for model, nmodel in zip(self.models(), self.native_models):
+            push_params(model, nmodel)
 
     def set_anchor(self, p_c) -> None:
         """Anchor p_c [m] (world) of the spring law (used by the kappa consistency term)."""
@@ -257,6 +294,10 @@ class OCP:
             raise ConfigError(f"warm start needs {self.N + 1} states and {self.N} controls, "
                               f"got {len(xs_init)} and {len(us_init)}")
         xs_init[0] = x0.copy()
+        if self.native_models is not None:
+            from deburr.native import push_dynamics
+
+            push_dynamics(self.dyn, self.dyn.native)  # also catches parameters written directly on self.dyn
         iters = max_sqp_iters or self.config.max_sqp_iters
         t0 = time.perf_counter()
         converged = bool(self.solver.solve(xs_init, us_init, iters, False))
