@@ -26,7 +26,7 @@ from deburr.control.mpc import ForceFeedbackMPC
 from deburr.eval.runlog import NO_HOLE, RunLogRecorder
 from deburr.sim.filters import Butterworth
 from deburr.sim.world import World
-from deburr.task.timeline import DEBURRING, INSERTION, RETRACT, HoleTask
+from deburr.task.timeline import DEBURRING, INSERTION, HoleTask
 
 
 SLIP_PERSIST_S = 0.05  # [s] how long the tip must stay out of its seat to count as a slip

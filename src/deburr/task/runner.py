@@ -32,6 +32,19 @@ def tip_jacobian(robot: RobotModel, q: np.ndarray) -> np.ndarray:
     return pin.getFrameJacobian(robot.model, data, robot.tip_frame, pin.LOCAL_WORLD_ALIGNED)[:3]
 
 
+def obstacle_segments_xy(scene: Scene, around: np.ndarray, half_length: float = 0.3) -> list:
+    """Traces [[x0, y0], [x1, y1]] [m] of the vertical plane obstacles in the x-y plane, for the plots."""
+    segs = []
+    for o in scene.obstacles:
+        if o.type == "plane" and abs(o.normal[2]) < 0.9:
+            d = np.cross(o.normal, [0.0, 0.0, 1.0])
+            d /= np.linalg.norm(d)
+            foot = around - o.normal * (o.normal @ (around - o.point))  # projection onto the plane
+            a, b = foot - half_length * d, foot + half_length * d
+            segs.append([[float(a[0]), float(a[1])], [float(b[0]), float(b[1])]])
+    return segs
+
+
 def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], settings: MPCSettings, out: Path,
                 meta: dict, q_start: np.ndarray, world_params: WorldParams | None = None, seed: int = 0,
                 disturbances: tuple[Disturbance, ...] = (), video: bool = True, progress: bool = True,
@@ -55,6 +68,7 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], settings
                   for t in tasks],
         "phase_bounds_s": [(t.bounds + t.t0).tolist() for t in tasks],
         "tilts_deg": list(tasks[0].timing.tilts_deg), "pass_duration_s": tasks[0].timing.pass_duration,
+        "obstacle_segments_xy": obstacle_segments_xy(scene, tasks[0].hole.center),
         "disturbances": [{"body": d.body, "wrench": d.wrench.tolist(), "t_start": d.t_start, "t_end": d.t_end}
                          for d in disturbances],
     })

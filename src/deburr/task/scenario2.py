@@ -1,0 +1,115 @@
+"""Scenario 2 of the paper: the five holes of the workpiece in turn, from the planner's motions.
+
+The MPC runs at 500 Hz with a 30 ms horizon of 15 nodes, 3 SQP and 25 QP iterations, with the
+collision constraint between the forearm capsule and the plane at the base of the part. For each
+hole, the joint reference of the approach is a motion of the planner's dataset (IK from many seeds,
+OMPL, OCP refinement): the return of the previous hole's motion to the rest configuration, then the
+approach of this hole's motion; then pre-contact, insertion, the two passes and the retract.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from deburr.control.mpc import MPCSettings
+from deburr.models.errors import ConfigError
+from deburr.models.robot import FOREARM, Q_HOME, build_robot
+from deburr.models.scene import Scene, load_scene
+from deburr.task.runner import run_episode
+from deburr.planning.collision import CollisionChecker
+from deburr.task.timeline import HoleTask, TaskTiming, smoothstep
+
+SCENARIO2_SETTINGS = MPCSettings(contact="3d", rate_hz=500.0, horizon_s=0.03, n_nodes=15, max_sqp_iters=3,
+                                 max_qp_iters=25)
+BASE_PLANE_TAG = "base_plane"
+
+
+def shipped_motions() -> Path:
+    """The motion library shipped with the package: one planned motion per workpiece hole."""
+    return Path(str(resources.files("deburr.data").joinpath("motions", "workpiece")))
+
+
+def load_motions(path: str | Path, scene: Scene, q_start: np.ndarray) -> list[dict]:
+    """For every hole of ``scene``, the dataset motion whose start is nearest to ``q_start``."""
+    path = Path(path)
+    files = sorted(path.glob("traj_*.npz")) if path.is_dir() else []
+    if not files:
+        raise ConfigError(f"motion dataset '{path}': no traj_*.npz files (make one with `deburr dataset`)")
+    best: dict[int, tuple[float, dict]] = {}
+    for f in files:
+        try:
+            with np.load(f) as d:
+                rec = {k: d[k] for k in ("q", "t", "q0", "hole_id", "q_retract", "t_retract")}
+        except (OSError, KeyError, ValueError) as exc:
+            raise ConfigError(f"motion file '{f}' is unreadable or lacks a key ({exc})") from None
+        h = int(rec["hole_id"])
+        dist = float(np.linalg.norm(rec["q0"] - q_start))
+        if h not in best or dist < best[h][0]:
+            best[h] = (dist, rec)
+    missing = [scene.holes[i].name for i in range(len(scene.holes)) if i not in best]
+    if missing:
+        raise ConfigError(f"motion dataset '{path}' has no motion for hole(s) {missing}")
+    return [best[i][1] for i in range(len(scene.holes))]
+
+
+def rest_transfer(checker, qa: np.ndarray, qb: np.ndarray, duration: float = 1.0, n: int = 8):
+    """Joint-space segment between two rest configurations (both away from the part), checked
+    for collisions; raises ConfigError when it is not free."""
+    if not checker.segment_valid(qa, qb, resolution=0.01):
+        raise ConfigError("the straight transfer between two rest configurations collides; "
+                          "give motions that start closer to each other")
+    s = np.array([smoothstep(x) for x in np.linspace(0.0, 1.0, n)])
+    return qa + s[:, None] * (qb - qa), np.linspace(0.0, duration, n)
+
+
+def sequence_tasks(robot, scene: Scene, motions: list[dict], order: list[int], timing: TaskTiming) -> list[HoleTask]:
+    """Chain the holes. The first approach is the first motion; each later approach is the previous
+    motion's return to its rest configuration, a checked transfer to the next motion's rest
+    configuration, and the next motion's approach."""
+    checker = CollisionChecker(robot, scene, margin=0.01)
+    tasks, t0, prev = [], 0.0, None
+    for i in order:
+        m = motions[i]
+        pieces = [(m["q"], m["t"] - m["t"][0])]
+        if prev is not None:
+            back = (prev["q_retract"], prev["t_retract"] - prev["t_retract"][0])
+            pieces = [back, rest_transfer(checker, prev["q_retract"][-1], m["q"][0])] + pieces
+        q_path, t_path = pieces[0]
+        for q_p, t_p in pieces[1:]:
+            q_path = np.vstack([q_path, q_p[1:]])
+            t_path = np.concatenate([t_path, t_path[-1] + t_p[1:]])
+        tm = replace(timing, approach=float(t_path[-1]) + 0.5)
+        tool_x = robot.tip_pose(q_path[-1]).rotation[:, 0]
+        task = HoleTask(scene.holes[i], robot.tool.tip_radius, q_path, t_path, tm, t0=t0, tool_x=tool_x)
+        tasks.append(task)
+        t0 += task.duration
+        prev = m
+    return tasks
+
+
+def run_scenario2(out: Path, dataset: str | Path | None = None, scene: Scene | str = "workpiece",
+                  settings: MPCSettings | None = None, holes: list[int] | None = None, video: bool = True,
+                  progress: bool = True, duration: float | None = None, seed: int = 0) -> dict:
+    from deburr.eval.report import report_from_runs
+
+    robot = build_robot()
+    scene = load_scene(scene) if isinstance(scene, str) else scene
+    q_start = scene.start_q if scene.start_q is not None else Q_HOME
+    motions = load_motions(dataset or shipped_motions(), scene, q_start)
+    order = holes if holes is not None else list(range(len(scene.holes)))
+    tasks = sequence_tasks(robot, scene, motions, order, TaskTiming())
+    q_start = motions[order[0]]["q0"]  # the robot starts at rest where the first motion starts
+    pairs = tuple((FOREARM, o.name) for o in scene.obstacles if o.tag == BASE_PLANE_TAG)
+    settings = replace(settings or SCENARIO2_SETTINGS, collision_pairs=pairs)
+    meta = {"scenario": 2, "condition": "workpiece, five holes", "reference": f"planner motions ({dataset or 'shipped library'})"}
+    run_dir = out / "run"
+    run_episode(robot, scene, tasks, settings, run_dir, meta, q_start, seed=seed, video=video, progress=progress,
+                duration=duration, label="scenario 2")
+    report_from_runs(out, "Scenario 2: five holes of the workpiece (simulated)", {"scenario 2": str(run_dir)},
+                     video=run_dir / "run.mp4" if (run_dir / "run.mp4").exists() else None)
+    return json.loads((out / "metrics.json").read_text())
