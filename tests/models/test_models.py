@@ -149,3 +149,16 @@ def test_shipped_scenes_load():
 def test_unknown_scene_message():
     with pytest.raises(ConfigError, match="neither a shipped scene"):
         load_scene("no_such_scene")
+
+
+def test_transformed_scene_moves_holes_and_obstacles(scene):
+    from deburr.task.timeline import axis_angle
+
+    R = axis_angle(np.array([0.0, 0.0, 1.0]), math.radians(2.0))
+    t = np.array([0.003, -0.002, 0.0])
+    moved = scene.transformed(R, t, pivot=scene.holes[0].center)
+    np.testing.assert_allclose(moved.holes[0].center, scene.holes[0].center + t)
+    np.testing.assert_allclose(moved.holes[0].axis, scene.holes[0].axis)  # vertical axis, yaw only
+    wall, wall2 = scene.obstacles[0], moved.obstacles[0]
+    np.testing.assert_allclose(wall2.normal, R @ wall.normal)
+    assert moved.table == scene.table

@@ -150,6 +150,27 @@ class Scene:
                 return h
         raise ConfigError(f"scene '{self.name}': no hole '{name_or_index}', have {[h.name for h in self.holes]}")
 
+    def transformed(self, rotation: np.ndarray, translation: np.ndarray, pivot: np.ndarray | None = None) -> "Scene":
+        """The scene moved rigidly: x -> R (x - pivot) + pivot + t (holes, obstacles; the table
+        and the start configuration stay). Models a workpiece placed with a pose error."""
+        R = np.asarray(rotation, float)
+        t = np.asarray(translation, float)
+        c = np.zeros(3) if pivot is None else np.asarray(pivot, float)
+
+        def pt(x):
+            return None if x is None else R @ (x - c) + c + t
+
+        def vec(x):
+            return None if x is None else R @ x
+
+        holes = tuple(replace(h, center=pt(h.center), axis=vec(h.axis)) for h in self.holes)
+        obstacles = tuple(
+            replace(o, point=pt(o.point), normal=vec(o.normal), center=pt(o.center), p0=pt(o.p0), p1=pt(o.p1),
+                    rotation=None if o.rotation is None else R @ o.rotation)
+            for o in self.obstacles
+        )
+        return replace(self, holes=holes, obstacles=obstacles)
+
     def without_tag(self, tag: str) -> "Scene":
         """The same scene with every obstacle tagged ``tag`` removed."""
         return replace(self, obstacles=tuple(o for o in self.obstacles if o.tag != tag))
