@@ -52,31 +52,53 @@ def _print_summary(metrics: dict) -> None:
               f"{m['deadline_misses']:>6} {m['fallbacks']:>5}")
 
 
+def _print_holes(metrics: dict) -> None:
+    for name, m in (metrics.items() if "holes" not in metrics else [("run", metrics)]):
+        print(f"{name}: success rate {m['success_rate']:.2f}")
+        _print_summary({h: hm for h, hm in zip(m.get("hole_names", range(len(m["holes"]))), m["holes"])})
+
+
 def _cmd_scenario(args) -> int:
+    from dataclasses import replace
     from pathlib import Path
 
-    from deburr.control.mpc import MPCSettings
-    from deburr.task.scenario1 import ALL_CONDITIONS, Condition, run_condition, write_scenario1_report
-
-    if args.number != 1:
-        raise ConfigError(f"scenario {args.number} is not available in this version; available: 1")
     if args.repetitions < 1:
         raise ConfigError("--repetitions must be >= 1")
     out = Path(args.out)
-    conds = ALL_CONDITIONS if args.all else [Condition(args.contact, args.obstacle)]
-    settings = MPCSettings(solve_timing=args.solve_timing)
-    runs, video = {}, None
-    for cond in conds:
-        for rep in range(args.repetitions):
-            name = cond.name if args.repetitions == 1 else f"{cond.name} (rep {rep + 1})"
-            d = out / cond.slug / f"rep{rep + 1}"
-            run_condition(cond, d, scene=args.scene, repetition=rep, settings=settings,
-                          video=not args.no_video and rep == 0, duration=args.duration)
-            runs[name] = d
-            if (d / "run.mp4").exists() and (video is None or cond.obstacle):
-                video = d / "run.mp4"
-    metrics = write_scenario1_report(out, runs, video=video)
-    _print_summary(metrics)
+    video = not args.no_video
+    if args.number == 2:
+        from deburr.task.scenario2 import SCENARIO2_SETTINGS, run_scenario2
+
+        metrics = run_scenario2(out, dataset=args.dataset, scene=args.scene or "workpiece",
+                                settings=replace(SCENARIO2_SETTINGS, solve_timing=args.solve_timing), video=video,
+                                duration=args.duration)
+        _print_holes(metrics)
+    elif args.number == 3:
+        from deburr.task.scenario3 import SCENARIO3_SETTINGS, run_scenario3
+
+        metrics = run_scenario3(out, use_prior=not args.no_prior, compare=args.compare, ckpt=args.ckpt,
+                                scene=args.scene or "workpiece",
+                                settings=replace(SCENARIO3_SETTINGS, solve_timing=args.solve_timing), video=video,
+                                duration=args.duration)
+        _print_holes(metrics)
+    else:
+        from deburr.control.mpc import MPCSettings
+        from deburr.task.scenario1 import ALL_CONDITIONS, Condition, run_condition, write_scenario1_report
+
+        conds = ALL_CONDITIONS if args.all else [Condition(args.contact, args.obstacle)]
+        settings = MPCSettings(solve_timing=args.solve_timing)
+        runs, video_file = {}, None
+        for cond in conds:
+            for rep in range(args.repetitions):
+                name = cond.name if args.repetitions == 1 else f"{cond.name} (rep {rep + 1})"
+                d = out / cond.slug / f"rep{rep + 1}"
+                run_condition(cond, d, scene=args.scene or "scenario1", repetition=rep, settings=settings,
+                              video=video and rep == 0, duration=args.duration)
+                runs[name] = d
+                if (d / "run.mp4").exists() and (video_file is None or (cond.obstacle and cond.contact == "3d")):
+                    video_file = d / "run.mp4"
+        metrics = write_scenario1_report(out, runs, video=video_file)
+        _print_summary(metrics)
     print(f"deburr: wrote {out / 'report.html'} and {out / 'metrics.json'}")
     return 0
 
@@ -106,14 +128,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("scenario", help="run a scenario of the paper in the simulated world")
-    p.add_argument("number", type=int, choices=[1], help="scenario number")
+    p.add_argument("number", type=int, choices=[1, 2, 3], help="scenario number")
     p.add_argument("--contact", choices=["1d", "3d"], default="3d")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--obstacle", dest="obstacle", action="store_true", default=True, help="with the wall (default)")
     g.add_argument("--no-obstacle", dest="obstacle", action="store_false", help="without the wall")
     p.add_argument("--all", action="store_true", help="run the four conditions (1D/3D x no wall/wall)")
     p.add_argument("--repetitions", type=int, default=1)
-    p.add_argument("--scene", default="scenario1", help="shipped scene name or YAML file (first hole is used)")
+    p.add_argument("--scene", default=None,
+                   help="shipped scene name or YAML file (scenario 1: first hole; default scenario1 / workpiece)")
+    p.add_argument("--dataset", default=None, help="scenario 2: motion dataset directory (default: shipped motions)")
+    p.add_argument("--no-prior", action="store_true", help="scenario 3: baseline references instead of the prior")
+    p.add_argument("--compare", action="store_true", help="scenario 3: run with and without the prior")
+    p.add_argument("--ckpt", default=None, help="scenario 3: prior checkpoint (default: the shipped one)")
     closed_loop_flags(p)
     p.set_defaults(func=_cmd_scenario)
 
