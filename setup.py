@@ -58,9 +58,6 @@ def cmeel_prefix() -> Path:
 
 class NativeBuildExt(build_ext):
     def build_extension(self, ext: Extension) -> None:
-        if os.environ.get("DEBURR_SKIP_NATIVE"):
-            print("deburr: DEBURR_SKIP_NATIVE is set, not building the native extension")
-            return
         import numpy
 
         prefix = cmeel_prefix()
@@ -94,7 +91,11 @@ class NativeBuildExt(build_ext):
         print(f"deburr: native extension built in {time.perf_counter() - t0:.1f} s -> {target.name}")
 
 
+SKIP_NATIVE = bool(os.environ.get("DEBURR_SKIP_NATIVE"))
+if SKIP_NATIVE:
+    print("deburr: DEBURR_SKIP_NATIVE is set, not building the native extension")
+
 setup(
-    ext_modules=[Extension("deburr.native._native", sources=SOURCES, depends=HEADERS)],
+    ext_modules=[] if SKIP_NATIVE else [Extension("deburr.native._native", sources=SOURCES, depends=HEADERS)],
     cmdclass={"build_ext": NativeBuildExt},
 )
