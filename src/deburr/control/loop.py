@@ -68,6 +68,8 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     bar = tqdm(total=n_steps, desc=label, unit="ms", disable=not progress, mininterval=1.0,
                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} ms sim [{elapsed}<{remaining}, {rate_fmt}]")
     q_good, v_good = world.data.qpos.copy(), np.zeros(7)
+    ft_site = world.model.site("ft_site").id
+    lever = world.robot.tool.shaft_length  # [m] tip centre -> sensor frame, along the tool axis
     wall0 = time.perf_counter()
     for step in range(n_steps):
         t = step * dt_sim
@@ -112,7 +114,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
         recorder.step(
             t, meas.q, meas.v, tau, world.tip_center(), world.true_tip_force(), lam, ref.p_ref, ref.f_ref,
             ref.phase, hi if ref.phase != 0 else NO_HOLE, clearance, world.other_collision(), tip_ok,
-            slipped_any,
+            slipped_any, ee_pos=world.data.site_xpos[ft_site], ee_ref=ref.p_ref - lever * ref.R_ref[:, 2],
         )
         if video is not None:
             video.capture(world.data)

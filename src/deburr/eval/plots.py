@@ -103,13 +103,17 @@ def plot_xy_force(panels: Sequence[Panel], path: str | Path,
             basis = hole_plane_basis(log.hole_axis(hole))  # (2, 3)
             proj = lambda p: 1e3 * ((np.asarray(p) - c3) @ basis.T)  # noqa: E731  [mm]
         c = proj(c3)
-        xy = proj(log.tip_pos[m])
+        # the end effector (sensor frame on the tool axis) when recorded: it traces the circles of
+        # the passes while the tip pivots in the seat; the tip otherwise
+        use_ee = bool(np.all(np.isfinite(log.ee_pos[m]))) and m.any()
+        xy = proj((log.ee_pos if use_ee else log.tip_pos)[m])
         if len(xy) >= 2:
             seg = np.stack([xy[:-1], xy[1:]], axis=1)  # (M-1, 2, 2)
             lc = LineCollection(seg, cmap="viridis", norm=norm, linewidths=2.0)
             lc.set_array(0.5 * (par[:-1] + par[1:]))
             ax.add_collection(lc)
-        ref = proj(log.p_ref[(log.hole_index == hole) & (log.phase == Phase.DEBURRING)])
+        ref_all = log.ee_ref if use_ee else log.p_ref
+        ref = proj(ref_all[(log.hole_index == hole) & (log.phase == Phase.DEBURRING)])
         if len(ref):
             ax.plot(ref[:, 0], ref[:, 1], "k--", lw=0.8, label="reference")
         ax.plot(c[0], c[1], "r+", ms=12, mew=2, label="hole centre")

@@ -60,7 +60,10 @@ STEP_FIELDS: dict[str, tuple[tuple[int, ...], Any]] = {
     "other_collision": ((), np.bool_),  # any contact other than tip-workpiece
     "tip_in_hole": ((), np.bool_),
     "slip": ((), np.bool_),
+    "ee_pos": ((3,), np.float64),  # end effector (the F/T sensor frame, on the tool axis), world [m]
+    "ee_ref": ((3,), np.float64),  # its reference (tip reference moved up the reference tool axis) [m]
 }
+OPTIONAL_STEP_FIELDS = ("ee_pos", "ee_ref")  # NaN when a log does not carry them
 
 SOLVE_FIELDS: dict[str, tuple[tuple[int, ...], Any]] = {
     "solve_t": ((), np.float64),  # simulation time of the solve [s]
@@ -122,8 +125,13 @@ class RunLog:
     fallback: np.ndarray
     limit_counters: dict = dataclasses.field(default_factory=dict)
     meta: dict = dataclasses.field(default_factory=dict)
+    ee_pos: np.ndarray | None = None
+    ee_ref: np.ndarray | None = None
 
     def __post_init__(self) -> None:
+        for name in OPTIONAL_STEP_FIELDS:
+            if getattr(self, name) is None:
+                setattr(self, name, np.full((np.asarray(self.t).reshape(-1).shape[0], 3), np.nan))
         for fields in (STEP_FIELDS, SOLVE_FIELDS):
             n = None
             for name, (shape, dt) in fields.items():
@@ -191,10 +199,10 @@ class RunLog:
     def load(cls, directory: str | Path) -> "RunLog":
         d = Path(directory)
         with np.load(d / "runlog.npz") as z:
-            missing = [k for k in (*STEP_FIELDS, *SOLVE_FIELDS) if k not in z.files]
+            missing = [k for k in (*STEP_FIELDS, *SOLVE_FIELDS) if k not in z.files and k not in OPTIONAL_STEP_FIELDS]
             if missing:
                 raise ValueError(f"{d / 'runlog.npz'}: missing arrays {missing}")
-            arrays = {k: z[k] for k in (*STEP_FIELDS, *SOLVE_FIELDS)}
+            arrays = {k: z[k] for k in (*STEP_FIELDS, *SOLVE_FIELDS) if k in z.files}
         doc = json.loads((d / "meta.json").read_text())
         return cls(**arrays, limit_counters=doc.get("limit_counters", {}), meta=doc.get("meta", {}))
 
@@ -226,7 +234,7 @@ class RunLogRecorder:
     def step(self, t: float, q, v, tau, tip_pos, force_true, force_meas, p_ref, f_ref: float,
              phase: int, hole_index: int = NO_HOLE, clearance: float = np.nan,
              other_collision: bool = False, tip_in_hole: bool = False,
-             slip: bool = False) -> None:
+             slip: bool = False, ee_pos=None, ee_ref=None) -> None:
         """Record one physics step (units and frames: see :data:`STEP_FIELDS`)."""
         i = self._n
         b = self._steps
@@ -247,6 +255,8 @@ class RunLogRecorder:
         b["other_collision"][i] = other_collision
         b["tip_in_hole"][i] = tip_in_hole
         b["slip"][i] = slip
+        b["ee_pos"][i] = np.nan if ee_pos is None else ee_pos
+        b["ee_ref"][i] = np.nan if ee_ref is None else ee_ref
         self._n = i + 1
 
     def solve(self, solve_t: float, solve_ms: float, sqp_iters: int = 0, qp_iters: int = 0,
