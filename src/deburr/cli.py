@@ -40,15 +40,20 @@ def _cmd_verify(args) -> int:
     return verify_main(args.json)
 
 
+def _num(x, spec: str = ".2f") -> str:
+    return "n/a" if x is None else format(x, spec)
+
+
 def _print_summary(metrics: dict) -> None:
     rows = metrics.items() if "normal_force_rmse_N" not in metrics else [("run", metrics)]
     print(f"{'condition':<24} {'RMSE [N]':>9} {'|Ft|/Fn max':>11} {'cone viol [s]':>13} {'slip':>5} "
           f"{'collision':>9} {'clear [mm]':>10} {'success':>7} {'solve p50/p99 [ms]':>19} {'misses':>6} {'fallb':>5}")
     for name, m in rows:
         t = m["mpc_solve_ms"]
-        print(f"{name:<24} {m['normal_force_rmse_N']:>9.2f} {m['tangential_to_normal_max']:>11.2f} "
-              f"{m['friction_cone_violation_s']:>13.2f} {str(m['slip']):>5} {str(m['collision']):>9} "
-              f"{1e3 * m['min_clearance_m']:>10.1f} {str(m['success']):>7} {t['p50']:>9.1f}/{t['p99']:<9.1f} "
+        clear = None if m["min_clearance_m"] is None else 1e3 * m["min_clearance_m"]
+        print(f"{str(name):<24} {_num(m['normal_force_rmse_N']):>9} {_num(m['tangential_to_normal_max']):>11} "
+              f"{_num(m['friction_cone_violation_s']):>13} {str(m['slip']):>5} {str(m['collision']):>9} "
+              f"{_num(clear, '.1f'):>10} {str(m['success']):>7} {_num(t['p50'], '.1f'):>9}/{_num(t['p99'], '.1f'):<9} "
               f"{m['deadline_misses']:>6} {m['fallbacks']:>5}")
 
 
@@ -151,6 +156,14 @@ def build_parser() -> argparse.ArgumentParser:
     from deburr.planning.cli import add_dataset_parser
 
     add_dataset_parser(sub)
+
+    from deburr.prior.cli import add_subcommands as add_prior_parsers
+
+    add_prior_parsers(sub)
+
+    from deburr.bench.cli import add_bench_parser
+
+    add_bench_parser(sub)
 
     p = sub.add_parser("scene", help="validate and describe a scene (shipped name or YAML file)")
     p.add_argument("scene", nargs="?")
