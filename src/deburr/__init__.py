@@ -2,10 +2,9 @@
 
 import os as _os
 
-# The solver libraries spin OpenMP worker threads; on a small machine shared with the physics and
-# the controller loop this produced MPC solves of seconds instead of milliseconds (measured with
-# 150 QP iterations on 2 cores). One thread, unless the user says otherwise. PyTorch sets its own
-# thread count where the prior samples.
+# Idle OpenMP worker threads of the native libraries compete with the control loop on a small
+# machine; the OCP itself runs single-threaded (see deburr.ocp.builder). One thread unless the user
+# says otherwise; PyTorch sets its own thread count where the prior trains and samples.
 _os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 __version__ = "0.1.0"

@@ -185,6 +185,9 @@ class OCP:
             self.problem = crocoddyl.ShootingProblem(x0, self.native_models[:-1], self.native_models[-1])
         else:
             self.problem = crocoddyl.ShootingProblem(x0, running, self.terminal_model)
+        # One thread for calc/calcDiff and CSQP's backward pass: Crocoddyl's default (2 here) runs OpenMP
+        # regions whose threads stalled solves for seconds when the cores were shared (measured).
+        self.problem.nthreads = 1
         self.solver = mim_solvers.SolverCSQP(self.problem)
         self.solver.max_qp_iters = config.max_qp_iters
         self.solver.termination_tolerance = config.termination_tolerance

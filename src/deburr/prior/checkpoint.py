@@ -14,10 +14,12 @@ from pathlib import Path
 
 import torch
 
+from deburr.models.errors import ConfigError
+
 FORMAT = "deburr-prior-v1"
 
 
-class CheckpointError(ValueError):
+class CheckpointError(ConfigError):
     """A checkpoint file is missing, unreadable or not a prior checkpoint; the message names it."""
 
 

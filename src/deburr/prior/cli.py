@@ -13,8 +13,8 @@ import numpy as np
 
 
 def add_subcommands(subparsers) -> None:
-    """Add ``prior-train``, ``prior-sample`` and ``prior-bench`` to an argparse subparsers object."""
-    p = subparsers.add_parser("prior-train", help="train (or resume) the diffusion motion prior")
+    """Add ``train`` and ``prior {sample, bench}`` to an argparse subparsers object."""
+    p = subparsers.add_parser("train", help="train (or resume) the diffusion motion prior")
     p.add_argument("--data", required=True, help="dataset directory of traj_XXXXXX.npz files")
     p.add_argument("--out", required=True, help="checkpoint path (resumed if it exists)")
     p.add_argument("--config", default=None, help="YAML with model/diffusion/train sections")
@@ -23,7 +23,9 @@ def add_subcommands(subparsers) -> None:
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_train)
 
-    p = subparsers.add_parser("prior-sample", help="sample candidate trajectories from a checkpoint")
+    prior = subparsers.add_parser("prior", help="use a trained prior: sample, bench, eval")
+    prior_sub = prior.add_subparsers(dest="prior_command", required=True)
+    p = prior_sub.add_parser("sample", help="sample candidate trajectories from a checkpoint")
     p.add_argument("--ckpt", required=True)
     p.add_argument("--q0", type=float, nargs=7, required=True, metavar="Q", help="[rad]")
     p.add_argument("--v0", type=float, nargs=7, default=[0.0] * 7, metavar="V", help="[rad/s]")
@@ -37,7 +39,7 @@ def add_subcommands(subparsers) -> None:
     p.add_argument("--out", required=True, help="output .npz with q (n, T, 7) and t (T,)")
     p.set_defaults(func=cmd_sample)
 
-    p = subparsers.add_parser("prior-bench", help="latency percentiles and FLOPs of 25-step sampling")
+    p = prior_sub.add_parser("bench", help="latency percentiles and FLOPs of 25-step sampling")
     p.add_argument("--ckpt", default=None, help="checkpoint (default: untrained default model)")
     p.add_argument("--batch", type=int, nargs="+", default=[1, 8])
     p.add_argument("--steps", type=int, default=25)

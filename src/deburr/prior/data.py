@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from deburr.models.errors import ConfigError
+
 N_JOINTS = 7
 TRAJ_FILE_RE = re.compile(r"^traj_(\d+)\.npz$")
 
@@ -45,7 +47,7 @@ _REQUIRED: dict[str, tuple] = {
 }
 
 
-class DatasetError(ValueError):
+class DatasetError(ConfigError):
     """A dataset directory or one of its files is malformed; the message names the path and key."""
 
 
