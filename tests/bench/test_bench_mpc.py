@@ -7,10 +7,8 @@ from __future__ import annotations
 import json
 import math
 
-import numpy as np
 import pytest
 
-from deburr.bench.baseline import shifted_warm_start
 from deburr.bench.mpc import ALL_CONFIGS, select_configs
 from deburr.cli import main
 from deburr.models.errors import ConfigError
@@ -79,21 +77,3 @@ def test_sixteen_configurations_and_selection():
 def test_bad_flags_exit_cleanly(capsys):
     assert main(["bench", "mpc", "--steps", "0"]) == 2
     assert "steps" in capsys.readouterr().err
-
-
-def test_warm_start_shift_is_the_controllers():
-    """The benchmark times derivatives at the controller's first iterate: its shift rule must be the MPC's."""
-    from types import SimpleNamespace
-
-    from deburr.control.mpc import ForceFeedbackMPC
-
-    rng = np.random.default_rng(3)
-    n, nx, nu, dt = 15, 17, 7, 0.02
-    prev = SimpleNamespace(xs=rng.normal(size=(n + 1, nx)), us=rng.normal(size=(n, nu)))
-    fake = SimpleNamespace(_last=(1.0, prev), settings=SimpleNamespace(dt=dt), N=n)
-    x0 = rng.normal(size=nx)
-    for t in (1.0, 1.005, 1.02, 1.037):
-        xs_a, us_a = ForceFeedbackMPC._warm_start(fake, t, x0)
-        xs_b, us_b = shifted_warm_start(t, 1.0, prev.xs, prev.us, dt, x0)
-        np.testing.assert_allclose(np.array(xs_a), np.array(xs_b), rtol=0, atol=0)
-        np.testing.assert_allclose(np.array(us_a), np.array(us_b), rtol=0, atol=0)

@@ -75,3 +75,27 @@ def test_safe_hold_compensates_gravity_and_damps():
     np.testing.assert_allclose(hold.torque(Q_HOME, np.zeros(7)), g, atol=1e-12)
     v = np.full(7, 0.1)
     assert np.all((hold.torque(Q_HOME, v) - g) < 0)  # opposes the motion
+
+
+def test_shifted_warm_start_matches_per_column_interpolation():
+    """The vectorised shift equals a slow, obvious reference (np.interp column by column)."""
+    from deburr.control.mpc import shifted_warm_start
+
+    rng = np.random.default_rng(3)
+    n, nx, nu, dt = 15, 17, 7, 0.02
+    xs_prev, us_prev = rng.normal(size=(n + 1, nx)), rng.normal(size=(n, nu))
+    x0 = rng.normal(size=nx)
+    for t in (1.0, 1.005, 1.02, 1.037, 1.31, 2.0):
+        ks = np.arange(n + 1) + (t - 1.0) / dt
+        ref_x = np.array([np.interp(ks, np.arange(n + 1), xs_prev[:, j]) for j in range(nx)]).T
+        ref_u = np.array([np.interp(ks[:-1], np.arange(n), us_prev[:, j]) for j in range(nu)]).T
+        ref_x[0] = x0
+        xs, us = shifted_warm_start(t, 1.0, xs_prev, us_prev, dt, x0)
+        np.testing.assert_allclose(np.array(xs), ref_x, atol=1e-12)
+        np.testing.assert_allclose(np.array(us), ref_u, atol=1e-12)
+
+
+def test_joint_reference_matches_np_interp(task):
+    for s in (-1.0, 0.0, 0.4, 1.234, 2.999, 3.0, 7.0):
+        ref = np.array([np.interp(s, task.t_path, task.q_path[:, j]) for j in range(7)])
+        np.testing.assert_allclose(task._q_ref(s), ref, atol=1e-12)

@@ -20,22 +20,9 @@ import crocoddyl
 import mim_solvers
 import numpy as np
 
+from deburr.control.mpc import shifted_warm_start
 from deburr.models.robot import Q_HOME, RobotModel
 from deburr.ocp.phases import DEBURRING, PhaseWeights
-
-
-def shifted_warm_start(t: float, t_prev: float, xs_prev: np.ndarray, us_prev: np.ndarray, dt: float,
-                       x0: np.ndarray):
-    """The solution of time ``t_prev`` moved on by (t - t_prev) / dt nodes, linearly interpolated node by node,
-    the first state replaced by ``x0``: the rule of ``ForceFeedbackMPC._warm_start`` (a test holds them equal)."""
-    n1 = xs_prev.shape[0]
-    ks = np.arange(n1) + (t - t_prev) / dt
-    grid = np.arange(n1)
-    xs = np.array([np.interp(ks, grid, xs_prev[:, j]) for j in range(xs_prev.shape[1])]).T
-    ugrid = np.arange(n1 - 1)
-    us = np.array([np.interp(ks[:-1], ugrid, us_prev[:, j]) for j in range(us_prev.shape[1])]).T
-    xs[0] = x0
-    return list(xs), list(us)
 
 
 class RigidBaselineMPC:

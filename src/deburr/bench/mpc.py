@@ -29,7 +29,8 @@ import crocoddyl  # noqa: F401  (must be imported before mim_solvers: it loads t
 import mim_solvers
 import numpy as np
 
-from deburr.bench.baseline import RigidBaselineMPC, shifted_warm_start
+from deburr.bench.baseline import RigidBaselineMPC
+from deburr.control.mpc import shifted_warm_start
 from deburr.bench.replay import DeburringPass, Replay, deburring_pass
 from deburr.control.mpc import ForceFeedbackMPC, MPCSettings
 from deburr.models.errors import ConfigError

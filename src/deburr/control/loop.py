@@ -4,8 +4,9 @@ Per physics step (1 ms):
 
 1. measure (q, v, F/T), filter the force with the 10 Hz Butterworth;
 2. if no solve is in flight and the next solve is due, solve from this measurement. With
-   ``solve_timing="measured"`` the plan reaches the motors only ``ceil(solve time / 1 ms)`` steps
-   later (the measured wall time of the solve); if that exceeds the MPC period the deadline is
+   ``solve_timing="measured"`` the plan reaches the motors only ``ceil(step time / 1 ms)`` steps
+   later (the measured wall time of the whole controller step: references, weights, warm start and
+   solve); if that exceeds the MPC period the deadline is
    missed and counted, and the next solve starts when this one is done;
 3. apply the active plan, linearly interpolated at 1 kHz; a failed, non-finite or out-of-limit
    solve never reaches the motors: the safe hold (gravity compensation + damping) takes over,
@@ -80,8 +81,10 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
         hi, task = _active_task(tasks, t)
         # -- MPC ------------------------------------------------------------------------------
         if pending is None and step >= next_solve:
+            # the whole controller step counts (references, weights, warm start, solve), not only the solver
+            c0 = time.perf_counter()
             out = mpc.compute(t, meas.q, meas.v, lam, task)
-            ms = out.result.time_ms if out.result is not None else 0.0
+            ms = (time.perf_counter() - c0) * 1e3
             delay = 0 if settings.solve_timing == "ideal" else max(1, math.ceil(ms * 1e-3 / dt_sim - 1e-9))
             miss = settings.solve_timing == "measured" and delay > period_steps
             fallback = out.plan is None

@@ -29,6 +29,26 @@ PHASE_WEIGHTS = {
 }
 
 
+def _interp_rows(values: np.ndarray, ks: np.ndarray) -> np.ndarray:
+    """Rows of ``values`` (M, n) linearly interpolated at fractional indices ``ks`` >= 0 (held at the end)."""
+    last = values.shape[0] - 1
+    k0 = np.minimum(np.floor(ks).astype(int), last)
+    k1 = np.minimum(k0 + 1, last)
+    a = (ks - np.floor(ks))[:, None]
+    return (1.0 - a) * values[k0] + a * values[k1]
+
+
+def shifted_warm_start(t: float, t_prev: float, xs_prev: np.ndarray, us_prev: np.ndarray, dt: float,
+                       x0: np.ndarray):
+    """The solution of time ``t_prev`` moved on by (t - t_prev) / dt nodes (linear interpolation along
+    the nodes, the last node held), its first state replaced by the measured ``x0``."""
+    ks = np.arange(xs_prev.shape[0]) + max(t - t_prev, 0.0) / dt  # new nodes in the old solution's index
+    xs = _interp_rows(xs_prev, ks)
+    us = _interp_rows(us_prev, ks[:-1])
+    xs[0] = x0
+    return list(xs), list(us)
+
+
 @dataclass
 class MPCSettings:
     contact: str = "3d"  # "1d" | "3d"
@@ -42,6 +62,7 @@ class MPCSettings:
     collision_pairs: tuple[tuple[str, str], ...] = ()
     collision_eps: float = 0.01  # [m]
     solve_timing: str = "measured"  # "measured": a plan reaches the motors after its solve time; "ideal": at once
+    solve_budget: float = 0.6  # [-] share of the MPC period the solver may use (it stops there); 0: no budget
 
     def __post_init__(self) -> None:
         if self.contact not in ("1d", "3d"):
@@ -79,11 +100,13 @@ class ForceFeedbackMPC:
             contact=s.contact, dt=s.dt, n_nodes=s.n_nodes, stiffness=(s.stiffness,) * 3, damping=(s.damping,) * 3,
             collision_pairs=tuple(s.collision_pairs), collision_eps=s.collision_eps,
             max_sqp_iters=s.max_sqp_iters, max_qp_iters=s.max_qp_iters,
+            max_solve_time=s.solve_budget * s.period if s.solve_budget > 0 else float("inf"),
         )
         x0 = np.concatenate([q0, np.zeros(7), np.zeros(self.m)])
         self.ocp = build_ocp(robot, collision_model, cfg, x0)
         self.N = s.n_nodes
         self._last: tuple[float, SolveResult] | None = None
+        self._weights_key: tuple | None = None  # (prev_phase, phase, blend) per node of the weights in place
         self.n = np.array([0.0, 0.0, 1.0])
 
     # ------------------------------------------------------------------------------------------
@@ -95,15 +118,7 @@ class ForceFeedbackMPC:
         if self._last is None:
             return None, None
         t_prev, res = self._last
-        dt = self.settings.dt
-        shift = (t - t_prev) / dt  # nodes elapsed since the last solve
-        ks = np.arange(self.N + 1) + shift
-        grid = np.arange(self.N + 1)
-        xs = np.array([np.interp(ks, grid, res.xs[:, j]) for j in range(res.xs.shape[1])]).T
-        ugrid = np.arange(self.N)
-        us = np.array([np.interp(ks[:-1], ugrid, res.us[:, j]) for j in range(res.us.shape[1])]).T
-        xs[0] = x0
-        return list(xs), list(us)
+        return shifted_warm_start(t, t_prev, res.xs, res.us, self.settings.dt, x0)
 
     def _set_references(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task) -> list[TaskRef]:
         dt, N = self.settings.dt, self.N
@@ -137,8 +152,11 @@ class ForceFeedbackMPC:
             p_ref=p_ref, R_ref=np.array([r.R_ref for r in refs]), f_ref=np.array([r.f_ref for r in refs]), n=n,
             x_ref=x_ref,
         )
-        weights = [blend(PHASE_WEIGHTS[r.prev_phase], PHASE_WEIGHTS[r.phase], r.blend) for r in refs]
-        self.ocp.set_phase_weights(weights)
+        key = tuple((r.prev_phase, r.phase, r.blend) for r in refs)
+        if key != self._weights_key:  # weights change only while phases blend: skip the update otherwise
+            weights = [blend(PHASE_WEIGHTS[r.prev_phase], PHASE_WEIGHTS[r.phase], r.blend) for r in refs]
+            self.ocp.set_phase_weights(weights)
+            self._weights_key = key
         return refs
 
     def compute(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task) -> StepOutput:

@@ -51,6 +51,7 @@ class OCPConfig:
     termination_tolerance: float = 1e-4  # KKT residual
     eps_abs: float = 1e-4  # QP absolute tolerance
     eps_rel: float = 0.0  # QP relative tolerance
+    max_solve_time: float = float("inf")  # [s] wall-time budget of one solve (the solver stops when reached)
     backend: str = "native"  # "native": C++ action models (deburr.native) | "python": the Python reference
 
     def __post_init__(self) -> None:
@@ -64,6 +65,8 @@ class OCPConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ConfigError(f"OCPConfig.{name} must be an integer >= 1, got {v!r}")
+        if not (isinstance(self.max_solve_time, (int, float)) and self.max_solve_time > 0):
+            raise ConfigError(f"OCPConfig.max_solve_time must be > 0 [s] (inf: no budget), got {self.max_solve_time!r}")
         for name in ("termination_tolerance", "eps_abs", "eps_rel", "collision_eps", "joint_limit_margin"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
@@ -193,6 +196,7 @@ class OCP:
         self.solver.termination_tolerance = config.termination_tolerance
         self.solver.eps_abs = config.eps_abs
         self.solver.eps_rel = config.eps_rel
+        self.solver.max_solve_time = config.max_solve_time
         self.solver.with_callbacks = False
         self.last: SolveResult | None = None
         x_ref = np.tile(x0, (self.N + 1, 1))

@@ -117,8 +117,15 @@ class HoleTask:
         return min(max(k, 0), RETRACT)
 
     def _q_ref(self, s: float) -> np.ndarray:
-        s = min(max(s, self.t_path[0]), self.t_path[-1])
-        return np.array([np.interp(s, self.t_path, self.q_path[:, j]) for j in range(self.q_path.shape[1])])
+        """Joint reference at ``s`` seconds into the task: linear between waypoints, held at the ends."""
+        tp = self.t_path
+        if s <= tp[0]:
+            return self.q_path[0].copy()
+        if s >= tp[-1]:
+            return self.q_path[-1].copy()
+        k = int(np.searchsorted(tp, s, side="right")) - 1
+        a = (s - tp[k]) / (tp[k + 1] - tp[k])
+        return (1.0 - a) * self.q_path[k] + a * self.q_path[k + 1]
 
     def tilt_rotation(self, s_deb: float) -> np.ndarray:
         """tool_to_world during deburring, ``s_deb`` seconds into the deburring phase."""
