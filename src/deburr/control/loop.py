@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from deburr.control.interp import SafeHold, TorquePlan
 from deburr.control.mpc import ForceFeedbackMPC
-from deburr.eval.runlog import NO_HOLE, RunLogRecorder
+from deburr.eval.runlog import RunLogRecorder
 from deburr.sim.filters import Butterworth
 from deburr.sim.world import World
 from deburr.task.timeline import DEBURRING, INSERTION, HoleTask
@@ -116,7 +116,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
                 passes_done[hi].add(task.pass_index(t))
         recorder.step(
             t, meas.q, meas.v, tau, world.tip_center(), world.true_tip_force(), lam, ref.p_ref, ref.f_ref,
-            ref.phase, hi if ref.phase != 0 else NO_HOLE, clearance, world.other_collision(), tip_ok,
+            ref.phase, hi, clearance, world.other_collision(), tip_ok,
             slipped_any, ee_pos=world.data.site_xpos[ft_site], ee_ref=ref.p_ref - lever * ref.R_ref[:, 2],
         )
         if video is not None:

@@ -190,7 +190,10 @@ class World:
         self._all_hole_geoms = set().union(*self._hole_geoms.values()) if self._hole_geoms else set()
         # clearance: every non-tip robot geom against every scene geom except the cone capsules
         # (they lie inside the plate opening; the shaft reaching them reads as a plate distance)
-        self._clear_robot = [g for g in self._robot_geoms if g != self._tip_geom]
+        # (the base link is welded to the world: it never moves, may sit below a base plane, and
+        # MuJoCo does not collide it with the static scene either)
+        base_body = m.body("panda_link0").id
+        self._clear_robot = [g for g in self._robot_geoms if g != self._tip_geom and m.geom_bodyid[g] != base_body]
         self._clear_scene = [g for g in self._scene_geoms if not any(g in c for c in self._hole_cone.values())]
         self._disturbances: list[tuple[int, Disturbance]] = []
         for dist in disturbances:
