@@ -51,6 +51,21 @@ def add_subcommands(subparsers) -> None:
     p.add_argument("--json", default=None, help="write the results to this JSON file")
     p.set_defaults(func=cmd_bench)
 
+    p = prior_sub.add_parser("eval", help="held-out quality and latency of the prior against the baseline reference")
+    p.add_argument("--ckpt", default=None, help="checkpoint (default: the shipped prior_workpiece.pt)")
+    p.add_argument("--scene", default=None, help="shipped scene name or YAML file (default: workpiece)")
+    p.add_argument("--data", default=None,
+                   help="dataset directory of the checkpoint's validation split (default: the checkpoint's data path; "
+                        "skipped when absent)")
+    p.add_argument("--n-queries", type=int, default=40, help="freshly sampled start/target pairs (default 40)")
+    p.add_argument("--n-val", type=int, default=None, help="at most this many validation-split queries (default all)")
+    p.add_argument("--repeats", type=int, default=50, help="timed sampling calls per batch size (default 50)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads for sampling and timing (default 1)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", default=None, help="write the results to this JSON file")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_eval)
+
 
 def cmd_train(args: argparse.Namespace) -> int:
     from deburr.prior.config import as_config
@@ -133,4 +148,17 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from deburr.prior.evaluate import evaluate, format_table
+
+    res = evaluate(args.ckpt, args.scene, n_queries=args.n_queries, seed=args.seed, data=args.data,
+                   n_val=args.n_val, latency_repeats=args.repeats, threads=args.threads, progress=not args.no_progress)
+    print(format_table(res))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(res, f, indent=2)
+        print(f"wrote {args.json}")
     return 0

@@ -1,0 +1,99 @@
+"""deburr prior eval: JSON keys and value ranges on a few queries of the shipped checkpoint; bad input."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from deburr.cli import main
+from deburr.prior.checkpoint import CheckpointError
+from deburr.prior.evaluate import METRIC_KEYS, SOURCE_KEYS, EvalError, evaluate, final_config_modes
+from deburr.task.scenario3 import shipped_checkpoint
+
+TOP_KEYS = {"checkpoint", "scene", "seed", "n_samples", "steps", "guidance", "threads", "cpu_load_1min", "queries",
+            "check", "baseline", "baseline_ik_converged_rate", *METRIC_KEYS}
+HOLES = {"hole1", "hole2", "hole3", "hole4", "hole5"}
+
+pytestmark = pytest.mark.skipif(not shipped_checkpoint().is_file(), reason="shipped prior checkpoint not present")
+
+
+@pytest.fixture(scope="module")
+def result(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval") / "eval.json"
+    # no validation dataset: the fresh queries alone (works in a fresh clone)
+    rc = main(["prior", "eval", "--n-queries", "2", "--n-val", "0", "--repeats", "3", "--seed", "1",
+               "--no-progress", "--json", str(out)])
+    assert rc == 0
+    return json.loads(out.read_text())
+
+
+def _check_metrics(m, n_paths):
+    assert set(m) == set(METRIC_KEYS)
+    assert m["n_paths"] == n_paths
+    for k in ("collision_free_rate", "within_limits_rate", "usable_rate"):
+        assert 0.0 <= m[k] <= 1.0, k
+    assert m["usable_rate"] <= min(m["collision_free_rate"], m["within_limits_rate"])
+    e = m["final_pose_error_m"]
+    assert set(e) == {"p50", "p90"} and 0.0 <= e["p50"] <= e["p90"] < 5.0
+    assert set(m["modes_per_hole"]) == HOLES
+    assert all(isinstance(v, int) and 0 <= v <= n_paths for v in m["modes_per_hole"].values())
+    assert set(m["latency_ms"]) == {"batch1", "batch8"}
+    assert all(set(v) == {"p50", "p99"} for v in m["latency_ms"].values())
+    assert set(m["by_source"]) == {"val", "fresh"} and m["by_source"]["val"] is None
+    assert set(m["by_source"]["fresh"]) == set(SOURCE_KEYS)
+
+
+def test_json_keys_and_ranges(result):
+    r = result
+    assert set(r) == TOP_KEYS
+    assert r["scene"] == "workpiece" and r["n_samples"] == 8 and r["steps"] == 25
+    assert r["queries"]["val"] == 0 and r["queries"]["fresh"] == 2
+    _check_metrics({k: r[k] for k in METRIC_KEYS}, 2 * 8)
+    _check_metrics(r["baseline"], 2)
+    for b in ("batch1", "batch8"):
+        lat = r["latency_ms"][b]
+        assert 0.0 < lat["p50"] <= lat["p99"]
+    b1 = r["baseline"]["latency_ms"]["batch1"]
+    assert 0.0 < b1["p50"] <= b1["p99"]
+    assert r["baseline"]["latency_ms"]["batch8"] == {"p50": None, "p99": None}
+    assert 0.0 <= r["baseline_ik_converged_rate"] <= 1.0
+
+
+def test_missing_checkpoint_is_a_named_error(tmp_path, capsys):
+    missing = tmp_path / "nope.pt"
+    with pytest.raises(EvalError, match="nope.pt"):
+        evaluate(ckpt=missing, n_queries=1, progress=False)
+    assert main(["prior", "eval", "--ckpt", str(missing), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nope.pt" in err[0] and "not found" in err[0]
+
+
+def test_bad_checkpoint_and_scene_exit_2(tmp_path, capsys):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError):
+        evaluate(ckpt=bad, n_queries=1, progress=False)
+    assert main(["prior", "eval", "--scene", str(tmp_path / "none.yaml"), "--no-progress"]) == 2
+    assert main(["prior", "eval", "--n-queries", "-1", "--no-progress"]) == 2
+    assert main(["prior", "eval", "--data", str(tmp_path / "no_dataset"), "--n-queries", "1", "--no-progress"]) == 2
+
+
+def test_final_config_modes():
+    q = np.zeros((4, 7))
+    q[2:, 0] = 2.0  # two groups 2 rad apart
+    assert final_config_modes(q) == 2
+    assert final_config_modes(q[:1]) == 1
+    assert final_config_modes(np.zeros((0, 7))) == 0
+
+
+def test_validation_split_queries_when_the_dataset_is_there():
+    from deburr.prior.checkpoint import load_checkpoint
+
+    data = load_checkpoint(shipped_checkpoint()).get("data_path", "")
+    if not data or not (Path(data) / "meta.json").is_file():
+        pytest.skip("the checkpoint's dataset is not present")
+    r = evaluate(n_queries=0, n_val=1, latency_repeats=1, progress=False)
+    assert r["queries"]["val"] == 1 and r["queries"]["fresh"] == 0
+    assert r["by_source"]["fresh"] is None and r["by_source"]["val"]["n_paths"] == 8
+    assert r["baseline"]["by_source"]["val"]["n_paths"] == 1
