@@ -47,7 +47,7 @@ def _num(x, spec: str = ".2f") -> str:
 def _print_summary(metrics: dict) -> None:
     rows = metrics.items() if "normal_force_rmse_N" not in metrics else [("run", metrics)]
     print(f"{'condition':<24} {'RMSE [N]':>9} {'|Ft|/Fn max':>11} {'cone viol [s]':>13} {'slip':>5} "
-          f"{'collision':>9} {'clear [mm]':>10} {'success':>7} {'solve p50/p99 [ms]':>19} {'misses':>6} {'fallb':>5}")
+          f"{'collision':>9} {'clear [mm]':>10} {'success':>7} {'step p50/p99 [ms]':>19} {'misses':>6} {'fallb':>5}")
     for name, m in rows:
         t = m["mpc_solve_ms"]
         clear = None if m["min_clearance_m"] is None else 1e3 * m["min_clearance_m"]

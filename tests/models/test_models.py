@@ -47,27 +47,14 @@ def test_tool_mass_is_in_the_model(robot):
     assert m7 == pytest.approx(0.735522 + tool.mount_mass + tool.mass_below_sensor, abs=1e-6)
 
 
-def test_pinocchio_and_mujoco_agree(robot, scene):
-    params = WorldParams(armature=(0.0,) * 7, joint_damping=(0.0,) * 7, joint_frictionloss=(0.0,) * 7)
-    m = build_mujoco(robot, scene, params)
-    d = mujoco.MjData(m)
-    pdata = robot.model.createData()
-    site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tip_site")
-    rng = np.random.default_rng(0)
-    for _ in range(10):
-        q = rng.uniform(robot.q_lower, robot.q_upper)
-        d.qpos[:] = q
-        d.qvel[:] = 0.0
-        mujoco.mj_forward(m, d)
-        mj_mass = np.zeros((7, 7))
-        mujoco.mj_fullM(m, d, mj_mass)
-        pin_mass = pin.crba(robot.model, pdata, q)
-        pin_mass = np.triu(pin_mass) + np.triu(pin_mass, 1).T
-        np.testing.assert_allclose(mj_mass, pin_mass, atol=1e-10)
-        np.testing.assert_allclose(d.qfrc_bias, pin.computeGeneralizedGravity(robot.model, pdata, q), atol=1e-9)
-        pin.framesForwardKinematics(robot.model, pdata, q)
-        np.testing.assert_allclose(d.site_xpos[site], pdata.oMf[robot.tip_frame].translation, atol=1e-12)
-        np.testing.assert_allclose(d.site_xmat[site].reshape(3, 3), pdata.oMf[robot.tip_frame].rotation, atol=1e-12)
+def test_pinocchio_and_mujoco_agree():
+    """Mass matrix, gravity torque and tip pose at random configurations (the check of `deburr verify`)."""
+    from deburr.ocp.verify import mujoco_checks
+
+    rows = mujoco_checks(seed=1, n=10)
+    assert len(rows) == 4
+    for row in rows:
+        assert row["ok"], row
 
 
 def test_armature_takes_effect(robot):
