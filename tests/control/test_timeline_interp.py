@@ -99,3 +99,16 @@ def test_joint_reference_matches_np_interp(task):
     for s in (-1.0, 0.0, 0.4, 1.234, 2.999, 3.0, 7.0):
         ref = np.array([np.interp(s, task.t_path, task.q_path[:, j]) for j in range(7)])
         np.testing.assert_allclose(task._q_ref(s), ref, atol=1e-12)
+
+
+def test_rate_limiter_bounds_the_torque_step():
+    from deburr.control.interp import RateLimiter
+
+    lim = RateLimiter(1000.0, 0.001)  # at most 1 N m per step
+    np.testing.assert_allclose(lim(np.zeros(7)), 0.0)
+    out = lim(np.array([5.0, -5.0, 0.5, 0, 0, 0, 0]))
+    np.testing.assert_allclose(out, [1.0, -1.0, 0.5, 0, 0, 0, 0])
+    assert lim.limited_steps == 1
+    for _ in range(4):
+        out = lim(np.array([5.0, -5.0, 0.5, 0, 0, 0, 0]))
+    np.testing.assert_allclose(out, [5.0, -5.0, 0.5, 0, 0, 0, 0])  # reaches the command, 1 N m per step

@@ -63,3 +63,25 @@ class SafeHold:
         if self.torque_limit is not None:
             tau = np.clip(tau, -self.torque_limit, self.torque_limit)
         return tau
+
+
+class RateLimiter:
+    """Torque-rate limiter in front of the motors, like libfranka's ``limitRate``: each 1 kHz command
+    moves from the previous one by at most ``max_rate * dt`` per joint (a new MPC plan otherwise
+    starts with a step that a real Panda rejects above 1000 N m/s). Counts the steps it acted on."""
+
+    def __init__(self, max_rate: float, dt: float):
+        self.max_step = float(max_rate) * float(dt)  # [N m] per step
+        self.prev: np.ndarray | None = None
+        self.limited_steps = 0
+
+    def __call__(self, tau: np.ndarray) -> np.ndarray:
+        tau = np.asarray(tau, dtype=float)
+        if self.prev is None:
+            self.prev = tau.copy()
+            return tau
+        step = np.clip(tau - self.prev, -self.max_step, self.max_step)
+        if np.any(step != tau - self.prev):
+            self.limited_steps += 1
+        self.prev = self.prev + step
+        return self.prev.copy()

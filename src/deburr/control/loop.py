@@ -8,7 +8,8 @@ Per physics step (1 ms):
    later (the measured wall time of the whole controller step: references, weights, warm start and
    solve); if that exceeds the MPC period the deadline is
    missed and counted, and the next solve starts when this one is done;
-3. apply the active plan, linearly interpolated at 1 kHz; a failed, non-finite or out-of-limit
+3. apply the active plan, linearly interpolated at 1 kHz, through a torque-rate limiter (1000 N m/s,
+   libfranka's limit; the steps it acted on are counted); a failed, non-finite or out-of-limit
    solve never reaches the motors: the safe hold (gravity compensation + damping) takes over,
    is counted, and the MPC retries at its next tick.
 """
@@ -22,9 +23,10 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
-from deburr.control.interp import SafeHold, TorquePlan
+from deburr.control.interp import RateLimiter, SafeHold, TorquePlan
 from deburr.control.mpc import ForceFeedbackMPC
 from deburr.eval.runlog import RunLogRecorder
+from deburr.models.robot import TORQUE_RATE_LIMIT
 from deburr.sim.filters import Butterworth
 from deburr.sim.world import World
 from deburr.task.timeline import DEBURRING, INSERTION, HoleTask
@@ -60,6 +62,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     n_steps = int(round(duration / dt_sim))
     filt = Butterworth(cutoff_hz=10.0, rate_hz=1.0 / dt_sim, channels=3)
     hold = SafeHold(world.robot.model, torque_limit=world.robot.torque_limit)
+    limiter = RateLimiter(TORQUE_RATE_LIMIT * 0.98, dt_sim)  # a margin under the Panda's 1000 N m/s
     plan: TorquePlan | None = None
     pending: tuple[int, TorquePlan | None] | None = None  # (step at which it applies, plan)
     next_solve = 0
@@ -99,7 +102,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
                 hold.engage(q_good)
             else:
                 hold.release()
-        tau = plan.torque(t) if plan is not None else hold.torque(q_good, v_good)
+        tau = limiter(plan.torque(t) if plan is not None else hold.torque(q_good, v_good))
         # -- record (state of this step, before it advances) ----------------------------------
         ref = task.at(t)
         if step % clearance_every == 0:
@@ -134,6 +137,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     recorder.meta["passes_completed"] = [
         len(passes_done[i]) == len(tasks[i].timing.tilts_deg) for i in range(len(tasks))
     ]
+    recorder.meta["rate_limited_steps"] = limiter.limited_steps
     recorder.meta["wall_time_s"] = wall
     recorder.meta["realtime_factor"] = wall / duration
     return LoopStats(wall, duration)
