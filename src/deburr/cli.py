@@ -108,6 +108,13 @@ def _cmd_scenario(args) -> int:
     return 0
 
 
+def _cmd_demo(args) -> int:
+    from deburr.ocp.demo import run_demo
+
+    run_demo(contact=args.contact)
+    return 0
+
+
 def _cmd_run(args) -> int:
     print("deburr run: Scenario 1, 3D contact model, with the wall (collision constraint forearm-wall), "
           f"simulated; results in {args.out}/")
@@ -164,6 +171,10 @@ def build_parser() -> argparse.ArgumentParser:
     from deburr.bench.cli import add_bench_parser
 
     add_bench_parser(sub)
+
+    p = sub.add_parser("demo", help="the soft-contact OCP alone: the tip pressed into a hole with 30 N, solved by CSQP")
+    p.add_argument("--contact", choices=["1d", "3d"], default="3d")
+    p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("scene", help="validate and describe a scene (shipped name or YAML file)")
     p.add_argument("scene", nargs="?")

@@ -91,6 +91,21 @@ class ModelConfig:
         return asdict(self)
 
 
+def canonical_tool_rotation(rot: np.ndarray) -> np.ndarray:
+    """The rotation with the same tool axis (third column) and a fixed roll about it: (..., 3, 3).
+
+    The tool is axisymmetric and its roll about the hole axis is free, so the planner's IK picks any
+    roll; conditioning on it would make the prior depend on an arbitrary choice that a query cannot
+    know. Training and sampling both condition on this canonical rotation (roll chosen as in
+    :func:`deburr.models.scene.frame_from_axis`)."""
+    rot = np.asarray(rot, dtype=np.float64)
+    z = rot[..., :, 2] / np.linalg.norm(rot[..., :, 2], axis=-1, keepdims=True)  # (..., 3)
+    ref = np.where(np.abs(z[..., :1]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+    x = ref - z * np.sum(ref * z, axis=-1, keepdims=True)
+    x /= np.linalg.norm(x, axis=-1, keepdims=True)
+    return np.stack([x, np.cross(z, x), z], axis=-1)
+
+
 def rotation_to_6d(rot: np.ndarray | torch.Tensor):
     """First two columns of a rotation matrix, flattened column-major: (..., 3, 3) -> (..., 6)."""
     if isinstance(rot, torch.Tensor):

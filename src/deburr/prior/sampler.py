@@ -10,7 +10,7 @@ import torch
 
 from deburr.prior.checkpoint import load_checkpoint
 from deburr.prior.diffusion import DiffusionConfig, GaussianDiffusion, ddim_timesteps, guided_eps_fn
-from deburr.prior.model import N_JOINTS, DiffusionTransformer, ModelConfig, rotation_to_6d
+from deburr.prior.model import N_JOINTS, DiffusionTransformer, ModelConfig, canonical_tool_rotation, rotation_to_6d
 
 
 def _vec(name: str, x, n: int) -> torch.Tensor:
@@ -84,7 +84,7 @@ class Prior:
         q0_t = _vec("q0", q0, N_JOINTS)  # (1, 7)
         v0_t = _vec("v0", v0, N_JOINTS)  # (1, 7)
         pos_t = _vec("target_pos", target_pos, 3)  # (1, 3)
-        rot_t = _vec("target_rot 6D", rotation_to_6d(rot), 6)  # (1, 6)
+        rot_t = _vec("target_rot 6D", rotation_to_6d(canonical_tool_rotation(rot)), 6)  # (1, 6)
         hole_t = None
         if self.model.cfg.n_holes > 0 and hole_id is not None:
             if not 0 <= int(hole_id) < self.model.cfg.n_holes:

@@ -23,7 +23,7 @@ from deburr.prior.checkpoint import FORMAT, load_checkpoint, save_atomic
 from deburr.prior.config import PriorConfig, TrainConfig, as_config
 from deburr.prior.data import load_dataset
 from deburr.prior.diffusion import GaussianDiffusion
-from deburr.prior.model import DiffusionTransformer, rotation_to_6d
+from deburr.prior.model import DiffusionTransformer, canonical_tool_rotation, rotation_to_6d
 
 
 class _Tensors:
@@ -36,7 +36,8 @@ class _Tensors:
         self.q0 = f(data["q0"])  # (N, 7)
         self.v0 = f(data["v0"])  # (N, 7)
         self.pos = f(data["target_pos"])  # (N, 3)
-        self.rot6d = torch.as_tensor(rotation_to_6d(data["target_rot"][idx]), dtype=torch.float32)  # (N, 6)
+        rot = canonical_tool_rotation(data["target_rot"][idx])  # (N, 3, 3) roll about the tool axis removed
+        self.rot6d = torch.as_tensor(rotation_to_6d(rot), dtype=torch.float32)  # (N, 6)
         self.hole = torch.as_tensor(data["hole_id"][idx], dtype=torch.long)  # (N,)
         self.n = len(idx)
 
