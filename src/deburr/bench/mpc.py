@@ -41,12 +41,14 @@ TOLERANCE = 1e-4  # KKT termination tolerance of the "tolerance" mode (OCPConfig
 
 
 def mpc_settings(name: str) -> MPCSettings:
+    """The scenario's settings without the controller's solve-time budget: the benchmark measures
+    what the iterations cost (the budget would cut "exactly 3 SQP iterations" short)."""
     if name == "scenario1":
-        return MPCSettings()  # 200 Hz, 15 nodes over 300 ms, 3 SQP, 150 QP
+        return replace(MPCSettings(), solve_budget=0.0)  # 200 Hz, 15 nodes over 300 ms, 3 SQP, 150 QP
     if name == "scenario2":
         from deburr.task.scenario2 import SCENARIO2_SETTINGS
 
-        return SCENARIO2_SETTINGS  # 500 Hz, 15 nodes over 30 ms, 3 SQP, 25 QP
+        return replace(SCENARIO2_SETTINGS, solve_budget=0.0)  # 500 Hz, 15 nodes over 30 ms, 3 SQP, 25 QP
     raise ConfigError(f"unknown settings '{name}', allowed: {list(SETTINGS)}")
 
 
