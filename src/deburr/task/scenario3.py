@@ -3,7 +3,8 @@
 For each hole of the sequence the prior is queried from the rest state the arm is in before that
 hole (v0 = 0), for a batch of candidates (25 denoising steps); the first candidate that passes a
 quick check (joint limits, collision with the scene at fine resolution, final tool pose near the
-pre-contact pose) becomes the joint reference of the trajectory-following phase, and the same path
+pre-contact pose) becomes the joint reference of the trajectory-following phase (after a local refinement that makes its ends exact:
+see :func:`refine_candidate`), and the same path
 reversed brings the arm back to rest after the retract. With no candidate left, or with
 ``--no-prior``, the reference is the baseline: straight joint interpolation to an IK solution (and
 the report says so, per hole). The MPC still enforces dynamics, torque limits, the collision
@@ -29,7 +30,7 @@ from deburr.models.errors import ConfigError
 from deburr.models.robot import FOREARM, Q_HOME, RobotModel, build_robot
 from deburr.models.scene import Scene, load_scene
 from deburr.planning.collision import CollisionChecker
-from deburr.planning.ik import pose_errors, precontact_pose
+from deburr.planning.ik import pose_errors, precontact_pose, solve_ik
 from deburr.sim.world import Disturbance
 from deburr.task.runner import run_episode
 from deburr.task.scenario1 import plan_hole
@@ -72,6 +73,19 @@ def check_candidate(robot: RobotModel, checker: CollisionChecker, q: np.ndarray,
     return ""
 
 
+def refine_candidate(robot: RobotModel, q: np.ndarray, q_rest: np.ndarray, target) -> np.ndarray:
+    """A sampled path made exact at both ends, keeping its shape: the start pinned to the rest state,
+    the end moved to the IK solution nearest to the sample's own last waypoint (a local solve from
+    there, so the sample's approach strategy is kept), the corrections blended in linearly."""
+    q = np.array(q, dtype=float)
+    n = len(q)
+    q += np.linspace(1.0, 0.0, n)[:, None] * (q_rest - q[0])
+    q_end, ok = solve_ik(robot, target, q[-1], max_iter=50)
+    if ok:
+        q += np.linspace(0.0, 1.0, n)[:, None] * (q_end - q[-1])
+    return q
+
+
 def prior_reference(prior, robot, checker, scene: Scene, hole_index: int, q_rest: np.ndarray, timing: TaskTiming,
                     n_candidates: int = 8, seed: int = 0) -> Reference:
     hole = scene.holes[hole_index]
@@ -82,8 +96,7 @@ def prior_reference(prior, robot, checker, scene: Scene, hole_index: int, q_rest
     query_ms = (time.perf_counter() - t0) * 1e3
     reasons = []
     for k, q in enumerate(cands):
-        q = q.copy()
-        q += np.linspace(1.0, 0.0, len(q))[:, None] * (q_rest - q[0])  # start exactly at the rest state
+        q = refine_candidate(robot, q, q_rest, target)
         why = check_candidate(robot, checker, q, hole, timing.standoff)
         if not why:
             t_grid = prior.t_grid if prior.t_grid is not None else np.linspace(0.0, timing.approach, len(q))
