@@ -122,6 +122,26 @@ def _atomic_json(path: Path, obj) -> None:
     os.replace(tmp, path)
 
 
+def sample_task(robot, base: Scene, hole_id: int, rng: np.random.Generator, cfg: GenConfig):
+    """One task's randomness: the hole perturbed (centre, axis) and a valid start configuration
+    around a nominal rest pose. Returns (task scene, its CollisionChecker at the planning margin,
+    q0 or None when no valid start was found in 50 draws)."""
+    from deburr.planning.collision import CollisionChecker
+
+    hole0 = base.holes[hole_id]
+    center = hole0.center + rng.uniform(-cfg.hole_shift, cfg.hole_shift, 3)
+    axis = _tilt(hole0.axis, rng, cfg.hole_tilt_deg)
+    scene = task_scene(base, hole_id, center, axis)
+    checker = CollisionChecker(robot, scene, margin=cfg.plan_margin)
+    nominals = ([base.start_q] if base.start_q is not None else []) + list(NOMINAL_STARTS)
+    for _ in range(50):
+        nominal = nominals[int(rng.integers(len(nominals)))]
+        cand = np.clip(nominal + rng.normal(0.0, cfg.start_sigma, 7), robot.q_lower + 0.05, robot.q_upper - 0.05)
+        if checker.is_valid(cand):
+            return scene, checker, cand
+    return scene, checker, None
+
+
 def run_task(spec: dict) -> dict:
     """Plan one trajectory; writes ``traj_<id>.npz`` on success and returns the task record.
 
@@ -151,20 +171,9 @@ def run_task(spec: dict) -> dict:
         return rec
 
     # -- task sampling: hole perturbation and start configuration
-    center = hole0.center + rng.uniform(-cfg.hole_shift, cfg.hole_shift, 3)
-    axis = _tilt(hole0.axis, rng, cfg.hole_tilt_deg)
-    scene = task_scene(base, hole_id, center, axis)
+    scene, checker, q0 = sample_task(robot, base, hole_id, rng, cfg)
     hole = scene.holes[hole_id]
-    checker = CollisionChecker(robot, scene, margin=cfg.plan_margin)
     strict = CollisionChecker(robot, scene, margin=cfg.check_margin, cm=checker.cm)
-    nominals = ([base.start_q] if base.start_q is not None else []) + list(NOMINAL_STARTS)
-    q0 = None
-    for _ in range(50):
-        nominal = nominals[int(rng.integers(len(nominals)))]
-        cand = np.clip(nominal + rng.normal(0.0, cfg.start_sigma, 7), robot.q_lower + 0.05, robot.q_upper - 0.05)
-        if checker.is_valid(cand):
-            q0 = cand
-            break
     if q0 is None:
         return fail("start", "no valid start configuration in 50 samples")
     v0 = np.zeros(7)

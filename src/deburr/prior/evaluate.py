@@ -77,28 +77,15 @@ class Query:
 
 def fresh_queries(robot, scene, n: int, seed: int = 0) -> list:
     """``n`` start/target pairs sampled like the dataset generator's tasks (see the module doc)."""
-    from deburr.planning.collision import CollisionChecker
-    from deburr.planning.dataset import NOMINAL_STARTS, GenConfig, _tilt, task_scene
+    from deburr.planning.dataset import GenConfig, sample_task
     from deburr.planning.ik import precontact_pose
 
     cfg = GenConfig()
     out = []
-    nominals = ([scene.start_q] if scene.start_q is not None else []) + list(NOMINAL_STARTS)
     for i in range(n):
         rng = np.random.default_rng([seed, EVAL_STREAM, i])
         hole_id = i % len(scene.holes)
-        hole0 = scene.holes[hole_id]
-        center = hole0.center + rng.uniform(-cfg.hole_shift, cfg.hole_shift, 3)
-        axis = _tilt(hole0.axis, rng, cfg.hole_tilt_deg)
-        sc = task_scene(scene, hole_id, center, axis)
-        checker = CollisionChecker(robot, sc, margin=cfg.plan_margin)
-        q0 = None
-        for _ in range(50):
-            nominal = nominals[int(rng.integers(len(nominals)))]
-            cand = np.clip(nominal + rng.normal(0.0, cfg.start_sigma, 7), robot.q_lower + 0.05, robot.q_upper - 0.05)
-            if checker.is_valid(cand):
-                q0 = cand
-                break
+        sc, _, q0 = sample_task(robot, scene, hole_id, rng, cfg)
         if q0 is None:
             continue  # as the generator: no valid start, no task
         target = precontact_pose(sc.holes[hole_id], cfg.standoff)
