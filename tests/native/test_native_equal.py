@@ -24,17 +24,8 @@ from deburr.ocp.residuals import (  # noqa: E402
     TipPositionResidual,
 )
 
-SCENE = {
-    "name": "nativescene",
-    "table": {"height": -0.3, "center": [0.5, 0.0], "size": [0.8, 1.0], "thickness": 0.05},
-    "holes": [{"name": "h1", "center": [0.5, 0.0, -0.3], "axis": [0, 0, 1]}],
-    "obstacles": [
-        {"type": "plane", "name": "wall", "point": [0.0, 0.0, 1.4], "normal": [0.1, 0.0, -1.0]},
-        {"type": "box", "name": "rib", "center": [0.0, 0.7, 0.4], "size": [0.2, 0.1, 0.3], "rpy": [0.2, 0.1, 0.4]},
-        {"type": "capsule", "name": "bar", "p0": [-0.6, -0.5, 0.2], "p1": [-0.6, 0.5, 0.3], "radius": 0.03},
-    ],
-}
-PAIRS = [("link5", "wall"), ("link4", "rib"), ("link7", "table"), ("tool_shaft", "bar")]
+from deburr.ocp.verify import CHECK_SCENE as SCENE  # noqa: E402  (one solid of every kind)
+from deburr.ocp.verify import CHECK_PAIRS as PAIRS  # noqa: E402
 TOL = 1e-9
 
 
