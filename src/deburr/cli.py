@@ -72,10 +72,12 @@ def _cmd_scenario(args) -> int:
     out = Path(args.out)
     video = not args.no_video
     if args.number == 2:
+        from deburr.control.mpc import MPCSettings
         from deburr.task.scenario2 import SCENARIO2_SETTINGS, run_scenario2
 
+        base = SCENARIO2_SETTINGS if args.mpc == "paper" else MPCSettings(contact="3d")
         metrics = run_scenario2(out, dataset=args.dataset, scene=args.scene or "workpiece",
-                                settings=replace(SCENARIO2_SETTINGS, solve_timing=args.solve_timing), video=video,
+                                settings=replace(base, solve_timing=args.solve_timing), video=video,
                                 duration=args.duration)
         _print_holes(metrics)
     elif args.number == 3:
@@ -150,6 +152,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scene", default=None,
                    help="shipped scene name or YAML file (scenario 1: first hole; default scenario1 / workpiece)")
     p.add_argument("--dataset", default=None, help="scenario 2: motion dataset directory (default: shipped motions)")
+    p.add_argument("--mpc", choices=["paper", "scenario1"], default="paper",
+                   help="scenario 2: the paper's MPC (500 Hz, 30 ms horizon, 25 QP iterations; default) or "
+                        "Scenario 1's (200 Hz, 300 ms, 150 QP iterations)")
     p.add_argument("--no-prior", action="store_true", help="scenario 3: baseline references instead of the prior")
     p.add_argument("--compare", action="store_true", help="scenario 3: run with and without the prior")
     p.add_argument("--ckpt", default=None, help="scenario 3: prior checkpoint (default: the shipped one)")

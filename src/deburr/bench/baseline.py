@@ -94,7 +94,7 @@ class RigidBaselineMPC:
             r = task.at(t + k * self.dt)
             self._pos[k].reference = r.p_ref
             self._rot[k].reference = r.R_ref
-            self._state[k].reference = np.concatenate([r.q_ref, np.zeros(self.robot.model.nv)])
+            self._state[k].reference = np.concatenate([r.q_ref, r.v_ref])
 
     def warm_start(self, t: float, x0: np.ndarray):
         """The last solution shifted by the nodes elapsed since it (linear interpolation), or gravity holds."""

@@ -138,6 +138,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
         len(passes_done[i]) == len(tasks[i].timing.tilts_deg) for i in range(len(tasks))
     ]
     recorder.meta["rate_limited_steps"] = limiter.limited_steps
+    recorder.meta["clipped_plans"] = mpc.clipped_plans
     recorder.meta["wall_time_s"] = wall
     recorder.meta["realtime_factor"] = wall / duration
     return LoopStats(wall, duration)

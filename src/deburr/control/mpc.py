@@ -49,6 +49,11 @@ def shifted_warm_start(t: float, t_prev: float, xs_prev: np.ndarray, us_prev: np
     return list(xs), list(us)
 
 
+# A plan asking for more than this multiple of a joint's torque limit is garbage and never reaches the
+# motors (fallback); below it, an unconverged iterate is saturated at the limits (counted).
+TORQUE_REJECT_RATIO = 1.5
+
+
 @dataclass
 class MPCSettings:
     contact: str = "3d"  # "1d" | "3d"
@@ -106,7 +111,8 @@ class ForceFeedbackMPC:
         self.ocp = build_ocp(robot, collision_model, cfg, x0)
         self.N = s.n_nodes
         self._last: tuple[float, SolveResult] | None = None
-        self._weights_key: tuple | None = None  # (prev_phase, phase, blend) per node of the weights in place
+        self._weights_key: tuple | None = None
+        self.clipped_plans = 0  # plans saturated at the torque limits  # (prev_phase, phase, blend) per node of the weights in place
         self.n = np.array([0.0, 0.0, 1.0])
 
     # ------------------------------------------------------------------------------------------
@@ -144,6 +150,7 @@ class ForceFeedbackMPC:
         x_ref = np.zeros((N + 1, 14 + self.m))
         for k, r in enumerate(refs):
             x_ref[k, :7] = r.q_ref
+            x_ref[k, 7:14] = r.v_ref
             if self.m == 1:
                 x_ref[k, 14] = r.f_ref
             else:
@@ -175,8 +182,11 @@ class ForceFeedbackMPC:
             self._last = None
             return StepOutput(None, res, "non-finite solution", refs)
         lim = self.robot.torque_limit
-        if np.any(np.abs(res.us) > lim * 1.05):
+        excess = float(np.max(np.abs(res.us) / lim))
+        if excess > TORQUE_REJECT_RATIO:
             self._last = None
-            return StepOutput(None, res, "torque plan beyond the limits", refs)
+            return StepOutput(None, res, f"torque plan at {excess:.2f} x the limits", refs)
         self._last = (t, res)
+        # an iterate stopped by the time budget may overshoot the torque bounds a little: saturate it
+        self.clipped_plans += int(excess > 1.0)
         return StepOutput(TorquePlan(t, self.settings.dt, np.clip(res.us, -lim, lim)), res, "", refs)

@@ -106,7 +106,8 @@ def run_scenario2(out: Path, dataset: str | Path | None = None, scene: Scene | s
     q_start = motions[order[0]]["q0"]  # the robot starts at rest where the first motion starts
     pairs = tuple((FOREARM, o.name) for o in scene.obstacles if o.tag == BASE_PLANE_TAG)
     settings = replace(settings or SCENARIO2_SETTINGS, collision_pairs=pairs)
-    meta = {"scenario": 2, "condition": "workpiece, five holes", "reference": f"planner motions ({dataset or 'shipped library'})"}
+    meta = {"scenario": 2, "condition": f"workpiece, five holes, MPC {settings.rate_hz:.0f} Hz / {1e3 * settings.horizon_s:.0f} ms",
+            "reference": f"planner motions ({dataset or 'shipped library'})"}
     run_dir = out / "run"
     run_episode(robot, scene, tasks, settings, run_dir, meta, q_start, seed=seed, video=video, progress=progress,
                 duration=duration, label="scenario 2")

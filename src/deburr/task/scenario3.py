@@ -37,8 +37,10 @@ from deburr.task.scenario1 import plan_hole
 from deburr.task.timeline import DEBURRING, HoleTask, TaskTiming, axis_angle
 
 SEQUENCE = [0, 3, 4, 1, 2]  # hole indices of the workpiece, in the order they are deburred
-SCENARIO3_SETTINGS = MPCSettings(contact="3d", rate_hz=500.0, horizon_s=0.03, n_nodes=15, max_sqp_iters=3,
-                                 max_qp_iters=25)
+# The paper gives no MPC settings for Scenario 3. Scenario 1's (200 Hz, 300 ms, 15 nodes, 3 SQP, 150 QP)
+# are used: on this machine the 30 ms horizon of Scenario 2 does not follow the long approach motions
+# (measured: joint tracking errors above 1 rad in Scenario 2), the 300 ms one does.
+SCENARIO3_SETTINGS = MPCSettings(contact="3d")
 POSE_ERROR_SHIFT = np.array([0.002, -0.0015, 0.001])  # [m] of the simulated workpiece
 POSE_ERROR_YAW_DEG = 1.0  # [deg] about the vertical through the holes' centroid
 PUSH = dict(body="panda_link5", force=np.array([0.0, 20.0, 0.0]), duration=0.3)  # [N], [s]

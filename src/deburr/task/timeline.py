@@ -74,7 +74,8 @@ class TaskRef:
     p_ref: np.ndarray  # (3,) tip position [m]
     R_ref: np.ndarray  # (3, 3) tool_to_world
     f_ref: float  # [N] normal force
-    q_ref: np.ndarray  # (7,) joint reference
+    q_ref: np.ndarray  # (7,) joint reference [rad]
+    v_ref: np.ndarray  # (7,) its velocity [rad/s]
     in_contact: bool  # the contact model is active (insertion, deburring, retract)
 
 
@@ -116,16 +117,18 @@ class HoleTask:
         k = int(np.searchsorted(self.bounds, s, side="right") - 1)
         return min(max(k, 0), RETRACT)
 
-    def _q_ref(self, s: float) -> np.ndarray:
-        """Joint reference at ``s`` seconds into the task: linear between waypoints, held at the ends."""
+    def _q_ref(self, s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Joint reference (position, velocity) at ``s`` seconds into the task: linear between
+        waypoints (velocity = the segment's slope), held at rest beyond the ends."""
         tp = self.t_path
         if s <= tp[0]:
-            return self.q_path[0].copy()
+            return self.q_path[0].copy(), np.zeros(self.q_path.shape[1])
         if s >= tp[-1]:
-            return self.q_path[-1].copy()
+            return self.q_path[-1].copy(), np.zeros(self.q_path.shape[1])
         k = int(np.searchsorted(tp, s, side="right")) - 1
-        a = (s - tp[k]) / (tp[k + 1] - tp[k])
-        return (1.0 - a) * self.q_path[k] + a * self.q_path[k + 1]
+        h = tp[k + 1] - tp[k]
+        a = (s - tp[k]) / h
+        return (1.0 - a) * self.q_path[k] + a * self.q_path[k + 1], (self.q_path[k + 1] - self.q_path[k]) / h
 
     def tilt_rotation(self, s_deb: float) -> np.ndarray:
         """tool_to_world during deburring, ``s_deb`` seconds into the deburring phase."""
@@ -173,7 +176,8 @@ class HoleTask:
             lift = smoothstep((s_phase - tm.force / tm.force_rate) / max(tm.retract - tm.force / tm.force_rate, 1e-3))
             p = self.seat + (standoff_point - self.seat) * lift
         in_contact = phase in (INSERTION, DEBURRING) or (phase == RETRACT and f > 0.0)
-        return TaskRef(phase, prev, blend, p, R, f, self._q_ref(s), in_contact)
+        q_ref, v_ref = self._q_ref(s)
+        return TaskRef(phase, prev, blend, p, R, f, q_ref, v_ref, in_contact)
 
     def flange_circle(self, t: np.ndarray, lever: float) -> np.ndarray:
         """Nominal path (N, 3) of a point ``lever`` metres up the tool axis from the tip."""
