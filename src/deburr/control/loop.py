@@ -67,7 +67,8 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     pending: tuple[int, TorquePlan | None] | None = None  # (step at which it applies, plan)
     next_solve = 0
     clearance = float("nan")
-    tip_ok, slipped_any, slip_run = True, False, 0
+    tip_ok, slip_run = True, 0
+    slipped = [False] * len(tasks)  # per hole: has the tip left this hole's seat
     passes_done = {i: set() for i in range(len(tasks))}
     bar = tqdm(total=n_steps, desc=label, unit="ms", disable=not progress, mininterval=1.0,
                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} ms sim [{elapsed}<{remaining}, {rate_fmt}]")
@@ -114,13 +115,13 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
             # "slipped" for SLIP_PERSIST_S in a row (a single-sample bounce on the stiff seat is not)
             slip_run = slip_run + 1 if (seated_phase and hc.slipped) else 0
             if slip_run * clearance_every * dt_sim >= SLIP_PERSIST_S:
-                slipped_any = True
+                slipped[hi] = True
             if ref.phase == DEBURRING and hc.in_hole:
                 passes_done[hi].add(task.pass_index(t))
         recorder.step(
             t, meas.q, meas.v, tau, world.tip_center(), world.true_tip_force(), lam, ref.p_ref, ref.f_ref,
             ref.phase, hi, clearance, world.other_collision(), tip_ok,
-            slipped_any, ee_pos=world.data.site_xpos[ft_site], ee_ref=ref.p_ref - lever * ref.R_ref[:, 2],
+            slipped[hi], ee_pos=world.data.site_xpos[ft_site], ee_ref=ref.p_ref - lever * ref.R_ref[:, 2],
         )
         if video is not None:
             video.capture(world.data)
