@@ -69,6 +69,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     clearance = float("nan")
     tip_ok, slip_run = True, 0
     slipped = [False] * len(tasks)  # per hole: has the tip left this hole's seat
+    seated_once = [False] * len(tasks)  # per hole: has the tip been seated in it
     passes_done = {i: set() for i in range(len(tasks))}
     bar = tqdm(total=n_steps, desc=label, unit="ms", disable=not progress, mininterval=1.0,
                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} ms sim [{elapsed}<{remaining}, {rate_fmt}]")
@@ -113,7 +114,10 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
             seated_phase = ref.phase in (INSERTION, DEBURRING) and t - task.t0 - task.bounds[INSERTION] > 0.5
             # a slip is the tip leaving the seat for good: the contact classification must say
             # "slipped" for SLIP_PERSIST_S in a row (a single-sample bounce on the stiff seat is not)
-            slip_run = slip_run + 1 if (seated_phase and hc.slipped) else 0
+            # and only once it had been seated (a tip still sliding into its seat has not slipped out)
+            if seated_phase and hc.in_hole:
+                seated_once[hi] = True
+            slip_run = slip_run + 1 if (seated_phase and seated_once[hi] and hc.slipped) else 0
             if slip_run * clearance_every * dt_sim >= SLIP_PERSIST_S:
                 slipped[hi] = True
             if ref.phase == DEBURRING and hc.in_hole:
