@@ -98,7 +98,13 @@ def test_shifted_warm_start_matches_per_column_interpolation():
 def test_joint_reference_matches_np_interp(task):
     for s in (-1.0, 0.0, 0.4, 1.234, 2.999, 3.0, 7.0):
         ref = np.array([np.interp(s, task.t_path, task.q_path[:, j]) for j in range(7)])
-        np.testing.assert_allclose(task._q_ref(s), ref, atol=1e-12)
+        q, v = task._q_ref(s)
+        np.testing.assert_allclose(q, ref, atol=1e-12)
+        if s in (0.0, 3.0):
+            continue  # on the end points themselves the reference is at rest
+        h = 1e-6  # the velocity is the slope of the interpolation (zero beyond the ends)
+        fd = (np.array([np.interp(s + h, task.t_path, task.q_path[:, j]) for j in range(7)]) - ref) / h
+        np.testing.assert_allclose(v, fd, atol=1e-6)
 
 
 def test_rate_limiter_bounds_the_torque_step():
