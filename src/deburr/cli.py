@@ -73,7 +73,7 @@ def _cmd_scenario(args) -> int:
     video = not args.no_video
     if args.number == 2:
         from deburr.control.mpc import MPCSettings
-        from deburr.task.scenario2 import SCENARIO2_SETTINGS, run_scenario2
+        from deburr.scenarios.scenario2 import SCENARIO2_SETTINGS, run_scenario2
 
         base = SCENARIO2_SETTINGS if args.mpc == "paper" else MPCSettings(contact="3d")
         metrics = run_scenario2(out, dataset=args.dataset, scene=args.scene or "workpiece",
@@ -81,7 +81,7 @@ def _cmd_scenario(args) -> int:
                                 duration=args.duration)
         _print_holes(metrics)
     elif args.number == 3:
-        from deburr.task.scenario3 import SCENARIO3_SETTINGS, run_scenario3
+        from deburr.scenarios.scenario3 import SCENARIO3_SETTINGS, run_scenario3
 
         metrics = run_scenario3(out, use_prior=not args.no_prior, compare=args.compare, ckpt=args.ckpt,
                                 scene=args.scene or "workpiece",
@@ -90,7 +90,7 @@ def _cmd_scenario(args) -> int:
         _print_holes(metrics)
     else:
         from deburr.control.mpc import MPCSettings
-        from deburr.task.scenario1 import ALL_CONDITIONS, Condition, run_condition, write_scenario1_report
+        from deburr.scenarios.scenario1 import ALL_CONDITIONS, Condition, run_condition, write_scenario1_report
 
         conds = ALL_CONDITIONS if args.all else [Condition(args.contact, args.obstacle)]
         settings = MPCSettings(solve_timing=args.solve_timing)

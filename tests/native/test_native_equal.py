@@ -4,7 +4,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-native = pytest.importorskip("deburr.native", reason="native extension not built")
+native = pytest.importorskip("deburr.ocp.native_twin", reason="native extension not built")
 
 from deburr.contact.action import SoftContactActionModel  # noqa: E402
 from deburr.contact.finite_diff import rotated_frame_model  # noqa: E402
@@ -14,7 +14,7 @@ from deburr.models.robot import Q_HOME, build_robot  # noqa: E402
 from deburr.models.scene import parse_scene  # noqa: E402
 from deburr.ocp.builder import OCPConfig, build_ocp  # noqa: E402
 from deburr.ocp.constraints import CollisionConstraint, JointLimitConstraint, TorqueLimitConstraint  # noqa: E402
-from deburr.ocp.phases import INSERTION  # noqa: E402
+from deburr.ocp.phases import INSERTION_WEIGHTS  # noqa: E402
 from deburr.ocp.residuals import (  # noqa: E402
     GravityControlResidual,
     NormalForceResidual,
@@ -137,7 +137,7 @@ def test_full_solve_same_with_both_backends(robot, cm, kind):
     tip = robot.tip_pose(Q_HOME)
     results = {}
     for backend in ("python", "native"):
-        cfg = OCPConfig(contact=kind, dt=0.02, n_nodes=10, weights=INSERTION, max_qp_iters=100, kappa=1.0,
+        cfg = OCPConfig(contact=kind, dt=0.02, n_nodes=10, weights=INSERTION_WEIGHTS, max_qp_iters=100, kappa=1.0,
                         collision_pairs=(("link5", "wall"), ("link4", "rib")), backend=backend)
         ocp = build_ocp(robot, cm, cfg, x0)
         assert ocp.backend == backend

@@ -6,7 +6,7 @@ import pytest
 from deburr.models.errors import ConfigError
 from deburr.models.robot import Q_HOME, build_robot
 from deburr.ocp.builder import OCPConfig, build_ocp
-from deburr.ocp.phases import DEBURRING, INSERTION, TRAJECTORY_FOLLOWING
+from deburr.ocp.phases import DEBURRING_WEIGHTS, INSERTION_WEIGHTS, TRAJECTORY_WEIGHTS
 
 
 @pytest.fixture(scope="module")
@@ -15,7 +15,7 @@ def robot():
 
 
 def pressing_ocp(robot, contact, n_nodes, dt=0.02, **kw):
-    cfg = OCPConfig(contact=contact, dt=dt, n_nodes=n_nodes, weights=INSERTION, max_qp_iters=100, **kw)
+    cfg = OCPConfig(contact=contact, dt=dt, n_nodes=n_nodes, weights=INSERTION_WEIGHTS, max_qp_iters=100, **kw)
     m = 1 if contact == "1d" else 3
     x0 = np.concatenate([Q_HOME, np.zeros(7), np.zeros(m)])
     ocp = build_ocp(robot, None, cfg, x0)
@@ -41,10 +41,10 @@ def test_references_update_without_rebuilding(robot):
     problem = ocp.problem
     ocp.set_references(f_ref=np.linspace(0.0, 20.0, 6))
     assert [t.normal_force.f_ref for t in ocp.nodes] == pytest.approx(list(np.linspace(0.0, 20.0, 6)))
-    ocp.set_phase_weights([TRAJECTORY_FOLLOWING] * 3 + [DEBURRING] * 3)
+    ocp.set_phase_weights([TRAJECTORY_WEIGHTS] * 3 + [DEBURRING_WEIGHTS] * 3)
     assert ocp.nodes[0].normal_force.weight[0] == 0.0
-    assert ocp.nodes[4].normal_force.weight[0] == DEBURRING.normal_force
-    assert ocp.nodes[5].normal_force.weight[0] == DEBURRING.normal_force_terminal
+    assert ocp.nodes[4].normal_force.weight[0] == DEBURRING_WEIGHTS.normal_force
+    assert ocp.nodes[5].normal_force.weight[0] == DEBURRING_WEIGHTS.normal_force_terminal
     assert ocp.problem is problem
     res = ocp.solve(x0)
     xs, us = ocp.shift_warm_start(res)
@@ -57,7 +57,7 @@ def test_references_update_without_rebuilding(robot):
 def test_weight_changes_take_effect(robot):
     ocp, x0 = pressing_ocp(robot, "3d", n_nodes=5)
     res_force = ocp.solve(x0)
-    ocp.set_phase_weights(TRAJECTORY_FOLLOWING)  # no force cost at all
+    ocp.set_phase_weights(TRAJECTORY_WEIGHTS)  # no force cost at all
     res_free = ocp.solve(x0)
     assert res_force.xs[-1, 16] > 20.0
     assert abs(res_free.xs[-1, 16]) < 5.0

@@ -5,7 +5,7 @@ from dataclasses import fields
 import pytest
 
 from deburr.models.errors import ConfigError
-from deburr.ocp.phases import DEBURRING, INSERTION, PHASES, PRE_CONTACT, TRAJECTORY_FOLLOWING, PhaseWeights, blend
+from deburr.ocp.phases import DEBURRING_WEIGHTS, INSERTION_WEIGHTS, PHASE_WEIGHTS, PRE_CONTACT_WEIGHTS, Phase, TRAJECTORY_WEIGHTS, PhaseWeights, blend
 
 
 def changed(a: PhaseWeights, b: PhaseWeights) -> set[str]:
@@ -13,7 +13,7 @@ def changed(a: PhaseWeights, b: PhaseWeights) -> set[str]:
 
 
 def test_trajectory_following_tracks_state_only():
-    w = TRAJECTORY_FOLLOWING
+    w = TRAJECTORY_WEIGHTS
     assert w.state_q > 0 and w.state_v > 0
     for name in ("position", "position_terminal", "orientation", "orientation_terminal", "normal_force",
                  "normal_force_terminal", "tangential_force", "tangential_force_terminal"):
@@ -21,41 +21,42 @@ def test_trajectory_following_tracks_state_only():
 
 
 def test_pre_contact_raises_pose_and_lowers_state_reference():
-    assert changed(TRAJECTORY_FOLLOWING, PRE_CONTACT) == {
+    assert changed(TRAJECTORY_WEIGHTS, PRE_CONTACT_WEIGHTS) == {
         "position", "position_terminal", "orientation", "orientation_terminal", "state_q", "state_v"}
-    assert PRE_CONTACT.position > 0 and PRE_CONTACT.orientation > 0
-    assert PRE_CONTACT.state_q < TRAJECTORY_FOLLOWING.state_q
-    assert PRE_CONTACT.state_v < TRAJECTORY_FOLLOWING.state_v
-    assert PRE_CONTACT.normal_force == 0 and PRE_CONTACT.tangential_force == 0
+    assert PRE_CONTACT_WEIGHTS.position > 0 and PRE_CONTACT_WEIGHTS.orientation > 0
+    assert PRE_CONTACT_WEIGHTS.state_q < TRAJECTORY_WEIGHTS.state_q
+    assert PRE_CONTACT_WEIGHTS.state_v < TRAJECTORY_WEIGHTS.state_v
+    assert PRE_CONTACT_WEIGHTS.normal_force == 0 and PRE_CONTACT_WEIGHTS.tangential_force == 0
 
 
 def test_insertion_builds_force_keeps_orientation_and_drops_configuration():
-    assert changed(PRE_CONTACT, INSERTION) == {
+    assert changed(PRE_CONTACT_WEIGHTS, INSERTION_WEIGHTS) == {
         "normal_force", "normal_force_terminal", "tangential_force", "tangential_force_terminal", "state_q",
         "position", "position_terminal"}
-    assert INSERTION.normal_force > 0 and INSERTION.tangential_force > 0
-    assert INSERTION.orientation == PRE_CONTACT.orientation > 0
-    assert INSERTION.state_q == 0.0
+    assert INSERTION_WEIGHTS.normal_force > 0 and INSERTION_WEIGHTS.tangential_force > 0
+    assert INSERTION_WEIGHTS.orientation == PRE_CONTACT_WEIGHTS.orientation > 0
+    assert INSERTION_WEIGHTS.state_q == 0.0
 
 
 def test_deburring_tracks_circle_with_force_and_tangential_suppression():
-    assert changed(INSERTION, DEBURRING) == {"position", "position_terminal", "tangential_force",
+    assert changed(INSERTION_WEIGHTS, DEBURRING_WEIGHTS) == {"position", "position_terminal", "tangential_force",
                                              "tangential_force_terminal"}
-    assert DEBURRING.position > INSERTION.position
-    assert DEBURRING.normal_force > 0 and DEBURRING.tangential_force > 0 and DEBURRING.orientation > 0
-    assert DEBURRING.state_q == 0.0
+    assert DEBURRING_WEIGHTS.position > INSERTION_WEIGHTS.position
+    assert DEBURRING_WEIGHTS.normal_force > 0 and DEBURRING_WEIGHTS.tangential_force > 0 and DEBURRING_WEIGHTS.orientation > 0
+    assert DEBURRING_WEIGHTS.state_q == 0.0
 
 
 def test_published_starting_values():
-    assert DEBURRING.normal_force == 0.01 and DEBURRING.normal_force_terminal == 0.05
-    assert DEBURRING.position == 65.0 and DEBURRING.position_terminal == 100.0
-    assert DEBURRING.orientation == 20.0 and DEBURRING.control == 1e-4
-    assert TRAJECTORY_FOLLOWING.state_q == 10.0  # tracking weight (see phases.py), not posture regularisation
-    assert set(PHASES) == {"trajectory_following", "pre_contact", "insertion", "deburring"}
+    assert DEBURRING_WEIGHTS.normal_force == 0.01 and DEBURRING_WEIGHTS.normal_force_terminal == 0.05
+    assert DEBURRING_WEIGHTS.position == 65.0 and DEBURRING_WEIGHTS.position_terminal == 100.0
+    assert DEBURRING_WEIGHTS.orientation == 20.0 and DEBURRING_WEIGHTS.control == 1e-4
+    assert TRAJECTORY_WEIGHTS.state_q == 10.0  # tracking weight (see phases.py), not posture regularisation
+    assert set(PHASE_WEIGHTS) == set(Phase)  # every phase has its weights
+    assert PHASE_WEIGHTS[Phase.RETRACT] is INSERTION_WEIGHTS  # the force ramps down as it ramped up
 
 
 def test_blend_is_smooth_and_hits_the_ends():
-    a, b = PRE_CONTACT, INSERTION
+    a, b = PRE_CONTACT_WEIGHTS, INSERTION_WEIGHTS
     assert blend(a, b, 0.0) == a and blend(a, b, 1.0) == b
     mid = blend(a, b, 0.5)
     assert mid.normal_force == pytest.approx(0.5 * (a.normal_force + b.normal_force))

@@ -9,7 +9,7 @@ import pytest
 from deburr.cli import main
 from deburr.prior.checkpoint import CheckpointError
 from deburr.prior.evaluate import METRIC_KEYS, SOURCE_KEYS, EvalError, evaluate, final_config_modes
-from deburr.task.scenario3 import shipped_checkpoint
+from deburr.prior.checkpoint import shipped_checkpoint
 
 TOP_KEYS = {"checkpoint", "scene", "seed", "n_samples", "steps", "guidance", "threads", "cpu_load_1min", "queries",
             "check", "baseline", "baseline_ik_converged_rate", *METRIC_KEYS}

@@ -22,13 +22,13 @@ import numpy as np
 
 from deburr.control.mpc import shifted_warm_start
 from deburr.models.robot import Q_HOME, RobotModel
-from deburr.ocp.phases import DEBURRING, PhaseWeights
+from deburr.ocp.phases import DEBURRING_WEIGHTS, PhaseWeights
 
 
 class RigidBaselineMPC:
     def __init__(self, robot: RobotModel, n_nodes: int, dt: float, max_qp_iters: int, termination_tolerance: float,
                  max_sqp_iters: int = 3, eps_abs: float = 1e-4, eps_rel: float = 0.0,
-                 weights: PhaseWeights = DEBURRING, q0: np.ndarray | None = None):
+                 weights: PhaseWeights = DEBURRING_WEIGHTS, q0: np.ndarray | None = None):
         self.robot = robot
         self.N, self.dt, self.max_sqp_iters = int(n_nodes), float(dt), int(max_sqp_iters)
         model = robot.model

@@ -46,7 +46,7 @@ def mpc_settings(name: str) -> MPCSettings:
     if name == "scenario1":
         return replace(MPCSettings(), solve_budget=0.0)  # 200 Hz, 15 nodes over 300 ms, 3 SQP, 150 QP
     if name == "scenario2":
-        from deburr.task.scenario2 import SCENARIO2_SETTINGS
+        from deburr.scenarios.scenario2 import SCENARIO2_SETTINGS
 
         return replace(SCENARIO2_SETTINGS, solve_budget=0.0)  # 500 Hz, 15 nodes over 30 ms, 3 SQP, 25 QP
     raise ConfigError(f"unknown settings '{name}', allowed: {list(SETTINGS)}")
@@ -239,13 +239,13 @@ def closed_loop_realtime_factor(robot, scene, task, duration: float, contact: st
                                 collision: bool = True, seed: int = 0, threads: int = 1) -> dict:
     """Wall time / simulated time of a closed-loop Scenario 1 run from the start (MuJoCo world at 1 kHz,
     the MPC at 200 Hz with Scenario 1 settings and measured solve timing, no video)."""
-    from deburr.control.loop import run_closed_loop
+    from deburr.scenarios.loop import run_closed_loop
     from deburr.eval.runlog import RunLogRecorder
     from deburr.models.geometry import build_collision_model
     from deburr.models.mujoco_world import WorldParams
     from deburr.models.robot import FOREARM, Q_HOME
     from deburr.sim.world import SensorNoise, World
-    from deburr.task.scenario1 import WALL_TAG
+    from deburr.scenarios.scenario1 import WALL_TAG
 
     q_start = scene.start_q if scene.start_q is not None else Q_HOME
     pairs = tuple((FOREARM, o.name) for o in scene.obstacles if o.tag == WALL_TAG) if collision else ()

@@ -18,7 +18,7 @@ from deburr.models.errors import ConfigError
 from deburr.models.robot import FOREARM, Q_HOME, RobotModel
 from deburr.models.scene import Scene
 from deburr.planning.ik import solve_ik
-from deburr.task.scenario1 import WALL_TAG, plan_hole
+from deburr.scenarios.scenario1 import WALL_TAG, plan_hole
 from deburr.task.timeline import DEBURRING, HoleTask, TaskTiming
 
 IK_GRID_S = 0.01  # [s] spacing of the IK samples the spline passes through

@@ -16,17 +16,8 @@ import numpy as np
 from deburr.control.interp import TorquePlan
 from deburr.models.errors import ConfigError
 from deburr.models.robot import RobotModel
-from deburr.ocp import PHASES, OCPConfig, SolveResult, blend, build_ocp
-from deburr.task.timeline import DEBURRING, INSERTION, PRECONTACT, RETRACT, TRAJECTORY, TaskRef
-
-# timeline phase -> OCP phase weights (the retract reuses the insertion weights: force ramping down)
-PHASE_WEIGHTS = {
-    TRAJECTORY: PHASES["trajectory_following"],
-    PRECONTACT: PHASES["pre_contact"],
-    INSERTION: PHASES["insertion"],
-    DEBURRING: PHASES["deburring"],
-    RETRACT: PHASES["insertion"],
-}
+from deburr.ocp import PHASE_WEIGHTS, OCPConfig, SolveResult, blend, build_ocp
+from deburr.task.timeline import TaskRef
 
 
 def _interp_rows(values: np.ndarray, ks: np.ndarray) -> np.ndarray:

@@ -24,21 +24,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from enum import IntEnum
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-
-class Phase(IntEnum):
-    """Task phase of a physics step (stored as int8 in ``RunLog.phase``)."""
-
-    TRAJECTORY = 0  # trajectory following towards the hole
-    PRE_CONTACT = 1
-    INSERTION = 2
-    DEBURRING = 3
-    RETRACT = 4
+from deburr.ocp.phases import Phase  # noqa: F401  (the run log's phase column holds these)
 
 
 NO_HOLE = -1  # value of ``hole_index`` when no hole is active

@@ -19,7 +19,7 @@ from deburr.contact.soft import ContactParams, SoftContactDynamics
 from deburr.models.errors import ConfigError
 from deburr.models.robot import RobotModel
 from deburr.ocp.constraints import CollisionConstraint, JointLimitConstraint, TorqueLimitConstraint
-from deburr.ocp.phases import DEBURRING, PhaseWeights
+from deburr.ocp.phases import DEBURRING_WEIGHTS, PhaseWeights
 from deburr.ocp.residuals import (
     GravityControlResidual,
     NormalForceResidual,
@@ -40,7 +40,7 @@ class OCPConfig:
     kappa: float = 0.0  # [1/s] pull of lambda towards the anchored spring law
     normal: tuple[float, float, float] = (0.0, 0.0, 1.0)  # contact direction n (hole axis), world
     contact_frame: str = "tool_tip"
-    weights: PhaseWeights = field(default_factory=lambda: DEBURRING)
+    weights: PhaseWeights = field(default_factory=lambda: DEBURRING_WEIGHTS)
     collision_pairs: tuple[tuple[str, str], ...] = ()  # (robot capsule, scene solid) names
     collision_eps: float = 0.01  # [m] signed-distance margin
     torque_limits: bool = True
@@ -101,13 +101,14 @@ class SolveResult:
 
 
 def _native_module():
-    """deburr.native, or None (with a one-line warning) when the extension cannot be imported."""
+    """:mod:`deburr.ocp.native_twin`, or None (with a one-line warning) when the compiled extension cannot be
+    imported (the only import kept inside a function: the extension is optional)."""
     try:
-        from deburr import native
+        from deburr.ocp import native_twin
     except ImportError as exc:
         warnings.warn(f"deburr: native extension unavailable ({exc}); using the Python backend", stacklevel=3)
         return None
-    return native
+    return native_twin
 
 
 class NodeTerms:
@@ -152,6 +153,7 @@ class OCP:
         self.robot = robot
         self.config = config
         native = _native_module() if config.backend == "native" else None
+        self._native = native
         self.backend = "native" if native is not None else "python"
         # the Python dynamics and node terms are the source of every parameter; the native models copy them
         dyn_cls = native.LinkedDynamics if native is not None else SoftContactDynamics
@@ -267,11 +269,9 @@ class OCP:
         models (no-op for the Python backend)."""
         if self.native_models is None:
             return
-        from deburr.native import push_dynamics, push_params
-
-        push_dynamics(self.dyn, self.dyn.native)
+        self._native.push_dynamics(self.dyn, self.dyn.native)
         for model, nmodel in zip(self.models(), self.native_models):
-            push_params(model, nmodel)
+            self._native.push_params(model, nmodel)
 
     def set_anchor(self, p_c) -> None:
         """Anchor p_c [m] (world) of the spring law (used by the kappa consistency term)."""
@@ -302,9 +302,7 @@ class OCP:
                               f"got {len(xs_init)} and {len(us_init)}")
         xs_init[0] = x0.copy()
         if self.native_models is not None:
-            from deburr.native import push_dynamics
-
-            push_dynamics(self.dyn, self.dyn.native)  # also catches parameters written directly on self.dyn
+            self._native.push_dynamics(self.dyn, self.dyn.native)  # also catches parameters written directly on self.dyn
         iters = max_sqp_iters or self.config.max_sqp_iters
         t0 = time.perf_counter()
         converged = bool(self.solver.solve(xs_init, us_init, iters, False))

@@ -16,7 +16,7 @@ from deburr.models.errors import ConfigError
 from deburr.models.robot import Q_HOME, RobotModel, build_robot
 from deburr.models.scene import frame_from_axis, load_scene
 from deburr.ocp.builder import OCPConfig, build_ocp
-from deburr.ocp.phases import INSERTION
+from deburr.ocp.phases import INSERTION_WEIGHTS
 
 
 class _IterationPrinter(mim_solvers.CallbackAbstract):
@@ -59,7 +59,7 @@ def run_demo(contact: str = "3d", n_nodes: int = 15, dt: float = 0.02, max_sqp_i
     q0 = seat_configuration(robot, p_seat, R_tip)
     m = 1 if contact == "1d" else 3
     x0 = np.concatenate([q0, np.zeros(7), np.zeros(m)])
-    cfg = OCPConfig(contact=contact, dt=dt, n_nodes=n_nodes, normal=tuple(hole.axis), weights=INSERTION,
+    cfg = OCPConfig(contact=contact, dt=dt, n_nodes=n_nodes, normal=tuple(hole.axis), weights=INSERTION_WEIGHTS,
                     max_sqp_iters=max_sqp_iters)
     ocp = build_ocp(robot, None, cfg, x0)
     ocp.set_references(p_ref=p_seat, R_ref=R_tip, f_ref=f_ref, n=hole.axis, x_ref=x0)

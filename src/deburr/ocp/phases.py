@@ -14,10 +14,27 @@ gravity-compensated control 1e-4, state 0.02).
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields, replace
+from enum import IntEnum
 
 import numpy as np
 
 from deburr.models.errors import ConfigError
+
+
+class Phase(IntEnum):
+    """The task phases: the paper's four, plus the retract. The one vocabulary of the timeline, the weights,
+    the run log (stored as int8) and the reports."""
+
+    TRAJECTORY = 0  # trajectory following: the joint reference carries the arm towards the hole
+    PRE_CONTACT = 1  # the tip to the stand-off point, then down to the seat
+    INSERTION = 2  # the normal force ramps up
+    DEBURRING = 3  # circular passes at the reference force
+    RETRACT = 4  # the force ramps down, the tip lifts
+
+    @property
+    def label(self) -> str:
+        """Human name (``"pre-contact"``)."""
+        return self.name.lower().replace("_", "-").replace("trajectory", "trajectory following")
 
 
 @dataclass(frozen=True)
@@ -52,37 +69,32 @@ class PhaseWeights:
 # state weight is a tracking weight, not the posture regularisation (0.02) of the published
 # polishing OCP: with 0.02 the closed loop lagged the reference by more than 20 cm over 2 s
 # (measured in Scenario 1); 10 / 0.5 follow it to within a few mm.
-TRAJECTORY_FOLLOWING = PhaseWeights(
+TRAJECTORY_WEIGHTS = PhaseWeights(
     state_q=10.0, state_v=0.5, state_lambda=0.0, control=1e-4,
 )
-PRE_CONTACT = PhaseWeights(
+PRE_CONTACT_WEIGHTS = PhaseWeights(
     position=65.0, position_terminal=100.0, orientation=20.0, orientation_terminal=20.0,
     state_q=0.002, state_v=0.02, control=1e-4,
 )
-INSERTION = PhaseWeights(
+INSERTION_WEIGHTS = PhaseWeights(
     position=30.0, position_terminal=30.0, orientation=20.0, orientation_terminal=20.0,
     normal_force=0.01, normal_force_terminal=0.05, tangential_force=0.1, tangential_force_terminal=0.1,
     state_q=0.0, state_v=0.02, control=1e-4,
 )
-DEBURRING = PhaseWeights(
+DEBURRING_WEIGHTS = PhaseWeights(
     position=65.0, position_terminal=100.0, orientation=20.0, orientation_terminal=20.0,
     normal_force=0.01, normal_force_terminal=0.05, tangential_force=0.05, tangential_force_terminal=0.05,
     state_q=0.0, state_v=0.02, control=1e-4,
 )
 
-PHASES: dict[str, PhaseWeights] = {
-    "trajectory_following": TRAJECTORY_FOLLOWING,
-    "pre_contact": PRE_CONTACT,
-    "insertion": INSERTION,
-    "deburring": DEBURRING,
+# The weights of each phase (the retract reuses the insertion weights: the force ramping down).
+PHASE_WEIGHTS: dict[Phase, PhaseWeights] = {
+    Phase.TRAJECTORY: TRAJECTORY_WEIGHTS,
+    Phase.PRE_CONTACT: PRE_CONTACT_WEIGHTS,
+    Phase.INSERTION: INSERTION_WEIGHTS,
+    Phase.DEBURRING: DEBURRING_WEIGHTS,
+    Phase.RETRACT: INSERTION_WEIGHTS,
 }
-
-
-def phase(name: str) -> PhaseWeights:
-    try:
-        return PHASES[name]
-    except KeyError:
-        raise ConfigError(f"unknown phase '{name}', allowed: {sorted(PHASES)}") from None
 
 
 def blend(a: PhaseWeights, b: PhaseWeights, s: float) -> PhaseWeights:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from importlib import resources
 from pathlib import Path
 
 import torch
@@ -17,6 +18,11 @@ import torch
 from deburr.models.errors import ConfigError
 
 FORMAT = "deburr-prior-v1"
+
+
+def shipped_checkpoint() -> Path:
+    """The prior checkpoint shipped with the package (trained on the workpiece dataset)."""
+    return Path(str(resources.files("deburr.data").joinpath("checkpoints", "prior_workpiece.pt")))
 
 
 class CheckpointError(ConfigError):

@@ -275,7 +275,7 @@ def evaluate(ckpt: str | Path | None = None, scene=None, n_queries: int = 40, se
     if latency_repeats < 1:
         raise EvalError(f"latency repeats must be >= 1, got {latency_repeats}")
     if ckpt is None:
-        from deburr.task.scenario3 import shipped_checkpoint
+        from deburr.prior.checkpoint import shipped_checkpoint
 
         ckpt = shipped_checkpoint()
     ckpt = Path(ckpt)

@@ -24,9 +24,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from deburr.models.scene import Hole, frame_from_axis
+from deburr.ocp.phases import Phase
 
-TRAJECTORY, PRECONTACT, INSERTION, DEBURRING, RETRACT = range(5)
-PHASE_NAMES = ("trajectory_following", "pre_contact", "insertion", "deburring", "retract")
+TRAJECTORY, PRE_CONTACT, INSERTION, DEBURRING, RETRACT = Phase  # the phases, by their short names
 
 
 def smoothstep(s: float) -> float:
@@ -68,8 +68,8 @@ class TaskTiming:
 class TaskRef:
     """References at one instant."""
 
-    phase: int  # the phase that holds at t
-    prev_phase: int  # the phase blended from
+    phase: Phase  # the phase that holds at t
+    prev_phase: Phase  # the phase blended from
     blend: float  # 0 = prev_phase weights, 1 = phase weights
     p_ref: np.ndarray  # (3,) tip position [m]
     R_ref: np.ndarray  # (3, 3) tool_to_world
@@ -112,10 +112,10 @@ class HoleTask:
     def duration(self) -> float:
         return float(self.bounds[-1])
 
-    def phase_at(self, t: float) -> int:
+    def phase_at(self, t: float) -> Phase:
         s = t - self.t0
         k = int(np.searchsorted(self.bounds, s, side="right") - 1)
-        return min(max(k, 0), RETRACT)
+        return Phase(min(max(k, 0), RETRACT))
 
     def _q_ref(self, s: float) -> tuple[np.ndarray, np.ndarray]:
         """Joint reference (position, velocity) at ``s`` seconds into the task: linear between
@@ -154,13 +154,13 @@ class HoleTask:
         phase = self.phase_at(t)
         s_phase = s - self.bounds[phase]
         blend = smoothstep(s_phase / tm.blend) if phase > TRAJECTORY else 1.0
-        prev = max(phase - 1, TRAJECTORY)
+        prev = Phase(max(phase - 1, TRAJECTORY))
         standoff_point = self.seat + tm.standoff * self.n
         R = self.R0
         f = 0.0
         if phase == TRAJECTORY:
             p = standoff_point
-        elif phase == PRECONTACT:
+        elif phase == PRE_CONTACT:
             # hold the stand-off point for the first half, then descend to the seat
             down = smoothstep((s_phase - 0.5 * tm.precontact) / (0.5 * tm.precontact))
             p = standoff_point + (self.seat - standoff_point) * down

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from deburr.control.loop import run_closed_loop
+from deburr.scenarios.loop import run_closed_loop
 from deburr.control.mpc import ForceFeedbackMPC, MPCSettings
 from deburr.eval.metrics import force_manipulability
 from deburr.eval.runlog import RunLogRecorder

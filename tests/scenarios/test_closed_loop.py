@@ -6,14 +6,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from deburr.control.loop import run_closed_loop
+from deburr.scenarios.loop import run_closed_loop
 from deburr.control.mpc import ForceFeedbackMPC, MPCSettings
 from deburr.eval.runlog import RunLogRecorder
 from deburr.models.geometry import build_collision_model
 from deburr.models.robot import Q_HOME, build_robot
 from deburr.models.scene import load_scene
 from deburr.sim.world import SensorNoise, World
-from deburr.task.scenario1 import plan_hole
+from deburr.scenarios.scenario1 import plan_hole
 from deburr.task.timeline import TaskTiming
 
 FAULTY_SOLVES = (2, 3)  # the joint reading is NaN while the MPC makes its 3rd and 4th solve

@@ -20,7 +20,6 @@ import json
 import math
 import time
 from dataclasses import dataclass, replace
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -31,9 +30,10 @@ from deburr.models.robot import FOREARM, Q_HOME, RobotModel, build_robot
 from deburr.models.scene import Scene, load_scene
 from deburr.planning.collision import CollisionChecker
 from deburr.planning.ik import pose_errors, precontact_pose, solve_ik
+from deburr.prior.checkpoint import shipped_checkpoint
 from deburr.sim.world import Disturbance
-from deburr.task.runner import run_episode
-from deburr.task.scenario1 import plan_hole
+from deburr.scenarios.runner import run_episode
+from deburr.scenarios.scenario1 import plan_hole
 from deburr.task.timeline import DEBURRING, HoleTask, TaskTiming, axis_angle
 
 SEQUENCE = [0, 3, 4, 1, 2]  # hole indices of the workpiece, in the order they are deburred
@@ -44,10 +44,6 @@ SCENARIO3_SETTINGS = MPCSettings(contact="3d")
 POSE_ERROR_SHIFT = np.array([0.002, -0.0015, 0.001])  # [m] of the simulated workpiece
 POSE_ERROR_YAW_DEG = 1.0  # [deg] about the vertical through the holes' centroid
 PUSH = dict(body="panda_link5", force=np.array([0.0, 20.0, 0.0]), duration=0.3)  # [N], [s]
-
-
-def shipped_checkpoint() -> Path:
-    return Path(str(resources.files("deburr.data").joinpath("checkpoints", "prior_workpiece.pt")))
 
 
 @dataclass

@@ -20,7 +20,7 @@ from deburr.control.mpc import MPCSettings
 from deburr.models.errors import ConfigError
 from deburr.models.robot import FOREARM, Q_HOME, build_robot
 from deburr.models.scene import Scene, load_scene
-from deburr.task.runner import run_episode
+from deburr.scenarios.runner import run_episode
 from deburr.planning.collision import CollisionChecker
 from deburr.task.timeline import HoleTask, TaskTiming, smoothstep
 

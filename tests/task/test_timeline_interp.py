@@ -8,7 +8,7 @@ import pytest
 from deburr.control.interp import SafeHold, TorquePlan
 from deburr.models.robot import Q_HOME, build_robot
 from deburr.models.scene import load_scene
-from deburr.task.timeline import DEBURRING, INSERTION, PRECONTACT, RETRACT, TRAJECTORY, HoleTask, TaskTiming
+from deburr.task.timeline import DEBURRING, INSERTION, PRE_CONTACT, RETRACT, TRAJECTORY, HoleTask, TaskTiming
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +21,7 @@ def task():
 
 def test_phases_in_order(task):
     b = task.bounds
-    assert [task.phase_at(b[k] + 1e-6) for k in range(5)] == [TRAJECTORY, PRECONTACT, INSERTION, DEBURRING, RETRACT]
+    assert [task.phase_at(b[k] + 1e-6) for k in range(5)] == [TRAJECTORY, PRE_CONTACT, INSERTION, DEBURRING, RETRACT]
     assert task.duration == pytest.approx(3.0 + 1.5 + 1.5 + 10.0 + 1.5)
 
 
@@ -29,7 +29,7 @@ def test_force_ramp_and_contact_flag(task):
     t_ins = task.bounds[INSERTION]
     assert task.at(t_ins + 0.1).f_ref == pytest.approx(6.0)  # 60 N/s
     assert task.at(t_ins + 1.0).f_ref == pytest.approx(30.0)
-    assert not task.at(task.bounds[PRECONTACT] + 0.1).in_contact
+    assert not task.at(task.bounds[PRE_CONTACT] + 0.1).in_contact
     assert task.at(t_ins + 0.01).in_contact
     assert task.at(task.bounds[DEBURRING] + 2.0).f_ref == 30.0
 
@@ -48,7 +48,7 @@ def test_passes_tilt_the_tool_without_spin(task):
 
 
 def test_precontact_descends_to_the_seat(task):
-    t_pre = task.bounds[PRECONTACT]
+    t_pre = task.bounds[PRE_CONTACT]
     top = task.at(t_pre + 0.1).p_ref
     bottom = task.at(task.bounds[INSERTION] - 1e-6).p_ref
     np.testing.assert_allclose(top, task.seat + 0.03 * task.n, atol=1e-12)

@@ -20,7 +20,7 @@ from deburr.models.mujoco_world import WorldParams
 from deburr.models.robot import FOREARM, Q_HOME, RobotModel, build_robot
 from deburr.models.scene import Scene, load_scene
 from deburr.planning.ik import UnreachableHoleError, precontact_pose, solve_ik
-from deburr.task.runner import run_episode
+from deburr.scenarios.runner import run_episode
 from deburr.task.timeline import HoleTask, TaskTiming, smoothstep
 
 WALL_TAG = "wall"
