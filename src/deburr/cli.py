@@ -45,7 +45,8 @@ def _num(x, spec: str = ".2f") -> str:
 
 
 def _print_summary(metrics: dict) -> None:
-    rows = metrics.items() if "normal_force_rmse_N" not in metrics else [("run", metrics)]
+    rows = [(k, v) for k, v in metrics.items() if isinstance(v, dict)] if "normal_force_rmse_N" not in metrics \
+        else [("run", metrics)]
     print(f"{'condition':<24} {'RMSE [N]':>9} {'|Ft|/Fn max':>11} {'cone viol [s]':>13} {'slip':>5} "
           f"{'collision':>9} {'clear [mm]':>10} {'success':>7} {'step p50/p99 [ms]':>19} {'misses':>6} {'fallb':>5}")
     for name, m in rows:
@@ -58,55 +59,76 @@ def _print_summary(metrics: dict) -> None:
 
 
 def _print_holes(metrics: dict) -> None:
-    for name, m in (metrics.items() if "holes" not in metrics else [("run", metrics)]):
+    runs = [(k, v) for k, v in metrics.items() if isinstance(v, dict)] if "holes" not in metrics else [("run", metrics)]
+    for name, m in runs:
         print(f"{name}: success rate {m['success_rate']:.2f}")
         _print_summary({h: hm for h, hm in zip(m.get("hole_names", range(len(m["holes"]))), m["holes"])})
 
 
-def _cmd_scenario(args) -> int:
+def _run_config(args, preset: str, scene):
+    """The run configuration of a closed-loop command: the preset, then the scene file's sections, then
+    ``--config FILE``, then the flags (see deburr.scenarios.config)."""
     from dataclasses import replace
+
+    from deburr.scenarios.config import RunConfig
+
+    cfg = RunConfig.preset(preset).with_overrides(scene.run_config or None, f"scene '{scene.source or scene.name}'")
+    if args.config:
+        cfg = cfg.with_file(args.config)
+    if args.solve_timing is not None:
+        cfg = replace(cfg, mpc=replace(cfg.mpc, solve_timing=args.solve_timing))
+    if args.seed is not None:
+        cfg = cfg.with_overrides({"seed": args.seed}, "--seed")
+    return cfg
+
+
+def _cmd_scenario(args) -> int:
     from pathlib import Path
+
+    from deburr.models.scene import load_scene
+    from deburr.scenarios.manifest import utc_now, write_manifest
 
     if args.repetitions < 1:
         raise ConfigError("--repetitions must be >= 1")
+    started = utc_now()
     out = Path(args.out)
     video = not args.no_video
     if args.number == 2:
-        from deburr.control.mpc import MPCSettings
-        from deburr.scenarios.scenario2 import SCENARIO2_SETTINGS, run_scenario2
+        from deburr.scenarios.scenario2 import run_scenario2
 
-        base = SCENARIO2_SETTINGS if args.mpc == "paper" else MPCSettings(contact="3d")
-        metrics = run_scenario2(out, dataset=args.dataset, scene=args.scene or "workpiece",
-                                settings=replace(base, solve_timing=args.solve_timing), video=video,
+        scene = load_scene(args.scene or "workpiece")
+        config = _run_config(args, "scenario2" if args.mpc == "paper" else "scenario1", scene)
+        metrics = run_scenario2(out, dataset=args.dataset, scene=scene, config=config, video=video,
                                 duration=args.duration)
         _print_holes(metrics)
     elif args.number == 3:
-        from deburr.scenarios.scenario3 import SCENARIO3_SETTINGS, run_scenario3
+        from deburr.scenarios.scenario3 import SCENARIO3_PRESET, run_scenario3
 
+        scene = load_scene(args.scene or "workpiece")
+        config = _run_config(args, SCENARIO3_PRESET, scene)
         metrics = run_scenario3(out, use_prior=not args.no_prior, compare=args.compare, ckpt=args.ckpt,
-                                scene=args.scene or "workpiece",
-                                settings=replace(SCENARIO3_SETTINGS, solve_timing=args.solve_timing), video=video,
-                                duration=args.duration)
+                                scene=scene, config=config, video=video, duration=args.duration)
         _print_holes(metrics)
     else:
-        from deburr.control.mpc import MPCSettings
         from deburr.scenarios.scenario1 import ALL_CONDITIONS, Condition, run_condition, write_scenario1_report
 
+        scene = load_scene(args.scene or "scenario1")
+        config = _run_config(args, "scenario1", scene)
         conds = ALL_CONDITIONS if args.all else [Condition(args.contact, args.obstacle)]
-        settings = MPCSettings(solve_timing=args.solve_timing)
         runs, video_file = {}, None
         for cond in conds:
             for rep in range(args.repetitions):
                 name = cond.name if args.repetitions == 1 else f"{cond.name} (rep {rep + 1})"
                 d = out / cond.slug / f"rep{rep + 1}"
-                run_condition(cond, d, scene=args.scene or "scenario1", repetition=rep, settings=settings,
-                              video=video and rep == 0, duration=args.duration)
+                run_condition(cond, d, config=config, scene=scene, repetition=rep, video=video and rep == 0,
+                              duration=args.duration)
                 runs[name] = d
                 if (d / "run.mp4").exists() and (video_file is None or (cond.obstacle and cond.contact == "3d")):
                     video_file = d / "run.mp4"
         metrics = write_scenario1_report(out, runs, video=video_file)
         _print_summary(metrics)
-    print(f"deburr: wrote {out / 'report.html'} and {out / 'metrics.json'}")
+    write_manifest(out, config, started, extra={"scenario": args.number})
+    print(f"deburr: wrote {out / 'report.html'}, {out / 'metrics.json'} and {out / 'manifest.json'}")
     return 0
 
 
@@ -132,9 +154,14 @@ def build_parser() -> argparse.ArgumentParser:
     def closed_loop_flags(p):
         p.add_argument("--out", default="runs/latest", help="output directory (default: runs/latest)")
         p.add_argument("--no-video", action="store_true", help="do not render the MP4")
-        p.add_argument("--solve-timing", choices=["measured", "ideal"], default="measured",
+        p.add_argument("--solve-timing", choices=["measured", "ideal"], default=None,
                        help="measured: a torque plan reaches the motors after its measured solve time "
                             "(default); ideal: at once (for development, said so in the report)")
+        p.add_argument("--config", metavar="FILE", default=None,
+                       help="run configuration (YAML with any of the sections mpc, world, sensor, timing and "
+                            "seed) applied over the preset and the scene's own sections")
+        p.add_argument("--seed", type=int, default=None, help="seed of the world's noise and disturbances "
+                                                               "(default 0; repetition r uses seed + r)")
         p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
 
     p = sub.add_parser("run", help="the main job: Scenario 1, 3D contact, with the wall")

@@ -4,7 +4,7 @@ import re
 
 import numpy as np
 
-from deburr.eval.metrics import HOLE_METRIC_KEYS, run_metrics
+from deburr.eval.metrics import HOLE_METRIC_KEYS, METRICS_SCHEMA_VERSION, run_metrics
 from deburr.eval.plots import pearson
 from deburr.eval.report import PAPER_SCENARIO1, PAPER_SCENARIO2, write_report
 
@@ -42,6 +42,7 @@ def test_report_scenario1(tmp_path):
     for b in imgs:
         assert base64.b64decode(b)[:8] == b"\x89PNG\r\n\x1a\n"
     doc = json.loads((tmp_path / "metrics.json").read_text())
+    assert doc.pop("schema_version") == METRICS_SCHEMA_VERSION
     assert set(doc) == {n for n, _, _ in conds}
     for m in doc.values():
         assert set(m) == set(HOLE_METRIC_KEYS)
@@ -56,7 +57,7 @@ def test_report_single_condition_metrics_json(tmp_path):
     m = run_metrics(log)
     write_report(tmp_path, "one", [("3D, no wall", log, m)], None)
     doc = json.loads((tmp_path / "metrics.json").read_text())
-    assert set(doc) == set(HOLE_METRIC_KEYS)
+    assert set(doc) == set(HOLE_METRIC_KEYS) | {"schema_version"}
     assert doc["normal_force_rmse_N"] == m["normal_force_rmse_N"]
 
 
@@ -82,7 +83,7 @@ def test_report_scenario3_prior_vs_no_prior(tmp_path):
     write_report(tmp_path, "Scenario 3", [("prior", a, run_metrics(a)),
                                           ("no_prior", b, run_metrics(b))], None)
     doc = json.loads((tmp_path / "metrics.json").read_text())
-    assert set(doc) == {"prior", "no_prior"}
+    assert set(doc) == {"prior", "no_prior", "schema_version"}
     assert doc["prior"]["success_rate"] == 1.0
     assert np.isclose(doc["no_prior"]["success_rate"], 2 / 3)
     assert "time_to_reach_s" in doc["prior"]["holes"][0]
@@ -100,4 +101,4 @@ def test_report_from_saved_runs_uses_scenario_paper_numbers(tmp_path):
     _no_network(page)
     assert "5.35" in page and "tool slides out" in page
     doc = json.loads((tmp_path / "rep" / "metrics.json").read_text())
-    assert set(doc) == set(runs)
+    assert set(doc) == set(runs) | {"schema_version"}

@@ -34,8 +34,9 @@ from deburr.control.mpc import shifted_warm_start
 from deburr.bench.replay import DeburringPass, Replay, deburring_pass
 from deburr.control.mpc import ForceFeedbackMPC, MPCSettings
 from deburr.models.errors import ConfigError
+from deburr.scenarios.config import MPC_PRESETS
 
-SETTINGS = ("scenario1", "scenario2")
+SETTINGS = tuple(MPC_PRESETS)  # "scenario1", "scenario2"
 SQP_MODES = ("fixed3", "tolerance")
 TOLERANCE = 1e-4  # KKT termination tolerance of the "tolerance" mode (OCPConfig's default)
 
@@ -43,13 +44,9 @@ TOLERANCE = 1e-4  # KKT termination tolerance of the "tolerance" mode (OCPConfig
 def mpc_settings(name: str) -> MPCSettings:
     """The scenario's settings without the controller's solve-time budget: the benchmark measures
     what the iterations cost (the budget would cut "exactly 3 SQP iterations" short)."""
-    if name == "scenario1":
-        return replace(MPCSettings(), solve_budget=0.0)  # 200 Hz, 15 nodes over 300 ms, 3 SQP, 150 QP
-    if name == "scenario2":
-        from deburr.scenarios.scenario2 import SCENARIO2_SETTINGS
-
-        return replace(SCENARIO2_SETTINGS, solve_budget=0.0)  # 500 Hz, 15 nodes over 30 ms, 3 SQP, 25 QP
-    raise ConfigError(f"unknown settings '{name}', allowed: {list(SETTINGS)}")
+    if name not in MPC_PRESETS:
+        raise ConfigError(f"unknown settings '{name}', allowed: {list(SETTINGS)}")
+    return replace(MPC_PRESETS[name], solve_budget=0.0)
 
 
 @dataclass(frozen=True)
@@ -249,7 +246,7 @@ def closed_loop_realtime_factor(robot, scene, task, duration: float, contact: st
 
     q_start = scene.start_q if scene.start_q is not None else Q_HOME
     pairs = tuple((FOREARM, o.name) for o in scene.obstacles if o.tag == WALL_TAG) if collision else ()
-    settings = replace(MPCSettings(), contact=contact, collision_pairs=pairs, solve_timing="measured")
+    settings = replace(MPC_PRESETS["scenario1"], contact=contact, collision_pairs=pairs, solve_timing="measured")
     cm = build_collision_model(robot, scene)
     world = World(robot, scene, WorldParams(), SensorNoise(), seed=seed)
     world.reset(q_start)

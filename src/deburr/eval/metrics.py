@@ -34,6 +34,8 @@ SOLVE_PERCENTILE_KEYS = ("p50", "p90", "p99", "max")
 # extra keys by scenario
 SCENARIO_EXTRA_KEYS = {2: ("force_manipulability",), 3: ("time_to_reach_s",)}
 
+# Version of the layout of metrics.json (top-level key ``schema_version``); raised when a key changes meaning.
+METRICS_SCHEMA_VERSION = 1
 MU_DEFAULT = 0.6  # friction coefficient of the paper [-]
 MIN_NORMAL_FOR_RATIO_N = 1.0  # [N] tangential/normal ratio only where lambda_par exceeds this
 

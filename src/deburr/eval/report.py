@@ -22,7 +22,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from deburr.eval import plots
-from deburr.eval.metrics import SOLVE_PERCENTILE_KEYS
+from deburr.eval.metrics import METRICS_SCHEMA_VERSION, SOLVE_PERCENTILE_KEYS
 from deburr.eval.runlog import RunLog, to_jsonable
 
 # ---- the paper's numbers (quoted from the paper, Experiments section) --------------------------
@@ -314,8 +314,8 @@ def write_report(out_dir: str | Path, title: str,
     """Write ``out_dir/metrics.json``, ``out_dir/figures/*.png`` and ``out_dir/report.html``.
 
     conditions: ``(name, log, metrics)`` with ``metrics`` from :func:`run_metrics` (or any dict
-    of the same shape). metrics.json holds the metrics dict for one condition, ``{name: metrics}``
-    for several (Scenario 3: name the conditions "prior" and "no_prior").
+    of the same shape). metrics.json holds ``schema_version`` and the metrics dict for one condition, or
+    ``{name: metrics}`` for several (Scenario 3: name the conditions "prior" and "no_prior").
     paper_reference: e.g. :data:`PAPER_SCENARIO1`; extra_tables: ``(title, headers, rows)``;
     figures: extra ``(caption, png_path)``; video: an MP4, referenced by its name relative to
     ``out_dir`` (copied there if it lies elsewhere); trajectory_plane: "xy" (world x-y, the
@@ -326,6 +326,7 @@ def write_report(out_dir: str | Path, title: str,
     if not conditions:
         raise ValueError("write_report: no conditions")
     doc = conditions[0][2] if len(conditions) == 1 else {n: m for n, _, m in conditions}
+    doc = {"schema_version": METRICS_SCHEMA_VERSION, **doc}
     (out / "metrics.json").write_text(json.dumps(to_jsonable(doc), indent=2))
 
     units = units_of(conditions)

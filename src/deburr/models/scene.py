@@ -25,6 +25,9 @@ File format (see ``deburr/data/scenes/*.yaml``)::
       - {type: plane, name: wall, point: [...], normal: [...], tag: wall}
       - {type: box, name: rib, center: [...], size: [...], rpy: [...]}
       - {type: capsule, name: bar, p0: [...], p1: [...], radius: 0.02}
+    world: {contact_stiffness: 4.0e4, friction: 0.5}                # optional run-configuration sections
+    mpc: {stiffness: 3000.0}                                        # (mpc, world, sensor, timing): see
+                                                                    # deburr.scenarios.config
 """
 
 from __future__ import annotations
@@ -141,6 +144,9 @@ class Scene:
     start_q: np.ndarray | None = None
     source: str = ""
     extras: dict = field(default_factory=dict)
+    # run-configuration sections of the scene file (``mpc``, ``world``, ``sensor``, ``timing``), raw: checked and
+    # applied by deburr.scenarios.config.RunConfig.with_overrides
+    run_config: dict = field(default_factory=dict)
 
     def hole(self, name_or_index: str | int) -> Hole:
         if isinstance(name_or_index, int):
@@ -178,6 +184,9 @@ class Scene:
 
 # ---------------------------------------------------------------------------------------------
 # loading and validation
+
+
+RUN_CONFIG_SECTIONS = ("mpc", "world", "sensor", "timing")  # run-configuration sections a scene may carry
 
 
 class _Ctx:
@@ -299,7 +308,7 @@ def _parse_obstacle(ctx: _Ctx, raw: Any, i: int) -> Obstacle:
 def parse_scene(raw: Any, where: str = "<scene>") -> Scene:
     ctx = _Ctx(where)
     ctx.mapping(raw, "", {"name": True, "holes": True, "obstacles": False, "table": False, "start_q": False,
-                          "extras": False})
+                          "extras": False, **{k: False for k in RUN_CONFIG_SECTIONS}})
     name = ctx.name(raw["name"], "name")
     if not isinstance(raw["holes"], list) or not raw["holes"]:
         ctx.fail("holes", "must be a non-empty list of holes")
@@ -327,8 +336,14 @@ def parse_scene(raw: Any, where: str = "<scene>") -> Scene:
     extras = raw.get("extras", {}) or {}
     if not isinstance(extras, dict):
         ctx.fail("extras", "must be a mapping")
+    run_config = {}
+    for key in RUN_CONFIG_SECTIONS:
+        if raw.get(key) is not None:
+            if not isinstance(raw[key], dict):
+                ctx.fail(key, "must be a mapping of field: value (its fields are checked when a run starts)")
+            run_config[key] = dict(raw[key])
     return Scene(name=name, holes=holes, obstacles=obstacles, table=table, start_q=start_q, source=where,
-                 extras=extras)
+                 extras=extras, run_config=run_config)
 
 
 def shipped_scenes() -> list[str]:

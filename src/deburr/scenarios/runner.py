@@ -13,14 +13,15 @@ import numpy as np
 import pinocchio as pin
 
 from deburr.scenarios.loop import run_closed_loop
-from deburr.control.mpc import ForceFeedbackMPC, MPCSettings
+from deburr.control.mpc import ForceFeedbackMPC
 from deburr.eval.metrics import force_manipulability
 from deburr.eval.runlog import RunLogRecorder
 from deburr.models.geometry import build_collision_model
-from deburr.models.mujoco_world import WorldParams
 from deburr.models.robot import RobotModel
 from deburr.models.scene import Scene
-from deburr.sim.world import Disturbance, SensorNoise, World
+from deburr.scenarios.config import RunConfig
+from deburr.scenarios.manifest import utc_now, write_manifest
+from deburr.sim.world import Disturbance, World
 from deburr.task.timeline import DEBURRING, HoleTask
 
 
@@ -45,16 +46,19 @@ def obstacle_segments_xy(scene: Scene, around: np.ndarray, half_length: float = 
     return segs
 
 
-def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], settings: MPCSettings, out: Path,
-                meta: dict, q_start: np.ndarray, world_params: WorldParams | None = None, seed: int = 0,
-                disturbances: tuple[Disturbance, ...] = (), video: bool = True, progress: bool = True,
-                duration: float | None = None, label: str = "closed loop", world_scene: Scene | None = None) -> Path:
-    """Run ``tasks`` from ``q_start`` and save the run log (and video) into ``out``.
+def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: RunConfig, out: Path,
+                meta: dict, q_start: np.ndarray, disturbances: tuple[Disturbance, ...] = (), video: bool = True,
+                progress: bool = True, duration: float | None = None, label: str = "closed loop",
+                world_scene: Scene | None = None) -> Path:
+    """Run ``tasks`` from ``q_start`` under ``config`` and save the run log, ``manifest.json`` (and video) into
+    ``out``.
 
     ``world_scene`` (default ``scene``) is the scene the simulated world is built from: a different
     one models a workpiece placed with a pose error the controller does not know."""
+    started = utc_now()
+    settings = config.mpc
     cm = build_collision_model(robot, scene)
-    world = World(robot, world_scene or scene, world_params or WorldParams(), SensorNoise(), seed=seed,
+    world = World(robot, world_scene or scene, config.world, config.sensor, seed=config.seed,
                   disturbances=disturbances)
     world.reset(q_start)
     mpc = ForceFeedbackMPC(robot, cm, settings, q_start)
@@ -63,7 +67,8 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], settings
         "mpc_rate_hz": settings.rate_hz, "horizon_s": settings.horizon_s, "n_nodes": settings.n_nodes,
         "max_sqp_iters": settings.max_sqp_iters, "max_qp_iters": settings.max_qp_iters,
         "solve_timing": settings.solve_timing, "contact": settings.contact,
-        "collision_pairs": [list(p) for p in settings.collision_pairs], "mu": 0.6, "scene": scene.name,
+        "collision_pairs": [list(p) for p in settings.collision_pairs], "mu": config.world.friction,
+        "scene": scene.name, "seed": config.seed,
         "holes": [{"name": t.hole.name, "center": t.hole.center.tolist(), "axis": t.hole.axis.tolist()}
                   for t in tasks],
         "phase_bounds_s": [(t.bounds + t.t0).tolist() for t in tasks],
@@ -73,7 +78,7 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], settings
                          for d in disturbances],
     })
     total = duration if duration is not None else tasks[-1].t0 + tasks[-1].duration
-    rec = RunLogRecorder(capacity_steps=int(total * 1000) + 10, capacity_solves=int(total * settings.rate_hz) + 10,
+    rec = RunLogRecorder(capacity_steps=int(round(total / world.dt)) + 10, capacity_solves=int(total * settings.rate_hz) + 10,
                          meta=meta)
     out.mkdir(parents=True, exist_ok=True)
     recorder = None
@@ -97,4 +102,5 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], settings
             q = log.q[min(k, len(log.t) - 1)]
             log.meta["holes"][i]["force_manipulability"] = force_manipulability(tip_jacobian(robot, q))
     log.save(out)
+    write_manifest(out, config, started, extra={"label": label, "duration_s": total})
     return out

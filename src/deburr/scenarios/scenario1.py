@@ -14,12 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from deburr.control.mpc import MPCSettings
 from deburr.models.errors import ConfigError
-from deburr.models.mujoco_world import WorldParams
 from deburr.models.robot import FOREARM, Q_HOME, RobotModel, build_robot
 from deburr.models.scene import Scene, load_scene
 from deburr.planning.ik import UnreachableHoleError, precontact_pose, solve_ik
+from deburr.scenarios.config import RunConfig
 from deburr.scenarios.runner import run_episode
 from deburr.task.timeline import HoleTask, TaskTiming, smoothstep
 
@@ -69,11 +68,13 @@ def plan_hole(robot: RobotModel, scene: Scene, hole_index: int, q_start: np.ndar
     return HoleTask(hole, robot.tool.tip_radius, q_path, t_path, timing, t0=t0, tool_x=tool_x)
 
 
-def run_condition(cond: Condition, out: Path, scene: Scene | str = "scenario1", repetition: int = 0,
-                  timing: TaskTiming | None = None, settings: MPCSettings | None = None,
-                  world_params: WorldParams | None = None, video: bool = True, progress: bool = True,
+def run_condition(cond: Condition, out: Path, config: RunConfig | None = None, scene: Scene | str = "scenario1",
+                  repetition: int = 0, video: bool = True, progress: bool = True,
                   duration: float | None = None) -> Path:
-    """Run one condition into ``out`` (run log, meta, video); returns the run directory."""
+    """Run one condition into ``out`` (run log, manifest, video); returns the run directory.
+
+    ``config`` defaults to the Scenario 1 preset; the condition sets its contact model and collision pair, and
+    repetition r runs with seed ``config.seed + r``."""
     robot = build_robot()
     scene = load_scene(scene) if isinstance(scene, str) else scene
     has_wall = any(o.tag == WALL_TAG for o in scene.obstacles)
@@ -81,15 +82,16 @@ def run_condition(cond: Condition, out: Path, scene: Scene | str = "scenario1", 
         raise ConfigError(f"scene '{scene.name}' has no obstacle tagged '{WALL_TAG}' for --obstacle")
     if not cond.obstacle:
         scene = scene.without_tag(WALL_TAG)
-    timing = timing or TaskTiming()
+    config = config or RunConfig.preset("scenario1")
     q_start = scene.start_q if scene.start_q is not None else Q_HOME
-    task = plan_hole(robot, scene, 0, q_start, timing)
+    task = plan_hole(robot, scene, 0, q_start, config.timing)
     pairs = tuple((FOREARM, o.name) for o in scene.obstacles if o.tag == WALL_TAG) if cond.obstacle else ()
-    settings = replace(settings or MPCSettings(), contact=cond.contact, collision_pairs=pairs)
+    config = replace(config, mpc=replace(config.mpc, contact=cond.contact, collision_pairs=pairs),
+                     seed=config.seed + repetition)
     meta = {"scenario": 1, "condition": cond.name, "obstacle": cond.obstacle, "repetition": repetition,
             "reference": "baseline joint interpolation to an IK solution"}
-    return run_episode(robot, scene, [task], settings, out, meta, q_start, world_params=world_params,
-                       seed=repetition, video=video, progress=progress, duration=duration, label=cond.name)
+    return run_episode(robot, scene, [task], config, out, meta, q_start, video=video, progress=progress,
+                       duration=duration, label=cond.name)
 
 
 def write_scenario1_report(out: Path, runs: dict[str, Path], video: Path | None = None) -> dict:

@@ -16,16 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-from deburr.control.mpc import MPCSettings
 from deburr.models.errors import ConfigError
 from deburr.models.robot import FOREARM, Q_HOME, build_robot
 from deburr.models.scene import Scene, load_scene
+from deburr.scenarios.config import RunConfig
 from deburr.scenarios.runner import run_episode
 from deburr.planning.collision import CollisionChecker
 from deburr.task.timeline import HoleTask, TaskTiming, smoothstep
 
-SCENARIO2_SETTINGS = MPCSettings(contact="3d", rate_hz=500.0, horizon_s=0.03, n_nodes=15, max_sqp_iters=3,
-                                 max_qp_iters=25)
 BASE_PLANE_TAG = "base_plane"
 
 
@@ -93,8 +91,10 @@ def sequence_tasks(robot, scene: Scene, motions: list[dict], order: list[int], t
 
 
 def run_scenario2(out: Path, dataset: str | Path | None = None, scene: Scene | str = "workpiece",
-                  settings: MPCSettings | None = None, holes: list[int] | None = None, video: bool = True,
-                  progress: bool = True, duration: float | None = None, seed: int = 0) -> dict:
+                  config: RunConfig | None = None, holes: list[int] | None = None, video: bool = True,
+                  progress: bool = True, duration: float | None = None) -> dict:
+    """The holes of ``scene`` in turn (all, or the indices ``holes``), under ``config`` (default: the paper's
+    Scenario 2 preset)."""
     from deburr.eval.report import report_from_runs
 
     robot = build_robot()
@@ -102,14 +102,16 @@ def run_scenario2(out: Path, dataset: str | Path | None = None, scene: Scene | s
     q_start = scene.start_q if scene.start_q is not None else Q_HOME
     motions = load_motions(dataset or shipped_motions(), scene, q_start)
     order = holes if holes is not None else list(range(len(scene.holes)))
-    tasks = sequence_tasks(robot, scene, motions, order, TaskTiming())
+    config = config or RunConfig.preset("scenario2")
+    tasks = sequence_tasks(robot, scene, motions, order, config.timing)
     q_start = motions[order[0]]["q0"]  # the robot starts at rest where the first motion starts
     pairs = tuple((FOREARM, o.name) for o in scene.obstacles if o.tag == BASE_PLANE_TAG)
-    settings = replace(settings or SCENARIO2_SETTINGS, collision_pairs=pairs)
+    config = replace(config, mpc=replace(config.mpc, collision_pairs=pairs))
+    settings = config.mpc
     meta = {"scenario": 2, "condition": f"workpiece, five holes, MPC {settings.rate_hz:.0f} Hz / {1e3 * settings.horizon_s:.0f} ms",
             "reference": f"planner motions ({dataset or 'shipped library'})"}
     run_dir = out / "run"
-    run_episode(robot, scene, tasks, settings, run_dir, meta, q_start, seed=seed, video=video, progress=progress,
+    run_episode(robot, scene, tasks, config, run_dir, meta, q_start, video=video, progress=progress,
                 duration=duration, label="scenario 2")
     report_from_runs(out, "Scenario 2: five holes of the workpiece (simulated)", {"scenario 2": str(run_dir)},
                      video=run_dir / "run.mp4" if (run_dir / "run.mp4").exists() else None)

@@ -24,7 +24,6 @@ from pathlib import Path
 
 import numpy as np
 
-from deburr.control.mpc import MPCSettings
 from deburr.models.errors import ConfigError
 from deburr.models.robot import FOREARM, Q_HOME, RobotModel, build_robot
 from deburr.models.scene import Scene, load_scene
@@ -32,15 +31,16 @@ from deburr.planning.collision import CollisionChecker
 from deburr.planning.ik import pose_errors, precontact_pose, solve_ik
 from deburr.prior.checkpoint import shipped_checkpoint
 from deburr.sim.world import Disturbance
+from deburr.scenarios.config import RunConfig
 from deburr.scenarios.runner import run_episode
 from deburr.scenarios.scenario1 import plan_hole
 from deburr.task.timeline import DEBURRING, HoleTask, TaskTiming, axis_angle
 
 SEQUENCE = [0, 3, 4, 1, 2]  # hole indices of the workpiece, in the order they are deburred
-# The paper gives no MPC settings for Scenario 3. Scenario 1's (200 Hz, 300 ms, 15 nodes, 3 SQP, 150 QP)
-# are used: on this machine the 30 ms horizon of Scenario 2 does not follow the long approach motions
+# The paper gives no MPC settings for Scenario 3. Scenario 1's preset (200 Hz, 300 ms, 15 nodes, 3 SQP, 150 QP)
+# is used: on this machine the 30 ms horizon of Scenario 2 does not follow the long approach motions
 # (measured: joint tracking errors above 1 rad in Scenario 2), the 300 ms one does.
-SCENARIO3_SETTINGS = MPCSettings(contact="3d")
+SCENARIO3_PRESET = "scenario1"
 POSE_ERROR_SHIFT = np.array([0.002, -0.0015, 0.001])  # [m] of the simulated workpiece
 POSE_ERROR_YAW_DEG = 1.0  # [deg] about the vertical through the holes' centroid
 PUSH = dict(body="panda_link5", force=np.array([0.0, 20.0, 0.0]), duration=0.3)  # [N], [s]
@@ -139,11 +139,11 @@ def build_sequence(robot, scene: Scene, order: list[int], use_prior: bool, prior
 
 
 def run_one(out: Path, use_prior: bool, ckpt: str | Path | None, scene: Scene, order: list[int],
-            settings: MPCSettings, video: bool, progress: bool, duration: float | None, seed: int) -> Path:
+            config: RunConfig, video: bool, progress: bool, duration: float | None) -> Path:
     from deburr.prior.sampler import Prior
 
     robot = build_robot()
-    timing = TaskTiming()
+    timing = config.timing
     q_rest = scene.start_q if scene.start_q is not None else Q_HOME
     prior = None
     if use_prior:
@@ -151,14 +151,14 @@ def run_one(out: Path, use_prior: bool, ckpt: str | Path | None, scene: Scene, o
         if not ckpt.is_file():
             raise ConfigError(f"prior checkpoint '{ckpt}' not found (train one with `deburr train`)")
         prior = Prior.load(ckpt)
-    tasks, refs = build_sequence(robot, scene, order, use_prior, prior, timing, q_rest, seed)
+    tasks, refs = build_sequence(robot, scene, order, use_prior, prior, timing, q_rest, config.seed)
     centroid = np.mean([h.center for h in scene.holes], axis=0)
     world_scene = scene.transformed(axis_angle(np.array([0.0, 0.0, 1.0]), math.radians(POSE_ERROR_YAW_DEG)),
                                     POSE_ERROR_SHIFT, pivot=centroid)
     t_push = tasks[1].t0 + tasks[1].bounds[DEBURRING] + 2.0 if len(tasks) > 1 else tasks[0].bounds[DEBURRING] + 2.0
     push = Disturbance(PUSH["body"], np.concatenate([PUSH["force"], np.zeros(3)]), t_push, t_push + PUSH["duration"])
     pairs = tuple((FOREARM, o.name) for o in scene.obstacles if o.tag == "base_plane")
-    settings = replace(settings, collision_pairs=pairs)
+    config = replace(config, mpc=replace(config.mpc, collision_pairs=pairs))
     meta = {
         "scenario": 3, "condition": "prior" if use_prior else "no prior",
         "reference": [{"hole": t.hole.name, "source": r.source, "note": r.note, "query_ms": r.query_ms}
@@ -167,24 +167,24 @@ def run_one(out: Path, use_prior: bool, ckpt: str | Path | None, scene: Scene, o
         "checkpoint": str(ckpt) if use_prior else None,
     }
     run_dir = out / ("prior" if use_prior else "no_prior")
-    run_episode(robot, scene, tasks, settings, run_dir, meta, q_rest, seed=seed, disturbances=(push,),
+    run_episode(robot, scene, tasks, config, run_dir, meta, q_rest, disturbances=(push,),
                 video=video, progress=progress, duration=duration, label="prior" if use_prior else "no prior",
                 world_scene=world_scene)
     return run_dir
 
 
 def run_scenario3(out: Path, use_prior: bool = True, compare: bool = False, ckpt: str | Path | None = None,
-                  scene: Scene | str = "workpiece", settings: MPCSettings | None = None, order: list[int] | None = None,
-                  video: bool = True, progress: bool = True, duration: float | None = None, seed: int = 0) -> dict:
+                  scene: Scene | str = "workpiece", config: RunConfig | None = None, order: list[int] | None = None,
+                  video: bool = True, progress: bool = True, duration: float | None = None) -> dict:
     from deburr.eval.report import report_from_runs
 
     scene = load_scene(scene) if isinstance(scene, str) else scene
     order = order if order is not None else [i for i in SEQUENCE if i < len(scene.holes)]
-    settings = settings or SCENARIO3_SETTINGS
+    config = config or RunConfig.preset(SCENARIO3_PRESET)
     modes = [True, False] if compare else [use_prior]
     runs = {}
     for p in modes:
-        d = run_one(out, p, ckpt, scene, order, settings, video, progress, duration, seed)
+        d = run_one(out, p, ckpt, scene, order, config, video, progress, duration)
         runs["prior" if p else "no_prior"] = str(d)
     video_file = Path(runs[next(iter(runs))]) / "run.mp4"
     report_from_runs(out, "Scenario 3: long sequence guided by the diffusion prior (simulated)", runs,

@@ -1,0 +1,162 @@
+"""The run configuration: one typed object that holds every setting a closed-loop run depends on.
+
+:class:`RunConfig` gathers the controller's settings (:class:`~deburr.control.mpc.MPCSettings`), the simulated
+world's physics (:class:`~deburr.models.mujoco_world.WorldParams`), the sensor noise
+(:class:`~deburr.sim.world.SensorNoise`), the task timing (:class:`~deburr.task.timeline.TaskTiming`) and the
+seed. Each of those dataclasses is the only home of its defaults; the named controller presets of the paper are
+:data:`MPC_PRESETS`. A configuration is resolved in this order, each step overriding the one before:
+
+1. the scenario's preset (``scenario1``: 200 Hz / 300 ms / 150 QP iterations, ``scenario2``: 500 Hz / 30 ms / 25);
+2. the scene file's sections ``mpc:``, ``world:``, ``sensor:``, ``timing:`` (if any);
+3. a run file given with ``--config FILE`` (a YAML mapping with any of ``mpc``, ``world``, ``sensor``, ``timing``,
+   ``seed``);
+4. the command-line flags.
+
+Every override is checked: an unknown field, a value of the wrong shape or out of range ends with one line naming
+the file and the field (:class:`~deburr.models.errors.ConfigError`). The resolved configuration is written into
+every run's ``manifest.json`` (:mod:`deburr.scenarios.manifest`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from deburr.control.mpc import MPCSettings
+from deburr.models.errors import ConfigError
+from deburr.models.mujoco_world import WorldParams
+from deburr.sim.world import SensorNoise
+from deburr.task.timeline import TaskTiming
+
+# The paper's controllers. Scenario 1: 200 Hz, 300 ms horizon of 15 nodes, 3 SQP / 150 QP iterations (the
+# defaults of MPCSettings). Scenario 2: 500 Hz, 30 ms of 15 nodes, 3 SQP / 25 QP iterations.
+MPC_PRESETS: dict[str, MPCSettings] = {
+    "scenario1": MPCSettings(),
+    "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, max_qp_iters=25),
+}
+
+SECTIONS = ("mpc", "world", "sensor", "timing")
+
+
+def mpc_preset(name: str) -> MPCSettings:
+    try:
+        return MPC_PRESETS[name]
+    except KeyError:
+        raise ConfigError(f"unknown MPC preset '{name}', allowed: {sorted(MPC_PRESETS)}") from None
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    mpc: MPCSettings = field(default_factory=MPCSettings)
+    world: WorldParams = field(default_factory=WorldParams)
+    sensor: SensorNoise = field(default_factory=SensorNoise)
+    timing: TaskTiming = field(default_factory=TaskTiming)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"seed must be an integer >= 0, got {self.seed!r}")
+
+    @classmethod
+    def preset(cls, name: str) -> "RunConfig":
+        return cls(mpc=mpc_preset(name))
+
+    def to_dict(self) -> dict:
+        """The resolved configuration as plain JSON-able data (tuples become lists)."""
+        return _plain(dataclasses.asdict(self))
+
+    def with_overrides(self, raw: Any, where: str) -> "RunConfig":
+        """This configuration with the sections of ``raw`` (a mapping, e.g. a parsed YAML) applied.
+
+        ``where`` names the source in error messages (a file name, ``"--config"``...)."""
+        if raw is None:
+            return self
+        if not isinstance(raw, dict):
+            raise ConfigError(f"{where}: a run configuration must be a mapping of {list(SECTIONS) + ['seed']}")
+        unknown = sorted(set(raw) - set(SECTIONS) - {"seed"})
+        if unknown:
+            raise ConfigError(f"{where}: unknown section(s) {unknown}, allowed: {list(SECTIONS) + ['seed']}")
+        changes: dict[str, Any] = {}
+        for name in SECTIONS:
+            if raw.get(name) is not None:
+                changes[name] = _override(getattr(self, name), raw[name], f"{where}: {name}")
+        if "seed" in raw:
+            changes["seed"] = raw["seed"]
+        try:
+            return replace(self, **changes)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+
+    def with_file(self, path: str | Path) -> "RunConfig":
+        """This configuration with a run file (YAML) applied."""
+        p = Path(path)
+        try:
+            raw = yaml.safe_load(p.read_text())
+        except OSError as exc:
+            raise ConfigError(f"run configuration '{p}' cannot be read ({exc.strerror or exc})") from None
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"run configuration '{p}' is not valid YAML ({str(exc).splitlines()[0]})") from None
+        return self.with_overrides(raw, f"run configuration '{p}'")
+
+
+def _override(obj, raw: Any, where: str):
+    """``obj`` (a dataclass) with the fields of mapping ``raw`` replaced, each converted to the field's type."""
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{where} must be a mapping of field: value")
+    known = {f.name: f for f in fields(obj)}
+    unknown = sorted(set(raw) - set(known))
+    if unknown:
+        raise ConfigError(f"{where}: unknown field(s) {unknown}, allowed: {sorted(known)}")
+    changes = {}
+    for name, value in raw.items():
+        changes[name] = _convert(getattr(obj, name), value, f"{where}.{name}")
+    try:
+        return replace(obj, **changes)
+    except (TypeError, ValueError) as exc:  # the dataclass's own validation (ConfigError passes through)
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def _convert(current: Any, value: Any, where: str):
+    """``value`` in the shape of the field's current value (a number, a string, a tuple of numbers...)."""
+    if isinstance(current, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false, got {value!r}")
+        return value
+    if isinstance(current, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where} must be an integer, got {value!r}")
+        return value
+    if isinstance(current, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+            raise ConfigError(f"{where} must be a finite number, got {value!r}")
+        return float(value)
+    if isinstance(current, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} must be a string, got {value!r}")
+        return value
+    if isinstance(current, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where} must be a list, got {value!r}")
+        if current and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in current):
+            if len(value) != len(current):
+                raise ConfigError(f"{where} must have {len(current)} numbers, got {len(value)}")
+            return tuple(_convert(c, v, f"{where}[{i}]") for i, (c, v) in enumerate(zip(current, value)))
+        return tuple(tuple(v) if isinstance(v, list) else v for v in value)
+    raise ConfigError(f"{where} cannot be set from a file")
+
+
+def _plain(x):
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
