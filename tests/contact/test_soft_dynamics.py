@@ -7,12 +7,7 @@ from deburr.contact.action import SoftContactActionModel
 from deburr.contact.finite_diff import action_errors, dynamics_errors, rotated_frame_model
 from deburr.contact.soft import ContactParams, SoftContactDynamics
 from deburr.models.errors import ConfigError
-from deburr.models.robot import Q_HOME, build_robot
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return build_robot()
+from deburr.models.robot import Q_HOME
 
 
 @pytest.fixture(scope="module")

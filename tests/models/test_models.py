@@ -10,14 +10,9 @@ import pytest
 from deburr.models.errors import ConfigError
 from deburr.models.geometry import build_collision_model, countersink_capsules, min_distance, scene_solids
 from deburr.models.mujoco_world import WorldParams, build_mujoco
-from deburr.models.robot import Q_HOME, build_robot
+from deburr.models.robot import Q_HOME
 from deburr.models.scene import load_scene, parse_scene, shipped_scenes
 from deburr.models.tool import load_tool
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return build_robot()
 
 
 @pytest.fixture(scope="module")
@@ -139,9 +134,8 @@ def test_unknown_scene_message():
 
 
 def test_transformed_scene_moves_holes_and_obstacles(scene):
-    from deburr.task.timeline import axis_angle
 
-    R = axis_angle(np.array([0.0, 0.0, 1.0]), math.radians(2.0))
+    R = pin.exp3(np.array([0.0, 0.0, math.radians(2.0)]))
     t = np.array([0.003, -0.002, 0.0])
     moved = scene.transformed(R, t, pivot=scene.holes[0].center)
     np.testing.assert_allclose(moved.holes[0].center, scene.holes[0].center + t)

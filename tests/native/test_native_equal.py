@@ -10,7 +10,7 @@ from deburr.contact.action import SoftContactActionModel  # noqa: E402
 from deburr.contact.finite_diff import rotated_frame_model  # noqa: E402
 from deburr.contact.soft import ContactParams, SoftContactDynamics  # noqa: E402
 from deburr.models.geometry import build_collision_model  # noqa: E402
-from deburr.models.robot import Q_HOME, build_robot  # noqa: E402
+from deburr.models.robot import Q_HOME  # noqa: E402
 from deburr.models.scene import parse_scene  # noqa: E402
 from deburr.ocp.builder import OCPConfig, build_ocp  # noqa: E402
 from deburr.ocp.constraints import CollisionConstraint, JointLimitConstraint, TorqueLimitConstraint  # noqa: E402
@@ -27,11 +27,6 @@ from deburr.ocp.residuals import (  # noqa: E402
 from deburr.ocp.verify import CHECK_SCENE as SCENE  # noqa: E402  (one solid of every kind)
 from deburr.ocp.verify import CHECK_PAIRS as PAIRS  # noqa: E402
 TOL = 1e-9
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return build_robot()
 
 
 @pytest.fixture(scope="module")

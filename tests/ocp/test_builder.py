@@ -4,14 +4,9 @@ import numpy as np
 import pytest
 
 from deburr.models.errors import ConfigError
-from deburr.models.robot import Q_HOME, build_robot
+from deburr.models.robot import Q_HOME
 from deburr.ocp.builder import OCPConfig, build_ocp
 from deburr.ocp.phases import DEBURRING_WEIGHTS, INSERTION_WEIGHTS, TRAJECTORY_WEIGHTS
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return build_robot()
 
 
 def pressing_ocp(robot, contact, n_nodes, dt=0.02, **kw):

@@ -9,7 +9,7 @@ from deburr.contact.finite_diff import action_errors, central_jacobian, rotated_
 from deburr.contact.soft import ContactParams, SoftContactDynamics
 from deburr.models.errors import ConfigError
 from deburr.models.geometry import build_collision_model
-from deburr.models.robot import Q_HOME, build_robot
+from deburr.models.robot import Q_HOME
 from deburr.models.scene import parse_scene
 from deburr.ocp.constraints import CollisionConstraint, JointLimitConstraint, TorqueLimitConstraint
 from deburr.ocp.residuals import (
@@ -22,11 +22,6 @@ from deburr.ocp.residuals import (
 )
 
 from deburr.ocp.verify import CHECK_SCENE as SCENE  # one solid of every kind
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return build_robot()
 
 
 @pytest.fixture(scope="module")

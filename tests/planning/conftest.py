@@ -1,13 +1,6 @@
-import numpy as np
 import pytest
 
-from deburr.models.robot import build_robot
 from deburr.models.scene import parse_scene
-
-
-@pytest.fixture(scope="session")
-def robot():
-    return build_robot()
 
 
 @pytest.fixture(scope="session")

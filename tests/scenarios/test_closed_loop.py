@@ -1,13 +1,16 @@
 """A short closed loop with the real MPC and world: plans reach the motors, a corrupted sensor
 reading triggers the safe fallback (counted, never a non-finite torque) and the loop recovers."""
 
+import math
+import time
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from deburr.scenarios.loop import run_closed_loop
-from deburr.control.mpc import ForceFeedbackMPC, MPCSettings
+from deburr.control.interp import TorquePlan
+from deburr.control.mpc import ForceFeedbackMPC, MPCSettings, StepOutput
 from deburr.eval.runlog import RunLogRecorder
 from deburr.models.geometry import build_collision_model
 from deburr.models.robot import Q_HOME, build_robot
@@ -50,5 +53,45 @@ def test_fallback_on_nan_measurement_and_recovery(timing, duration):
     assert not np.any(log.fallback[:2])
     if timing == "ideal":  # the arm held still through the fault (the approach barely started)
         assert np.max(np.abs(log.q[-1] - Q_HOME)) < 0.05
-    else:  # plans were delayed by their measured solve time
-        assert np.all(log.solve_ms[~log.fallback] > 0)
+
+
+class SlowConstantController:
+    """A stand-in controller for the loop's timing rule: each step takes ``sleep_s`` of wall time and returns
+    a constant torque plan that differs from the safe hold by ``offset`` on the last joint."""
+
+    def __init__(self, robot, settings: MPCSettings, sleep_s: float, offset: float = 0.5):
+        self.robot, self.settings, self.sleep_s = robot, settings, sleep_s
+        self.clipped_plans = 0
+        self.offset = offset
+        self.plans: list[np.ndarray] = []
+
+    def compute(self, t, q, v, force, task):
+        time.sleep(self.sleep_s)
+        import pinocchio as pin
+
+        u = pin.computeGeneralizedGravity(self.robot.model, self.robot.model.createData(), q)
+        u[6] += self.offset
+        self.plans.append(u)
+        return StepOutput(TorquePlan(t, self.settings.dt, np.tile(u, (self.settings.n_nodes, 1))), None)
+
+
+@pytest.mark.parametrize("timing", ["ideal", "measured"])
+def test_a_plan_reaches_the_motors_after_its_measured_step_time(timing):
+    """With measured timing the first plan is applied ceil(step time / 1 ms) physics steps after the
+    measurement it was computed from (the safe hold acts until then); with ideal timing at once."""
+    robot = build_robot()
+    scene = load_scene("scenario1").without_tag("wall")
+    task = plan_hole(robot, scene, 0, Q_HOME, TaskTiming())
+    world = World(robot, scene, noise=SensorNoise.none())
+    world.reset(Q_HOME)
+    ctrl = SlowConstantController(robot, MPCSettings(solve_timing=timing), sleep_s=0.0065)
+    rec = RunLogRecorder()
+    run_closed_loop(world, ctrl, [task], rec, duration=0.03, progress=False)
+    log = rec.finish()
+    expected = 0 if timing == "ideal" else math.ceil(log.solve_ms[0] - 1e-9)
+    assert timing == "ideal" or expected >= 7  # the sleep alone is 6.5 ms
+    # the command carries the plan's offset on joint 7 from step `expected` on, the hold before it
+    applied = np.flatnonzero(np.abs(log.tau[:, 6] - ctrl.plans[0][6]) < 1e-6)
+    assert applied.size and applied[0] == expected, (applied[:3], expected, log.solve_ms[:2])
+    # a step longer than the 5 ms period is a counted deadline miss only with measured timing
+    assert bool(log.deadline_miss[0]) == (timing == "measured")

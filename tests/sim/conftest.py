@@ -5,13 +5,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from deburr.models.robot import Q_HOME, build_robot
+from deburr.models.robot import Q_HOME
 from deburr.models.scene import load_scene
-
-
-@pytest.fixture(scope="session")
-def robot():
-    return build_robot()
 
 
 @pytest.fixture(scope="session")

@@ -33,6 +33,7 @@ from deburr.bench.baseline import RigidBaselineMPC
 from deburr.control.mpc import shifted_warm_start
 from deburr.bench.replay import DeburringPass, Replay, deburring_pass
 from deburr.control.mpc import ForceFeedbackMPC, MPCSettings
+from deburr.eval.metrics import percentiles
 from deburr.models.errors import ConfigError
 from deburr.scenarios.config import MPC_PRESETS
 
@@ -109,12 +110,6 @@ def time_calc_diff(problem, xs, us, repeats: int = 2) -> float:
     return (time.perf_counter() - t0) * 1e3 / repeats
 
 
-def _percentiles(a) -> dict:
-    a = np.asarray(a, dtype=float)
-    return {"p50": float(np.percentile(a, 50)), "p90": float(np.percentile(a, 90)),
-            "p99": float(np.percentile(a, 99)), "max": float(np.max(a))}
-
-
 @dataclass
 class _Steps:
     step_ms: list
@@ -144,7 +139,7 @@ class _Steps:
         step = np.asarray(self.step_ms)
         deriv = np.asarray(self.deriv_ms)
         out = {
-            "step_ms": _percentiles(step),
+            "step_ms": percentiles(step),
             "sqp_iters_mean": float(np.mean(self.iters)),
             "qp_iters_mean": float(np.mean(self.qp_iters)),  # QP iterations of the whole step (all its QPs)
             "qp_iters_per_sqp_mean": float(np.sum(self.qp_iters) / max(np.sum(self.lin), 1)),
@@ -156,7 +151,7 @@ class _Steps:
         }
         if self.compute_ms:
             # the whole ForceFeedbackMPC.compute: references and weights of every node, warm start, solve, checks
-            out["mpc_compute_ms"] = _percentiles(self.compute_ms)
+            out["mpc_compute_ms"] = percentiles(self.compute_ms)
             out["rejected_steps"] = int(self.rejected)
         return out
 

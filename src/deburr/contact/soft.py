@@ -39,10 +39,6 @@ WORLD = pin.ReferenceFrame.WORLD
 LOCAL = pin.ReferenceFrame.LOCAL
 
 
-def skew(w: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-
-
 @dataclass
 class ContactParams:
     """Soft-contact model parameters."""
@@ -238,7 +234,7 @@ class SoftContactDynamics:
         J = ctx.J
         Jl, Jw = J[:3], J[3:]
         # the external force is fixed in the world, not in the joint frame: d(J^T f)/dq correction
-        da_dq = np.array(da_dq) + minv @ (Jl.T @ skew(f) @ Jw)
+        da_dq = np.array(da_dq) + minv @ (Jl.T @ pin.skew(f) @ Jw)
         da_dl = minv @ (Jl.T @ self.S)
         da_dx = np.hstack([da_dq, np.array(da_dv), da_dl])
         ctx.da_dx, ctx.da_du = da_dx, minv
@@ -249,11 +245,11 @@ class SoftContactDynamics:
         _, dacc_dq_loc, dacc_dv_loc, _ = pin.getFrameAccelerationDerivatives(model, d, fid, LOCAL)
         R = ctx.R
         v_l, w_l = R.T @ ctx.vlin, R.T @ ctx.omega
-        wlx, vlx = skew(w_l), skew(v_l)
-        dvl_dq = R @ dvl_dq_loc[:3] - skew(ctx.vlin) @ Jw
+        wlx, vlx = pin.skew(w_l), pin.skew(v_l)
+        dvl_dq = R @ dvl_dq_loc[:3] - pin.skew(ctx.vlin) @ Jw
         dac_dq_l = dacc_dq_loc[:3] + wlx @ dvl_dq_loc[:3] - vlx @ dvl_dq_loc[3:]
         dac_dv_l = dacc_dv_loc[:3] + wlx @ jac_loc[:3] - vlx @ jac_loc[3:]
-        A_q = R @ dac_dq_l - skew(ctx.pdd) @ Jw
+        A_q = R @ dac_dq_l - pin.skew(ctx.pdd) @ Jw
         A_v = R @ dac_dv_l
         ctx.dvlin_dq = dvl_dq
         K, B, St = self.K, self.B, self.S.T

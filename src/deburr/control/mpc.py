@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from deburr.contact.soft import ContactParams
 from deburr.control.interp import TorquePlan
 from deburr.models.errors import ConfigError
 from deburr.models.robot import RobotModel
@@ -53,8 +54,8 @@ class MPCSettings:
     n_nodes: int = 15
     max_sqp_iters: int = 3
     max_qp_iters: int = 150
-    stiffness: float = 3000.0  # [N/m] K of the soft-contact model, every axis
-    damping: float = 100.0  # [N s/m] B
+    stiffness: float = ContactParams.stiffness[0]  # [N/m] K of the soft-contact model, every axis
+    damping: float = ContactParams.damping[0]  # [N s/m] B
     collision_pairs: tuple[tuple[str, str], ...] = ()
     collision_eps: float = 0.01  # [m]
     solve_timing: str = "measured"  # "measured": a plan reaches the motors after its solve time; "ideal": at once

@@ -110,13 +110,21 @@ def _solve_mask(log: RunLog, step_mask: np.ndarray) -> np.ndarray:
     return step_mask[idx]
 
 
+def percentiles(x, qs: tuple[int, ...] = (50, 90, 99), with_max: bool = True) -> dict:
+    """``{"p50": ..., "p90": ..., "p99": ..., "max": ...}`` of the finite values of ``x`` (nan when there is none).
+    The one percentile summary of the project (metrics, benchmarks, the prior's evaluation)."""
+    a = np.asarray(x, dtype=float).reshape(-1)
+    a = a[np.isfinite(a)]
+    keys = [f"p{q}" for q in qs] + (["max"] if with_max else [])
+    if a.size == 0:
+        return {k: float("nan") for k in keys}
+    vals = list(np.percentile(a, qs)) + ([a.max()] if with_max else [])
+    return {k: float(v) for k, v in zip(keys, vals)}
+
+
 def solve_percentiles(solve_ms: np.ndarray) -> dict:
     """{p50, p90, p99, max} of solve times [ms] (nan when there is none)."""
-    x = np.asarray(solve_ms, dtype=float)
-    if x.size == 0:
-        return {k: float("nan") for k in SOLVE_PERCENTILE_KEYS}
-    p = np.percentile(x, [50, 90, 99])
-    return {"p50": float(p[0]), "p90": float(p[1]), "p99": float(p[2]), "max": float(x.max())}
+    return percentiles(solve_ms)
 
 
 def _first_time(log: RunLog, mask: np.ndarray) -> float:

@@ -39,24 +39,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 import yaml
 
 from deburr.models.errors import ConfigError
 
 OBSTACLE_TYPES = ("plane", "box", "capsule")
-
-
-def rpy_matrix(rpy) -> np.ndarray:
-    """Rotation matrix of roll-pitch-yaw angles [rad] (R = Rz(y) Ry(p) Rx(r))."""
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
 
 
 def frame_from_axis(z: np.ndarray) -> np.ndarray:
@@ -291,7 +279,7 @@ def _parse_obstacle(ctx: _Ctx, raw: Any, i: int) -> Obstacle:
         if np.any(size <= 0):
             ctx.fail(f"{f}.size", f"must be 3 positive extents, got {raw['size']!r}")
         rpy = ctx.vec(raw.get("rpy", [0, 0, 0]), f"{f}.rpy", 3)
-        extra = {"center": ctx.vec(raw["center"], f"{f}.center", 3), "size": size, "rotation": rpy_matrix(rpy)}
+        extra = {"center": ctx.vec(raw["center"], f"{f}.center", 3), "size": size, "rotation": pin.rpy.rpyToMatrix(*rpy)}
     else:
         ctx.mapping(raw, f, {**common, "p0": True, "p1": True, "radius": True})
         extra = {

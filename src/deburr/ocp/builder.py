@@ -35,8 +35,8 @@ class OCPConfig:
     contact: str = "3d"  # "1d" | "3d"
     dt: float = 0.02  # [s] node spacing
     n_nodes: int = 15  # number of running nodes N (N + 1 states)
-    stiffness: tuple[float, float, float] = (3000.0, 3000.0, 3000.0)  # [N/m] K, world axes
-    damping: tuple[float, float, float] = (100.0, 100.0, 100.0)  # [N s/m] B, world axes
+    stiffness: tuple[float, float, float] = ContactParams.stiffness  # [N/m] K, world axes (default: ContactParams's)
+    damping: tuple[float, float, float] = ContactParams.damping  # [N s/m] B, world axes
     kappa: float = 0.0  # [1/s] pull of lambda towards the anchored spring law
     normal: tuple[float, float, float] = (0.0, 0.0, 1.0)  # contact direction n (hole axis), world
     contact_frame: str = "tool_tip"
@@ -94,10 +94,9 @@ class SolveResult:
     converged: bool  # the solver's own convergence flag
     time_ms: float  # wall time of the solve call [ms]
 
-    def force(self, n: np.ndarray | None = None, m: int | None = None) -> np.ndarray:
+    def force(self) -> np.ndarray:
         """Predicted lambda along the horizon (N+1, m)."""
-        m = m or (self.xs.shape[1] - 14)
-        return self.xs[:, 14:14 + m]
+        return self.xs[:, 14:]
 
 
 def _native_module():

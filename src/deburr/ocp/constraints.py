@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from deburr.contact.soft import NodeContext, SoftContactDynamics, skew
+from deburr.contact.soft import NodeContext, SoftContactDynamics
 from deburr.models.errors import ConfigError
 
 BIG = 1e10  # stands for "no bound" (CSQP needs finite numbers)
@@ -142,6 +142,6 @@ class CollisionConstraint:
             p_robot, n_out = store["witness"][k]
             jid = self.gm.geometryObjects[ga].parentJoint
             Jj = pin.getJointJacobian(model, d, jid, pin.ReferenceFrame.WORLD)
-            Jp = Jj[:3] - skew(p_robot) @ Jj[3:]  # world linear Jacobian of the robot witness point
+            Jp = Jj[:3] - pin.skew(p_robot) @ Jj[3:]  # world linear Jacobian of the robot witness point
             G[k, : self.dyn.nq] = -n_out @ Jp
         return G, None

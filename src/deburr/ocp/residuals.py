@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from deburr.contact.soft import NodeContext, SoftContactDynamics, skew
+from deburr.contact.soft import NodeContext, SoftContactDynamics
 
 
 class Residual:
@@ -156,7 +156,7 @@ class GravityControlResidual(Residual):
         Jl, Jw = ctx.J[:3], ctx.J[3:]
         # static torque g - J_j^T phi with phi fixed in the joint frame, plus the world-fixed force term
         dstatic = pin.computeStaticTorqueDerivatives(dyn.model, ctx.pdata, ctx.q, ctx.fext)
-        dtau_dq = np.array(dstatic) - Jl.T @ skew(ctx.f) @ Jw
+        dtau_dq = np.array(dstatic) - Jl.T @ pin.skew(ctx.f) @ Jw
         Rx = np.zeros((nv, self.nx))
         Rx[:, :nq] = -dtau_dq
         Rx[:, nq + nv:] = Jl.T @ dyn.S

@@ -31,6 +31,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+from scipy.interpolate import CubicHermiteSpline
 
 from deburr.models.errors import ConfigError
 from deburr.models.robot import Q_HOME, VELOCITY_LIMIT
@@ -64,10 +65,6 @@ class GenConfig:
     check_margin: float = 0.0  # [m] clearance required of the stored (piecewise-linear) waypoints
     check_resolution: float = 0.005  # [rad] resolution of the stored-trajectory collision check
     planners: tuple = ("RRTConnect", "BITstar")
-
-
-class DatasetValidationError(ValueError):
-    pass
 
 
 # ---------------------------------------------------------------------------------------------
@@ -149,7 +146,7 @@ def run_task(spec: dict) -> dict:
     GenConfig fields). Never raises for a planning failure: the record names the failed stage."""
     from deburr.planning.collision import CollisionChecker
     from deburr.planning.ik import UnreachableHoleError, ik_many, precontact_pose, straight_line_ik, insertion_poses
-    from deburr.planning.refine import RefinementError, refine_approach, resample, timed_path, hermite
+    from deburr.planning.refine import RefinementError, refine_approach, resample, timed_path
     from deburr.planning.rrt import PlanningError, plan
 
     cfg = GenConfig(**{**spec.get("config", {}), "planners": tuple(spec.get("config", {}).get("planners", GenConfig.planners))})
@@ -232,7 +229,7 @@ def run_task(spec: dict) -> dict:
     n_out = max(4, n_wp // 5)
     t_out, q_out = timed_path(ins[::-1], t_ins, n_out)
     t_back = np.linspace(0.0, traj.t[-1], n_wp - n_out + 1)[1:]
-    q_back = hermite(traj.t, traj.q[::-1], -traj.v[::-1], t_back)  # the approach reversed in time
+    q_back = CubicHermiteSpline(traj.t, traj.q[::-1], -traj.v[::-1])(t_back)  # the approach reversed in time
     q_back[-1] = q0
     t_ret = np.concatenate([t_out, t_out[-1] + t_back])
     q_ret = np.vstack([q_out, q_back])

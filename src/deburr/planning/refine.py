@@ -23,6 +23,7 @@ import crocoddyl
 import mim_solvers
 import numpy as np
 import pinocchio as pin
+from scipy.interpolate import CubicHermiteSpline
 
 from deburr.models.robot import VELOCITY_LIMIT, RobotModel
 from deburr.planning.collision import CollisionChecker
@@ -136,15 +137,6 @@ def time_law(path: np.ndarray, cfg: RefineConfig) -> float:
     dq = np.sum(np.abs(np.diff(path, axis=0)), axis=0)  # (7,) joint travel along the path [rad]
     t = float(np.max(1.875 * dq / (cfg.speed_fraction * VELOCITY_LIMIT)))  # min-jerk peak speed 1.875 L/T
     return float(np.clip(t, cfg.min_duration, cfg.max_duration))
-
-
-def hermite(t_knots: np.ndarray, q: np.ndarray, v: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Cubic Hermite interpolation of (q, v) knots at times t."""
-    k = np.clip(np.searchsorted(t_knots, t, side="right") - 1, 0, len(t_knots) - 2)
-    h = t_knots[k + 1] - t_knots[k]
-    s = ((t - t_knots[k]) / h)[:, None]
-    h00, h10, h01, h11 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
-    return h00 * q[k] + h10 * h[:, None] * v[k] + h01 * q[k + 1] + h11 * h[:, None] * v[k + 1]
 
 
 def select_pairs(checker: CollisionChecker, path: np.ndarray, cfg: RefineConfig) -> list[int]:
@@ -276,7 +268,7 @@ def check_approach(robot: RobotModel, traj: Trajectory, q_goal: np.ndarray, cfg:
 def resample(traj: Trajectory, n_wp: int) -> tuple[np.ndarray, np.ndarray]:
     """(t (n_wp,), q (n_wp, 7)) at uniform times by cubic Hermite interpolation of the knots."""
     t = np.linspace(traj.t[0], traj.t[-1], n_wp)
-    q = hermite(traj.t, traj.q, traj.v, t)
+    q = CubicHermiteSpline(traj.t, traj.q, traj.v)(t)
     q[0], q[-1] = traj.q[0], traj.q[-1]
     return t, q
 

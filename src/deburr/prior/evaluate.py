@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from deburr.eval.metrics import percentiles
 from deburr.models.errors import ConfigError
 
 N_SAMPLES = 8
@@ -210,12 +211,9 @@ def pin_start(q: np.ndarray, q0: np.ndarray) -> np.ndarray:
 # summaries
 
 
-def _pct(xs, qs=(50, 90), keys=("p50", "p90")) -> dict:
-    xs = np.asarray(xs, float)
-    xs = xs[np.isfinite(xs)]
-    if len(xs) == 0:
-        return {k: None for k in keys}
-    return {k: float(np.percentile(xs, q)) for k, q in zip(keys, qs)}
+def _pct(xs, qs=(50, 90)) -> dict:
+    """Percentiles ``qs`` of the finite values, None (JSON null) when there is none."""
+    return {k: (v if np.isfinite(v) else None) for k, v in percentiles(xs, qs, with_max=False).items()}
 
 
 def _source_summary(recs: list) -> dict | None:
@@ -324,7 +322,7 @@ def evaluate(ckpt: str | Path | None = None, scene=None, n_queries: int = 40, se
         r = measure_latency(prior, b, steps=STEPS, repeats=latency_repeats, warmup=min(5, latency_repeats),
                             threads=threads)
         lat[f"batch{b}"] = {"p50": r["p50_ms"], "p99": r["p99_ms"]}
-    base_lat = {"batch1": _pct(base_ms, (50, 99), ("p50", "p99")),
+    base_lat = {"batch1": _pct(base_ms, (50, 99)),
                 f"batch{N_SAMPLES}": {"p50": None, "p99": None}}  # one deterministic candidate per query
     return {
         "checkpoint": str(ckpt),

@@ -23,6 +23,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 
 from deburr.models.errors import ConfigError
 from deburr.models.robot import FOREARM, Q_HOME, RobotModel, build_robot
@@ -34,7 +35,7 @@ from deburr.sim.world import Disturbance
 from deburr.scenarios.config import RunConfig
 from deburr.scenarios.runner import run_episode
 from deburr.scenarios.scenario1 import plan_hole
-from deburr.task.timeline import DEBURRING, HoleTask, TaskTiming, axis_angle
+from deburr.task.timeline import DEBURRING, HoleTask, TaskTiming
 
 SEQUENCE = [0, 3, 4, 1, 2]  # hole indices of the workpiece, in the order they are deburred
 # The paper gives no MPC settings for Scenario 3. Scenario 1's preset (200 Hz, 300 ms, 15 nodes, 3 SQP, 150 QP)
@@ -153,7 +154,7 @@ def run_one(out: Path, use_prior: bool, ckpt: str | Path | None, scene: Scene, o
         prior = Prior.load(ckpt)
     tasks, refs = build_sequence(robot, scene, order, use_prior, prior, timing, q_rest, config.seed)
     centroid = np.mean([h.center for h in scene.holes], axis=0)
-    world_scene = scene.transformed(axis_angle(np.array([0.0, 0.0, 1.0]), math.radians(POSE_ERROR_YAW_DEG)),
+    world_scene = scene.transformed(pin.exp3(np.array([0.0, 0.0, math.radians(POSE_ERROR_YAW_DEG)])),
                                     POSE_ERROR_SHIFT, pivot=centroid)
     t_push = tasks[1].t0 + tasks[1].bounds[DEBURRING] + 2.0 if len(tasks) > 1 else tasks[0].bounds[DEBURRING] + 2.0
     push = Disturbance(PUSH["body"], np.concatenate([PUSH["force"], np.zeros(3)]), t_push, t_push + PUSH["duration"])

@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import pinocchio as pin
 
 from deburr.models.scene import Hole, frame_from_axis
 from deburr.ocp.phases import Phase
@@ -32,13 +33,6 @@ TRAJECTORY, PRE_CONTACT, INSERTION, DEBURRING, RETRACT = Phase  # the phases, by
 def smoothstep(s: float) -> float:
     s = min(max(s, 0.0), 1.0)
     return s * s * (3.0 - 2.0 * s)
-
-
-def axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rotation matrix of ``angle`` [rad] about the unit ``axis`` (Rodrigues)."""
-    k = np.asarray(axis, float)
-    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * kx + (1.0 - math.cos(angle)) * (kx @ kx)
 
 
 @dataclass(frozen=True)
@@ -139,7 +133,7 @@ class HoleTask:
         tilt = math.radians(prev + (tm.tilts_deg[k] - prev) * smoothstep(s_pass / tm.tilt_ramp))
         phi = 2.0 * math.pi * s_pass / tm.pass_duration
         k_axis = math.cos(phi) * self.e1 + math.sin(phi) * self.e2  # horizontal tilt axis, no spin
-        return axis_angle(k_axis, tilt) @ self.R0
+        return pin.exp3(tilt * k_axis) @ self.R0  # rotation of `tilt` about the horizontal axis
 
     def pass_index(self, t: float) -> int:
         """Index of the circular pass under way at t (-1 outside the deburring phase)."""
@@ -178,11 +172,3 @@ class HoleTask:
         in_contact = phase in (INSERTION, DEBURRING) or (phase == RETRACT and f > 0.0)
         q_ref, v_ref = self._q_ref(s)
         return TaskRef(phase, prev, blend, p, R, f, q_ref, v_ref, in_contact)
-
-    def flange_circle(self, t: np.ndarray, lever: float) -> np.ndarray:
-        """Nominal path (N, 3) of a point ``lever`` metres up the tool axis from the tip."""
-        out = []
-        for ti in np.atleast_1d(t):
-            r = self.at(float(ti))
-            out.append(r.p_ref - lever * r.R_ref[:, 2])
-        return np.array(out)
