@@ -1,0 +1,68 @@
+"""Scenario 2's sequencing of the shipped planner motions: holes in turn, continuous in time and space, every
+transfer between rest configurations checked."""
+
+import numpy as np
+import pytest
+
+from deburr.models.errors import ConfigError
+from deburr.models.scene import load_scene
+from deburr.planning.collision import CollisionChecker
+from deburr.scenarios.scenario2 import load_motions, rest_transfer, sequence_tasks, shipped_motions
+from deburr.task.timeline import TaskTiming
+
+
+@pytest.fixture(scope="module")
+def setup(robot):
+    scene = load_scene("workpiece")
+    motions = load_motions(shipped_motions(), scene, scene.start_q)
+    return scene, motions
+
+
+def test_one_motion_per_hole(setup):
+    scene, motions = setup
+    assert len(motions) == len(scene.holes)
+    assert [int(m["hole_id"]) for m in motions] == list(range(len(scene.holes)))
+
+
+def test_sequence_is_continuous_and_chained(robot, setup):
+    scene, motions = setup
+    order = [0, 3, 4]
+    tasks = sequence_tasks(robot, scene, motions, order, TaskTiming())
+    assert [t.hole.name for t in tasks] == [scene.holes[i].name for i in order]
+    # back to back in time
+    for a, b in zip(tasks, tasks[1:]):
+        assert b.t0 == pytest.approx(a.t0 + a.duration)
+    # each approach ends at its motion's pre-contact configuration; a later one starts where the previous
+    # hole's motion returned to rest
+    for k, (task, i) in enumerate(zip(tasks, order)):
+        assert np.allclose(task.q_path[-1], motions[i]["q"][-1])
+        assert np.all(np.diff(task.t_path) > 0)
+        assert task.timing.approach >= task.t_path[-1]
+        if k:
+            assert np.allclose(task.q_path[0], motions[order[k - 1]]["q_retract"][0])
+        speed = np.abs(np.diff(task.q_path, axis=0)) / np.diff(task.t_path)[:, None]
+        assert np.all(speed < 2.175), "the joint reference asks for more than the Panda's joint speed"
+
+
+def test_rest_transfer_is_checked(robot, setup):
+    scene, motions = setup
+    checker = CollisionChecker(robot, scene, margin=0.01)
+    q, t = rest_transfer(checker, motions[0]["q_retract"][-1], motions[1]["q"][0])
+    assert np.allclose(q[0], motions[0]["q_retract"][-1]) and np.allclose(q[-1], motions[1]["q"][0])
+    assert t[0] == 0.0 and np.all(np.diff(t) > 0)
+    # through the part: refused with a message
+    inside = motions[1]["q"][-1].copy()
+    far = inside.copy()
+    far[0] += 3.0
+    with pytest.raises(ConfigError, match="collides"):
+        rest_transfer(checker, inside, far)
+
+
+def test_dataset_without_a_hole_is_refused(tmp_path, setup):
+    scene, motions = setup
+    with pytest.raises(ConfigError, match="no traj"):
+        load_motions(tmp_path, scene, scene.start_q)
+    m = motions[0]
+    np.savez(tmp_path / "traj_000000.npz", **m)
+    with pytest.raises(ConfigError, match="no motion for hole"):
+        load_motions(tmp_path, scene, scene.start_q)
