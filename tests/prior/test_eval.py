@@ -28,14 +28,15 @@ def result(tmp_path_factory):
     return json.loads(out.read_text())
 
 
-def _check_metrics(m, n_paths):
+def _check_metrics(m, n_paths, max_p50_m):
     assert set(m) == set(METRIC_KEYS)
     assert m["n_paths"] == n_paths
     for k in ("collision_free_rate", "within_limits_rate", "usable_rate"):
         assert 0.0 <= m[k] <= 1.0, k
     assert m["usable_rate"] <= min(m["collision_free_rate"], m["within_limits_rate"])
     e = m["final_pose_error_m"]
-    assert set(e) == {"p50", "p90"} and 0.0 <= e["p50"] <= e["p90"] < 5.0
+    assert set(e) == {"p50", "p90"} and 0.0 <= e["p50"] <= e["p90"]
+    assert e["p50"] < max_p50_m, e
     assert set(m["modes_per_hole"]) == HOLES
     assert all(isinstance(v, int) and 0 <= v <= n_paths for v in m["modes_per_hole"].values())
     assert set(m["latency_ms"]) == {"batch1", "batch8"}
@@ -49,8 +50,10 @@ def test_json_keys_and_ranges(result):
     assert set(r) == TOP_KEYS
     assert r["scene"] == "workpiece" and r["n_samples"] == 8 and r["steps"] == 25
     assert r["queries"]["val"] == 0 and r["queries"]["fresh"] == 2
-    _check_metrics({k: r[k] for k in METRIC_KEYS}, 2 * 8)
-    _check_metrics(r["baseline"], 2)
+    # the prior's paths end near the hole (measured p50 55 mm on these queries; an untrained model's samples end
+    # anywhere in the arm's 1 m reach), the baseline's exactly at its IK solution
+    _check_metrics({k: r[k] for k in METRIC_KEYS}, 2 * 8, max_p50_m=0.25)
+    _check_metrics(r["baseline"], 2, max_p50_m=1e-3)
     for b in ("batch1", "batch8"):
         lat = r["latency_ms"][b]
         assert 0.0 < lat["p50"] <= lat["p99"]
@@ -87,13 +90,22 @@ def test_final_config_modes():
     assert final_config_modes(np.zeros((0, 7))) == 0
 
 
-def test_validation_split_queries_when_the_dataset_is_there():
-    from deburr.prior.checkpoint import load_checkpoint
+def test_validation_split_queries(tmp_path):
+    """Queries from a checkpoint's validation split: a tiny prior trained here on a synthetic dataset (the
+    shipped checkpoint's dataset is not shipped)."""
+    from deburr.prior.train import train
 
-    data = load_checkpoint(shipped_checkpoint()).get("data_path", "")
-    if not data or not (Path(data) / "meta.json").is_file():
-        pytest.skip("the checkpoint's dataset is not present")
-    r = evaluate(n_queries=0, n_val=1, latency_repeats=1, progress=False)
+    from .synthetic import make_dataset
+
+    data, _ = make_dataset(tmp_path / "data", n=24, n_wp=16)
+    (data / "meta.json").write_text(json.dumps({"scene": "workpiece"}))  # as `deburr dataset` writes it
+    ck = tmp_path / "tiny.pt"
+    train(data, ck, {"model": dict(d_model=32, n_heads=2, n_enc_layers=1, n_dec_layers=1, waypoints_per_token=4,
+                                   ff_mult=2),
+                     "diffusion": dict(n_levels=50),
+                     "train": dict(steps=5, batch_size=8, lr=1e-3, warmup=2, val_every=5, ckpt_every=1000)},
+          seed=0, progress=False)
+    r = evaluate(ckpt=ck, n_queries=0, n_val=1, latency_repeats=1, progress=False)
     assert r["queries"]["val"] == 1 and r["queries"]["fresh"] == 0
     assert r["by_source"]["fresh"] is None and r["by_source"]["val"]["n_paths"] == 8
     assert r["baseline"]["by_source"]["val"]["n_paths"] == 1

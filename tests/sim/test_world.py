@@ -120,12 +120,17 @@ def test_disturbance_moves_the_arm(robot, scene):
         Disturbance("panda_link7", np.zeros(6), 1.0, 0.5)
 
 
-def test_other_collision_and_clearance(robot):
+@pytest.mark.parametrize("j1, colliding", [(0.0, False), (0.25, False), (0.75, True)])
+def test_other_collision_and_clearance(robot, j1, colliding):
+    """Clearance equals a brute force over every robot/scene geom pair; turning the base joint towards the
+    wall of scenario1 (at y = 0.235 m) first brings the arm close (13 mm at 0.25 rad), then through it."""
     from deburr.models.scene import load_scene
 
     full = load_scene("scenario1")  # with its wall
     world = World(robot, full, noise=SensorNoise.none())
-    world.reset(Q_HOME)
+    q = Q_HOME.copy()
+    q[0] = j1
+    world.reset(q)
     d, a, b = world.min_clearance()
     # reference: brute force over every robot/scene geom pair, with the same cutoff
     m = world.model
@@ -134,7 +139,10 @@ def test_other_collision_and_clearance(robot):
         for gr in world._clear_robot for gs in world._clear_scene
     )
     assert d == pytest.approx(min(ref, 0.1), abs=1e-9)
-    collided = world.other_collision()
-    assert collided == (d < 0)
-    if collided:
-        assert all(c.robot_geom != "tool_tip_collision" or c.scene_geom == "wall" for c in world.other_collisions())
+    assert world.other_collision() == colliding == (d < 0)
+    if colliding:
+        hits = world.other_collisions()
+        assert hits and all(c.scene_geom == "wall" for c in hits)
+        assert {c.robot_geom for c in hits} >= {"panda_link5_collision"}
+    else:
+        assert not world.other_collisions()
