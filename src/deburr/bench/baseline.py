@@ -19,6 +19,7 @@ import time
 import crocoddyl
 import mim_solvers
 import numpy as np
+import pinocchio as pin
 
 from deburr.control.mpc import shifted_warm_start
 from deburr.models.robot import Q_HOME, RobotModel
@@ -99,8 +100,6 @@ class RigidBaselineMPC:
     def warm_start(self, t: float, x0: np.ndarray):
         """The last solution shifted by the nodes elapsed since it (linear interpolation), or gravity holds."""
         if self._last is None:
-            import pinocchio as pin
-
             g = pin.computeGeneralizedGravity(self.robot.model, self._data, x0[: self.robot.model.nq])
             return [x0.copy() for _ in range(self.N + 1)], [g.copy() for _ in range(self.N)]
         t_prev, xs_prev, us_prev = self._last

@@ -30,12 +30,20 @@ import mim_solvers
 import numpy as np
 
 from deburr.bench.baseline import RigidBaselineMPC
-from deburr.control.mpc import shifted_warm_start
 from deburr.bench.replay import DeburringPass, Replay, deburring_pass
-from deburr.control.mpc import ForceFeedbackMPC, MPCSettings
+from deburr.control.mpc import ForceFeedbackMPC, MPCSettings, shifted_warm_start
 from deburr.eval.metrics import percentiles
+from deburr.eval.runlog import RunLogRecorder
 from deburr.models.errors import ConfigError
+from deburr.models.geometry import build_collision_model
+from deburr.models.mujoco_world import WorldParams
+from deburr.models.robot import FOREARM, Q_HOME, build_robot
+from deburr.models.scene import load_scene
+from deburr.ocp import build_ocp
 from deburr.scenarios.config import MPC_PRESETS
+from deburr.scenarios.loop import run_closed_loop
+from deburr.scenarios.scenario1 import WALL_TAG
+from deburr.sim.world import SensorNoise, World
 
 SETTINGS = tuple(MPC_PRESETS)  # "scenario1", "scenario2"
 SQP_MODES = ("fixed3", "tolerance")
@@ -165,7 +173,6 @@ def _mpc(dp: DeburringPass, cm, cfg: BenchConfig, q0: np.ndarray, backend: str,
         mpc = ForceFeedbackMPC(dp.robot, cm if cfg.collision else None, settings, q0)
     else:
         # ForceFeedbackMPC always asks build_ocp for the default (native) backend: rebuild its OCP on Python models
-        from deburr.ocp import build_ocp
 
         mpc = ForceFeedbackMPC(dp.robot, cm if cfg.collision else None, settings, q0)
         mpc.ocp = build_ocp(dp.robot, cm if cfg.collision else None, replace(mpc.ocp.config, backend=backend),
@@ -231,14 +238,6 @@ def closed_loop_realtime_factor(robot, scene, task, duration: float, contact: st
                                 collision: bool = True, seed: int = 0, threads: int = 1) -> dict:
     """Wall time / simulated time of a closed-loop Scenario 1 run from the start (MuJoCo world at 1 kHz,
     the MPC at 200 Hz with Scenario 1 settings and measured solve timing, no video)."""
-    from deburr.scenarios.loop import run_closed_loop
-    from deburr.eval.runlog import RunLogRecorder
-    from deburr.models.geometry import build_collision_model
-    from deburr.models.mujoco_world import WorldParams
-    from deburr.models.robot import FOREARM, Q_HOME
-    from deburr.sim.world import SensorNoise, World
-    from deburr.scenarios.scenario1 import WALL_TAG
-
     q_start = scene.start_q if scene.start_q is not None else Q_HOME
     pairs = tuple((FOREARM, o.name) for o in scene.obstacles if o.tag == WALL_TAG) if collision else ()
     settings = replace(MPC_PRESETS["scenario1"], contact=contact, collision_pairs=pairs, solve_timing="measured")
@@ -301,10 +300,6 @@ HEADER = (f"{'config':<40} {'p50':>7} {'p90':>7} {'p99':>7} {'max':>7}  {'sqp':>
 def run_benchmark(steps: int = 300, warmup: int = 10, backend: str = "native", configs: list | None = None,
                   rtf_duration: float = 2.0, seed: int = 0, threads: int = 1, log=print) -> dict:
     """Run the benchmark; returns the JSON-ready result (see the module docstring)."""
-    from deburr.models.geometry import build_collision_model
-    from deburr.models.robot import build_robot
-    from deburr.models.scene import load_scene
-
     if steps < 1 or warmup < 0:
         raise ConfigError("--steps must be >= 1 (and the warm-up >= 0)")
     if backend not in ("native", "python"):

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from scipy.interpolate import CubicSpline
 
 from deburr.models.errors import ConfigError
 from deburr.models.robot import FOREARM, Q_HOME, RobotModel
@@ -76,8 +77,6 @@ def deburring_pass(robot: RobotModel, scene: Scene, window_s: float, offset_s: f
                    timing: TaskTiming | None = None) -> DeburringPass:
     """IK of the deburring references of scene's first hole over ``window_s`` seconds, starting ``offset_s``
     into the deburring phase (past the phase-weight blend and the tilt ramp-in)."""
-    from scipy.interpolate import CubicSpline
-
     timing = timing or TaskTiming()
     q_start = scene.start_q if scene.start_q is not None else Q_HOME
     task = plan_hole(robot, scene, 0, q_start, timing)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from deburr.eval.runlog import NO_HOLE, Phase, RunLog
+from deburr.models.robot import TORQUE_LIMIT, TORQUE_RATE_LIMIT, VELOCITY_LIMIT
 
 # keys of hole_metrics(), always present
 HOLE_METRIC_KEYS = (
@@ -67,8 +68,6 @@ def _rms(x: np.ndarray) -> float:
 
 def _limits(log: RunLog) -> tuple[np.ndarray, float, np.ndarray]:
     """Torque [Nm], torque-rate [Nm/s] and velocity [rad/s] limits: meta overrides, else Panda."""
-    from deburr.models.robot import TORQUE_LIMIT, TORQUE_RATE_LIMIT, VELOCITY_LIMIT
-
     m = log.meta
     tau = np.asarray(m.get("torque_limit", TORQUE_LIMIT), dtype=float)
     rate = float(m.get("torque_rate_limit", TORQUE_RATE_LIMIT))

@@ -22,7 +22,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from deburr.eval import plots
-from deburr.eval.metrics import METRICS_SCHEMA_VERSION, SOLVE_PERCENTILE_KEYS
+from deburr.eval.metrics import METRICS_SCHEMA_VERSION, SOLVE_PERCENTILE_KEYS, run_metrics
 from deburr.eval.runlog import RunLog, to_jsonable
 
 # ---- the paper's numbers (quoted from the paper, Experiments section) --------------------------
@@ -377,8 +377,6 @@ def report_from_runs(out_dir: str | Path, title: str, runs: dict[str, str | Path
     """Load each saved run (``{condition name: run directory}``), compute :func:`run_metrics`
     and call :func:`write_report`. Without ``paper_reference`` the paper's numbers of the first
     run's ``meta["scenario"]`` are used (see :data:`PAPER_REFERENCE`)."""
-    from deburr.eval.metrics import run_metrics
-
     conditions = []
     for name, d in runs.items():
         log = RunLog.load(d)

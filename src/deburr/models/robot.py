@@ -20,6 +20,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import example_robot_data
 import numpy as np
 import pinocchio as pin
 
@@ -36,8 +37,6 @@ Q_HOME = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785398])
 
 
 def _erd_share() -> Path:
-    import example_robot_data
-
     here = Path(example_robot_data.__file__).resolve()
     # <prefix>/lib/python3.X/site-packages/example_robot_data/__init__.py -> <prefix>/share
     for parent in here.parents:

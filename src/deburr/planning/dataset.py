@@ -23,19 +23,27 @@ Arrays of a trajectory file (the prior reads the first seven)::
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
 import os
 import re
 import sys
 import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
+from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.interpolate import CubicHermiteSpline
 
 from deburr.models.errors import ConfigError
-from deburr.models.robot import Q_HOME, VELOCITY_LIMIT
-from deburr.models.scene import Scene, load_scene
+from deburr.models.robot import Q_HOME, VELOCITY_LIMIT, build_robot
+from deburr.models.scene import Scene, frame_from_axis, load_scene, shipped_scenes
+from deburr.planning.collision import CollisionChecker
+from deburr.planning.ik import UnreachableHoleError, ik_many, insertion_poses, precontact_pose, straight_line_ik
+from deburr.planning.refine import RefinementError, refine_approach, resample, timed_path
+from deburr.planning.rrt import PlanningError, plan
 
 TRAJ_RE = re.compile(r"^traj_(\d+)\.npz$")
 STAGES = ("start", "ik", "planning", "refinement", "validation")
@@ -75,8 +83,6 @@ _CACHE: dict = {}
 
 def _robot():
     if "robot" not in _CACHE:
-        from deburr.models.robot import build_robot
-
         _CACHE["robot"] = build_robot()
     return _CACHE["robot"]
 
@@ -89,8 +95,6 @@ def _scene_from(source: str) -> Scene:
 
 
 def _tilt(axis: np.ndarray, rng: np.random.Generator, max_deg: float) -> np.ndarray:
-    from deburr.models.scene import frame_from_axis
-
     r = frame_from_axis(axis)
     ang = np.radians(max_deg) * np.sqrt(rng.uniform())
     phi = rng.uniform(0, 2 * np.pi)
@@ -123,8 +127,6 @@ def sample_task(robot, base: Scene, hole_id: int, rng: np.random.Generator, cfg:
     """One task's randomness: the hole perturbed (centre, axis) and a valid start configuration
     around a nominal rest pose. Returns (task scene, its CollisionChecker at the planning margin,
     q0 or None when no valid start was found in 50 draws)."""
-    from deburr.planning.collision import CollisionChecker
-
     hole0 = base.holes[hole_id]
     center = hole0.center + rng.uniform(-cfg.hole_shift, cfg.hole_shift, 3)
     axis = _tilt(hole0.axis, rng, cfg.hole_tilt_deg)
@@ -144,11 +146,6 @@ def run_task(spec: dict) -> dict:
 
     ``spec``: task_id, seed, scene (shipped name or file path), out (directory), config (dict of
     GenConfig fields). Never raises for a planning failure: the record names the failed stage."""
-    from deburr.planning.collision import CollisionChecker
-    from deburr.planning.ik import UnreachableHoleError, ik_many, precontact_pose, straight_line_ik, insertion_poses
-    from deburr.planning.refine import RefinementError, refine_approach, resample, timed_path
-    from deburr.planning.rrt import PlanningError, plan
-
     cfg = GenConfig(**{**spec.get("config", {}), "planners": tuple(spec.get("config", {}).get("planners", GenConfig.planners))})
     tid, seed = int(spec["task_id"]), int(spec["seed"])
     out = Path(spec["out"])
@@ -261,8 +258,6 @@ def run_task(spec: dict) -> dict:
 def check_arrays(robot, checker, a: dict, resolution: float = 0.005, tol_pos: float = 0.002,
                  tol_axis_deg: float = 1.0) -> list[str]:
     """Problems of one stored trajectory (empty list = valid)."""
-    import pinocchio as pin
-
     out = []
     for k, ndim in REQUIRED_KEYS.items():
         if k not in a:
@@ -332,7 +327,6 @@ def _scene_source(scene: Scene | str | Path) -> str:
     if isinstance(scene, Scene):
         src = scene.source
         name = src.split(" (shipped scene)")[0]
-        from deburr.models.scene import shipped_scenes
 
         if name in shipped_scenes():
             return name
@@ -341,7 +335,6 @@ def _scene_source(scene: Scene | str | Path) -> str:
         raise ConfigError(f"scene '{scene.name}' has no loadable source ({src!r}); pass a shipped name or a file")
     s = str(scene)
     load_scene(s)  # raises ConfigError naming the problem
-    from deburr.models.scene import shipped_scenes
 
     return s if s in shipped_scenes() else str(Path(s).resolve())
 
@@ -490,9 +483,6 @@ def format_stats(stats: dict) -> str:
 
 
 def _run_local(todo, spec, workers, need, on_record) -> None:
-    import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
     if workers == 1:
         for tid in todo:
             if need() <= 0:
@@ -586,7 +576,6 @@ def approach_modes(qs: np.ndarray, threshold: float = 1.0) -> np.ndarray:
         return np.zeros(0, int)
     if len(qs) == 1:
         return np.ones(1, int)
-    from scipy.cluster.hierarchy import fcluster, linkage
 
     mid = qs.shape[1] // 2
     feats = np.hstack([qs[:, mid], qs[:, -1]]) / np.sqrt(2.0)
@@ -602,9 +591,6 @@ def validate(path: str | Path, resolution: float = 0.005, mode_threshold: float 
     piecewise-linear waypoint paths at ``resolution`` [rad] (no clearance margin). Counts the
     distinct approach modes per hole (:func:`approach_modes`). Raises ConfigError when ``path`` is
     not a dataset directory."""
-    from deburr.models.robot import build_robot
-    from deburr.planning.collision import CollisionChecker
-
     path = Path(path)
     if not path.is_dir():
         raise ConfigError(f"dataset path '{path}' is not a directory")

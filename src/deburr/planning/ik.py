@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from scipy.optimize import least_squares
 
 from deburr.models.errors import ConfigError
 from deburr.models.robot import RobotModel
@@ -76,8 +77,6 @@ def solve_ik(robot: RobotModel, target: pin.SE3, q_init: np.ndarray, free_roll: 
     With ``free_roll`` only the tool axis (z of frame tool_tip) is constrained, not the rotation
     about it. Joint limits are hard bounds. Returns (q, converged) with tolerances ``tol_pos`` [m]
     on the position and ``tol_rot`` [rad] on the axis (and on the full rotation without free roll)."""
-    from scipy.optimize import least_squares
-
     data = data or robot.model.createData()
     lo, hi = robot.q_lower, robot.q_upper
     eps = 1e-9

@@ -41,6 +41,14 @@ import numpy as np
 
 from deburr.eval.metrics import percentiles
 from deburr.models.errors import ConfigError
+from deburr.models.robot import build_robot
+from deburr.models.scene import Scene, load_scene
+from deburr.planning.collision import CollisionChecker
+from deburr.planning.dataset import GenConfig, approach_modes, sample_task, task_scene
+from deburr.planning.ik import precontact_pose, solve_ik
+from deburr.prior.checkpoint import load_checkpoint, shipped_checkpoint
+from deburr.prior.data import load_dataset
+from deburr.prior.sampler import Prior, measure_latency
 
 N_SAMPLES = 8
 STEPS = 25
@@ -78,9 +86,6 @@ class Query:
 
 def fresh_queries(robot, scene, n: int, seed: int = 0) -> list:
     """``n`` start/target pairs sampled like the dataset generator's tasks (see the module doc)."""
-    from deburr.planning.dataset import GenConfig, sample_task
-    from deburr.planning.ik import precontact_pose
-
     cfg = GenConfig()
     out = []
     for i in range(n):
@@ -107,10 +112,6 @@ def validation_queries(ck: dict, scene, data: str | Path | None = None, limit: i
     ``data``: dataset directory (default: the checkpoint's ``data_path``). Given explicitly, a
     missing or mismatching dataset raises :class:`EvalError`; by default it only yields no queries
     and a note saying why."""
-    from deburr.models.scene import load_scene
-    from deburr.planning.dataset import task_scene
-    from deburr.prior.data import load_dataset
-
     explicit = data is not None
     names = [str(n) for n in ck.get("split", {}).get("val", [])]
     if limit is not None:
@@ -183,8 +184,6 @@ def check_path(robot, checker, qs: np.ndarray, target_pos: np.ndarray, target_ax
 
 def final_config_modes(q_final: np.ndarray, threshold: float = MODE_THRESHOLD) -> int:
     """Distinct modes of final configurations (M, 7): approach_modes' clustering on the final q only."""
-    from deburr.planning.dataset import approach_modes
-
     q_final = np.asarray(q_final, float).reshape(-1, 7)
     if len(q_final) == 0:
         return 0
@@ -195,8 +194,6 @@ def final_config_modes(q_final: np.ndarray, threshold: float = MODE_THRESHOLD) -
 
 def baseline_path(robot, q0: np.ndarray, target, data=None) -> tuple[np.ndarray, bool]:
     """Straight joint interpolation (N_WP waypoints) from q0 to solve_ik(target) seeded at q0."""
-    from deburr.planning.ik import solve_ik
-
     q_goal, ok = solve_ik(robot, target, q0, data=data)
     s = np.linspace(0.0, 1.0, N_WP)[:, None]
     return q0[None, :] + s * (q_goal - q0)[None, :], ok
@@ -257,12 +254,6 @@ def evaluate(ckpt: str | Path | None = None, scene=None, n_queries: int = 40, se
     import torch
     from tqdm import tqdm
 
-    from deburr.models.robot import build_robot
-    from deburr.models.scene import Scene, load_scene
-    from deburr.planning.collision import CollisionChecker
-    from deburr.planning.ik import precontact_pose
-    from deburr.prior.checkpoint import load_checkpoint
-    from deburr.prior.sampler import Prior, measure_latency
 
     if n_queries < 0:
         raise EvalError(f"--n-queries must be >= 0, got {n_queries}")
@@ -273,8 +264,6 @@ def evaluate(ckpt: str | Path | None = None, scene=None, n_queries: int = 40, se
     if latency_repeats < 1:
         raise EvalError(f"latency repeats must be >= 1, got {latency_repeats}")
     if ckpt is None:
-        from deburr.prior.checkpoint import shipped_checkpoint
-
         ckpt = shipped_checkpoint()
     ckpt = Path(ckpt)
     if not ckpt.is_file():

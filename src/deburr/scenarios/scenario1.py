@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from deburr.eval.report import report_from_runs
 from deburr.models.errors import ConfigError
 from deburr.models.robot import FOREARM, Q_HOME, RobotModel, build_robot
 from deburr.models.scene import Scene, load_scene
@@ -95,8 +96,6 @@ def run_condition(cond: Condition, out: Path, config: RunConfig | None = None, s
 
 
 def write_scenario1_report(out: Path, runs: dict[str, Path], video: Path | None = None) -> dict:
-    from deburr.eval.report import report_from_runs
-
     report_from_runs(out, "Scenario 1: accessible single hole (simulated)", {k: str(v) for k, v in runs.items()},
                      video=video)
     return json.loads((out / "metrics.json").read_text())

@@ -16,12 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
+from deburr.eval.report import report_from_runs
 from deburr.models.errors import ConfigError
 from deburr.models.robot import FOREARM, Q_HOME, build_robot
 from deburr.models.scene import Scene, load_scene
+from deburr.planning.collision import CollisionChecker
 from deburr.scenarios.config import RunConfig
 from deburr.scenarios.runner import run_episode
-from deburr.planning.collision import CollisionChecker
 from deburr.task.timeline import HoleTask, TaskTiming, smoothstep
 
 BASE_PLANE_TAG = "base_plane"
@@ -95,8 +96,6 @@ def run_scenario2(out: Path, dataset: str | Path | None = None, scene: Scene | s
                   progress: bool = True, duration: float | None = None) -> dict:
     """The holes of ``scene`` in turn (all, or the indices ``holes``), under ``config`` (default: the paper's
     Scenario 2 preset)."""
-    from deburr.eval.report import report_from_runs
-
     robot = build_robot()
     scene = load_scene(scene) if isinstance(scene, str) else scene
     q_start = scene.start_q if scene.start_q is not None else Q_HOME

@@ -25,16 +25,18 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from deburr.eval.report import report_from_runs
 from deburr.models.errors import ConfigError
 from deburr.models.robot import FOREARM, Q_HOME, RobotModel, build_robot
 from deburr.models.scene import Scene, load_scene
 from deburr.planning.collision import CollisionChecker
 from deburr.planning.ik import pose_errors, precontact_pose, solve_ik
 from deburr.prior.checkpoint import shipped_checkpoint
-from deburr.sim.world import Disturbance
+from deburr.prior.sampler import Prior
 from deburr.scenarios.config import RunConfig
 from deburr.scenarios.runner import run_episode
 from deburr.scenarios.scenario1 import plan_hole
+from deburr.sim.world import Disturbance
 from deburr.task.timeline import DEBURRING, HoleTask, TaskTiming
 
 SEQUENCE = [0, 3, 4, 1, 2]  # hole indices of the workpiece, in the order they are deburred
@@ -141,8 +143,6 @@ def build_sequence(robot, scene: Scene, order: list[int], use_prior: bool, prior
 
 def run_one(out: Path, use_prior: bool, ckpt: str | Path | None, scene: Scene, order: list[int],
             config: RunConfig, video: bool, progress: bool, duration: float | None) -> Path:
-    from deburr.prior.sampler import Prior
-
     robot = build_robot()
     timing = config.timing
     q_rest = scene.start_q if scene.start_q is not None else Q_HOME
@@ -177,8 +177,6 @@ def run_one(out: Path, use_prior: bool, ckpt: str | Path | None, scene: Scene, o
 def run_scenario3(out: Path, use_prior: bool = True, compare: bool = False, ckpt: str | Path | None = None,
                   scene: Scene | str = "workpiece", config: RunConfig | None = None, order: list[int] | None = None,
                   video: bool = True, progress: bool = True, duration: float | None = None) -> dict:
-    from deburr.eval.report import report_from_runs
-
     scene = load_scene(scene) if isinstance(scene, str) else scene
     order = order if order is not None else [i for i in SEQUENCE if i < len(scene.holes)]
     config = config or RunConfig.preset(SCENARIO3_PRESET)
