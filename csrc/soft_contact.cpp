@@ -406,7 +406,8 @@ void SoftContactActionModel::eval(SoftContactActionData* d, bool terminal) {
     d->r_valid[i] = true;
     cost += 0.5 * c.weight.cwiseProduct(r).dot(r);
   }
-  d->cost = cost;
+  // running cost integrated over the node (Crocoddyl's convention); terminal cost not scaled
+  d->cost = terminal ? cost : dt_ * cost;
   if (constraints_.empty()) return;
   int k = 0;
   for (const ConstraintTerm& c : constraints_) {
@@ -514,6 +515,13 @@ void SoftContactActionModel::eval_diff(SoftContactActionData* d, bool terminal) 
         break;
       }
     }
+  }
+  if (!terminal) {  // as in eval: the running cost is integrated over the node
+    d->Lx *= dt_;
+    d->Lxx *= dt_;
+    d->Lu *= dt_;
+    d->Luu *= dt_;
+    d->Lxu *= dt_;
   }
   if (constraints_.empty()) return;
   d->Gx.setZero();

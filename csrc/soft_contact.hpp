@@ -3,7 +3,8 @@
 // deburr.ocp.constraints): semi-implicit Euler over the force-feedback dynamics
 //   a = M^-1 (tau - h + J^T f),  f = S lambda,
 //   lambda_dot = S^T (-K J v - B (J a + Jdot v)) - kappa (lambda - lambda_s),
-// Gauss-Newton costs 0.5 sum w r^2 and inequality constraints for CSQP.
+// Gauss-Newton costs dt * 0.5 sum w r^2 on a running node (the running cost integrated over the
+// node, Crocoddyl's convention), 0.5 sum w r^2 on the terminal node, and inequality constraints for CSQP.
 // Every formula below mirrors one line of the Python reference; a test holds them equal.
 #pragma once
 

@@ -151,3 +151,27 @@ def test_full_solve_same_with_both_backends(robot, cm, kind):
     np.testing.assert_allclose(nat.xs, py.xs, atol=1e-6, rtol=0)
     np.testing.assert_allclose(nat.us, py.us, atol=1e-6, rtol=0)
     assert abs(nat.cost - py.cost) <= 1e-6 * max(1.0, abs(py.cost))
+
+
+
+@pytest.mark.parametrize("dt", [0.002, 0.02])
+def test_running_cost_is_integrated_over_the_node_in_both(robot, cm, dt):
+    """Crocoddyl's convention: a running node costs dt * 0.5 w r^2 (derivatives likewise); the terminal
+    node, and a running node evaluated without a control, cost 0.5 w r^2. Python and C++ alike."""
+    rng = np.random.default_rng(31)
+    dyn = make_dyn(robot, "3d", kappa=0.0)
+    model = SoftContactActionModel(dyn, dt, make_model(robot, cm, dyn, rng, terminal=False).costs)
+    x, u = sample(rng, dyn.m)
+
+    def unscaled(d):
+        return sum(0.5 * float(np.dot(t.weight * r, r)) for t, r in zip(model.costs, d.r_terms) if r is not None)
+
+    d = model.createData()
+    model.calc(d, x, u)
+    assert d.cost == pytest.approx(dt * unscaled(d), rel=1e-12)
+    d0 = model.createData()
+    model.calc(d0, x)
+    assert d0.cost == pytest.approx(unscaled(d0), rel=1e-12)
+    nat = native.native_twin(model)
+    assert_equal(evaluate(model, x, u), evaluate(nat, x, u), ("dt", dt))
+    assert_equal(evaluate(model, x, None), evaluate(nat, x, None), ("dt, no control", dt))

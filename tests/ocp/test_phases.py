@@ -47,10 +47,15 @@ def test_deburring_tracks_circle_with_force_and_tangential_suppression():
 
 
 def test_published_starting_values():
-    assert DEBURRING.normal_force == 0.01 and DEBURRING.normal_force_terminal == 0.05
-    assert DEBURRING.position == 65.0 and DEBURRING.position_terminal == 100.0
-    assert DEBURRING.orientation == 20.0 and DEBURRING.control == 1e-4
-    assert TRAJECTORY_FOLLOWING.state_q == 10.0  # tracking weight (see phases.py), not posture regularisation
+    # running weights are cost rates [1/s]: the published values are the cost of one 20 ms node
+    node = 0.02
+    assert DEBURRING.normal_force * node == pytest.approx(0.01) and DEBURRING.normal_force_terminal == 0.05
+    assert DEBURRING.position * node == pytest.approx(65.0) and DEBURRING.position_terminal == 100.0
+    assert DEBURRING.orientation * node == pytest.approx(20.0) and DEBURRING.control * node == pytest.approx(1e-4)
+    # tracking weight (see phases.py), not posture regularisation
+    assert TRAJECTORY_FOLLOWING.state_q * node == pytest.approx(10.0)
+    # terminal state weights: the running rates over one 20 ms node, as before the rates
+    assert DEBURRING.state_terminal_scale == pytest.approx(node)
     assert set(PHASES) == {"trajectory_following", "pre_contact", "insertion", "deburring"}
 
 

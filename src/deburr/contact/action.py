@@ -6,8 +6,12 @@ Semi-implicit Euler with step ``dt`` [s]::
     q+      = q + dt v+
     lambda+ = lambda + dt lambda_dot
 
-Cost = sum over terms of 0.5 * sum_i w_i r_i^2 (Crocoddyl's convention, Gauss-Newton Hessians),
-terms and constraints are small objects evaluated over one shared :class:`NodeContext` per node
+Cost (Crocoddyl's convention for integrated action models, Gauss-Newton Hessians): a running node
+costs ``dt * sum over terms of 0.5 * sum_i w_i r_i^2``, the running cost integrated over the node's
+duration, so a running weight is a cost rate [1/s] and the sum over the nodes approximates the
+integral over the horizon whatever the number of nodes; the terminal node (and a running model
+evaluated without a control, as Crocoddyl does at the end of a horizon) costs
+``sum 0.5 * w_i r_i^2``, not multiplied by dt. Terms and constraints are small objects evaluated over one shared :class:`NodeContext` per node
 (one Pinocchio pass per node). The terminal model (``terminal=True``) has no control: no dynamics,
 no control terms and no control constraints (CSQP segfaults on a constrained terminal control).
 
@@ -78,6 +82,7 @@ class SoftContactActionModel(crocoddyl.ActionModelAbstract):
             data.xnext[:] = xn
         cost = 0.0
         data.r_terms = []
+        scale = 1.0 if terminal else self.dt  # running cost integrated over the node
         for term in self.costs:
             if terminal and term.uses_control:
                 data.r_terms.append(None)
@@ -85,7 +90,7 @@ class SoftContactActionModel(crocoddyl.ActionModelAbstract):
             r = term.calc(ctx)
             data.r_terms.append(r)
             cost += 0.5 * float(np.dot(term.weight * r, r))
-        data.cost = cost
+        data.cost = scale * cost
         if self.constraints:
             g = [c.calc(ctx) for c in self.constraints if not (terminal and c.uses_control)]
             data.g[:] = np.concatenate(g) if g else np.zeros(0)
@@ -137,12 +142,13 @@ class SoftContactActionModel(crocoddyl.ActionModelAbstract):
                 Luu += Ru.T @ WRu
                 if Rx is not None:
                     Lxu += Rx.T @ WRu
-        data.Lx = Lx
-        data.Lxx = Lxx
+        scale = 1.0 if terminal else self.dt  # as in calc
+        data.Lx = scale * Lx
+        data.Lxx = scale * Lxx
         if not terminal:
-            data.Lu = Lu
-            data.Luu = Luu
-            data.Lxu = Lxu
+            data.Lu = scale * Lu
+            data.Luu = scale * Luu
+            data.Lxu = scale * Lxu
         if self.constraints:
             Gx = np.zeros((self.ng, nx))
             Gu = np.zeros((self.ng, nu))

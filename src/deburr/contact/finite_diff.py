@@ -61,7 +61,8 @@ def dynamics_errors(dyn: SoftContactDynamics, x: np.ndarray, u: np.ndarray, h: f
 
 def action_errors(model: SoftContactActionModel, x: np.ndarray, u: np.ndarray | None, h: float = 1e-6) -> dict:
     """Max abs errors of Fx, Fu, Lx, Lu, Gx, Gu (and Lxx/Luu/Lxu against the Gauss-Newton product of
-    finite-difference residual Jacobians) of one action model at (x, u)."""
+    finite-difference residual Jacobians, weighted by dt * w on a running node and by w on the
+    terminal one) of one action model at (x, u)."""
     terminal = u is None
     data = model.createData()
 
@@ -86,6 +87,8 @@ def action_errors(model: SoftContactActionModel, x: np.ndarray, u: np.ndarray | 
     Lx_n = central_jacobian(lambda xx: run(xx, u)[1], x, h).reshape(-1)
     Rx_n = central_jacobian(lambda xx: run(xx, u)[3], x, h)
     w = np.concatenate([t.weight for t in model.costs]) if model.costs else np.zeros(0)
+    if not terminal:
+        w = model.dt * w  # a running node's cost is integrated over its duration
     out["Lx"] = float(np.abs(np.array(data.Lx) - Lx_n).max())
     out["Lxx_gn"] = float(np.abs(np.array(data.Lxx) - Rx_n.T @ (w[:, None] * Rx_n)).max())
     if not terminal:

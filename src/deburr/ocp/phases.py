@@ -1,12 +1,22 @@
 """Task-phase weight sets (paper, "Task-phase weighting") and their smooth blend.
 
-Costs are ``0.5 * w * ||r||^2`` (Crocoddyl's convention). Starting values: the authors' public
-polishing OCP (force 0.01 / terminal 0.05, translation 65 / terminal 100, rotation 20,
-gravity-compensated control 1e-4, state 0.02).
+Cost convention (Crocoddyl's, for integrated action models; :mod:`deburr.contact.action`): a running
+node of duration dt costs ``dt * 0.5 * w * ||r||^2``, the terminal node ``0.5 * w_T * ||r||^2``. A
+running weight is therefore a cost RATE (units below carry the 1/s), the running part of the cost
+approximates ``integral over the horizon of 0.5 w ||r||^2 dt`` whatever the number of nodes, and a
+terminal weight is a one-off penalty on the state at the end of the horizon. The same weights mean
+the same thing at 20 ms nodes (Scenario 1) and at 2 ms nodes (Scenario 2); before this convention
+the running terms were summed unscaled, so with 2 ms nodes they weighed 10x more against the
+terminal terms than with 20 ms nodes (the controller of Scenario 2 then diverged on contact).
+
+Starting values: the authors' public polishing OCP, in this convention (force 0.01 / terminal 0.05,
+translation 65 / terminal 100, rotation 20, gravity-compensated control 1e-4, state 0.02). The
+running values below are those numbers divided by 0.02 s, the node duration at which they were
+tuned here (Scenario 1), so that Scenario 1 keeps its behaviour exactly; terminal values unchanged.
 
 * trajectory following: state reference active, no force, no pose;
 * pre-contact: pose tracking up, less state reference;
-* insertion: normal force up, tangential force weight large (0.1, twice the deburring value),
+* insertion: normal force up, tangential force weight large (twice the deburring value),
   orientation kept, Q_q = 0, position held laterally with half the pre-contact weight;
 * deburring: circular p_ref tracked, normal force, tangential force suppressed, orientation kept.
 """
@@ -22,21 +32,26 @@ from deburr.models.errors import ConfigError
 
 @dataclass(frozen=True)
 class PhaseWeights:
-    """Weights of one node's cost terms (running values; ``*_terminal`` on the terminal node)."""
+    """Weights of one node's cost terms: running cost rates (per second of horizon, multiplied by the
+    node duration) and ``*_terminal`` one-off weights on the terminal node. The cost itself is
+    dimensionless; e.g. ``position`` = 3250 [1/(m^2 s)] means 1 mm of tip error held for 1 s costs
+    0.5 * 3250 * 1e-6 = 1.6e-3."""
 
-    position: float = 0.0  # [1/m^2] tool-tip translation e_p
+    position: float = 0.0  # [1/(m^2 s)] tool-tip translation e_p
     position_terminal: float = 0.0  # [1/m^2]
-    orientation: float = 0.0  # [1/rad^2] e_R
+    orientation: float = 0.0  # [1/(rad^2 s)] e_R
     orientation_terminal: float = 0.0  # [1/rad^2]
-    normal_force: float = 0.0  # [1/N^2] e_par
+    normal_force: float = 0.0  # [1/(N^2 s)] e_par
     normal_force_terminal: float = 0.0  # [1/N^2]
-    tangential_force: float = 0.0  # [1/N^2] e_perp (3D only)
+    tangential_force: float = 0.0  # [1/(N^2 s)] e_perp (3D only)
     tangential_force_terminal: float = 0.0  # [1/N^2]
-    state_q: float = 0.0  # [1/rad^2] q - q_ref
-    state_v: float = 0.0  # [s^2/rad^2] v - v_ref
-    state_lambda: float = 0.0  # [1/N^2] lambda - lambda_ref (force-rate-like regularisation)
-    state_terminal_scale: float = 1.0  # [-] terminal state weight = scale * running
-    control: float = 1e-4  # [1/(N m)^2] u - tau_ref(q, lambda)
+    state_q: float = 0.0  # [1/(rad^2 s)] q - q_ref
+    state_v: float = 0.0  # [s/rad^2] v - v_ref
+    state_lambda: float = 0.0  # [1/(N^2 s)] lambda - lambda_ref
+    # [s] terminal state weights = state_terminal_scale * the running rates (state_q, state_v,
+    # state_lambda): the terminal node weighs the state like this long a stretch of running cost
+    state_terminal_scale: float = 0.02
+    control: float = 5e-3  # [1/((N m)^2 s)] u - tau_ref(q, lambda), tau_ref = g(q) - J^T f
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -48,26 +63,33 @@ class PhaseWeights:
         return asdict(self)
 
 
+# The node duration [s] at which the running weights were tuned (Scenario 1: 300 ms / 15 nodes).
+# Running rates are written as "value at that node duration / _TUNED_DT": the cost of one 20 ms node
+# is then the tuned value, exactly as before the running cost was integrated over the node.
+_TUNED_DT = 0.02
+
 # Trajectory following tracks a moving joint reference (the prior or the baseline path), so its
-# state weight is a tracking weight, not the posture regularisation (0.02) of the published
-# polishing OCP: with 0.02 the closed loop lagged the reference by more than 20 cm over 2 s
-# (measured in Scenario 1); 10 / 0.5 follow it to within a few mm.
+# state weight is a tracking weight, not the posture regularisation (0.02 per 20 ms node) of the
+# published polishing OCP: with that the closed loop lagged the reference by more than 20 cm over 2 s
+# (measured in Scenario 1); 10 / 0.5 per 20 ms node (500 / 25 per second) follow it to within a few mm.
 TRAJECTORY_FOLLOWING = PhaseWeights(
-    state_q=10.0, state_v=0.5, state_lambda=0.0, control=1e-4,
+    state_q=10.0 / _TUNED_DT, state_v=0.5 / _TUNED_DT, state_lambda=0.0, control=1e-4 / _TUNED_DT,
 )
 PRE_CONTACT = PhaseWeights(
-    position=65.0, position_terminal=100.0, orientation=20.0, orientation_terminal=20.0,
-    state_q=0.002, state_v=0.02, control=1e-4,
+    position=65.0 / _TUNED_DT, position_terminal=100.0, orientation=20.0 / _TUNED_DT, orientation_terminal=20.0,
+    state_q=0.002 / _TUNED_DT, state_v=0.02 / _TUNED_DT, control=1e-4 / _TUNED_DT,
 )
 INSERTION = PhaseWeights(
-    position=30.0, position_terminal=30.0, orientation=20.0, orientation_terminal=20.0,
-    normal_force=0.01, normal_force_terminal=0.05, tangential_force=0.1, tangential_force_terminal=0.1,
-    state_q=0.0, state_v=0.02, control=1e-4,
+    position=30.0 / _TUNED_DT, position_terminal=30.0, orientation=20.0 / _TUNED_DT, orientation_terminal=20.0,
+    normal_force=0.01 / _TUNED_DT, normal_force_terminal=0.05,
+    tangential_force=0.1 / _TUNED_DT, tangential_force_terminal=0.1,
+    state_q=0.0, state_v=0.02 / _TUNED_DT, control=1e-4 / _TUNED_DT,
 )
 DEBURRING = PhaseWeights(
-    position=65.0, position_terminal=100.0, orientation=20.0, orientation_terminal=20.0,
-    normal_force=0.01, normal_force_terminal=0.05, tangential_force=0.05, tangential_force_terminal=0.05,
-    state_q=0.0, state_v=0.02, control=1e-4,
+    position=65.0 / _TUNED_DT, position_terminal=100.0, orientation=20.0 / _TUNED_DT, orientation_terminal=20.0,
+    normal_force=0.01 / _TUNED_DT, normal_force_terminal=0.05,
+    tangential_force=0.05 / _TUNED_DT, tangential_force_terminal=0.05,
+    state_q=0.0, state_v=0.02 / _TUNED_DT, control=1e-4 / _TUNED_DT,
 )
 
 PHASES: dict[str, PhaseWeights] = {
