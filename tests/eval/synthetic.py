@@ -57,7 +57,7 @@ def single_hole_log(amp_err: float = 2.0, freq_hz: float = 1.0, t_deburr: float 
                      hole_index, clearance=0.05 - 0.01 * (phase == Phase.DEBURRING),
                      other_collision=collision_at is not None and abs(t - collision_at) < DT / 2,
                      tip_in_hole=phase in (Phase.INSERTION, Phase.DEBURRING),
-                     slip=slip_at is not None and t >= slip_at)
+                     slip=slip_at is not None and t >= slip_at, q_ref=z7)
             if t >= next_solve - 1e-12:
                 ms = solve_ms if np.isscalar(solve_ms) else solve_ms[k % len(solve_ms)]
                 rec.solve(t, float(ms), 3, 25, deadline_miss=float(ms) > 1000 * period,

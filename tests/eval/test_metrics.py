@@ -3,9 +3,9 @@ import json
 import numpy as np
 import pytest
 
-from deburr.eval.metrics import (HOLE_METRIC_KEYS, SOLVE_PERCENTILE_KEYS, force_manipulability,
-                                 hole_metrics, normal_tangential, run_metrics)
-from deburr.eval.runlog import Phase
+from deburr.eval.metrics import (HOLE_METRIC_KEYS, SOLVE_PERCENTILE_KEYS, approach_tracking_error,
+                                 force_manipulability, hole_metrics, normal_tangential, run_metrics)
+from deburr.eval.runlog import Phase, RunLog, RunLogRecorder
 
 from .synthetic import DT, multi_hole_log, single_hole_log
 
@@ -134,3 +134,37 @@ def test_force_manipulability_formula():
     assert force_manipulability(np.zeros((3, 7))) == float("inf")
     with pytest.raises(ValueError):
         force_manipulability(np.zeros((7, 3)))
+
+
+def _approach_log(errors, phases, q_ref_given=True):
+    """One hole; step i has joint error vector of norm errors[i] (spread over joints 1 and 3)."""
+    rec = RunLogRecorder(capacity_steps=8, capacity_solves=2)
+    z3, z7 = np.zeros(3), np.zeros(7)
+    q_ref = np.linspace(-0.5, 0.5, 7)
+    for i, (e, ph) in enumerate(zip(errors, phases)):
+        q = q_ref.copy()
+        q[0] += 0.6 * e
+        q[2] -= 0.8 * e
+        rec.step(i * 1e-3, q, z7, z7, z3, z3, z3, z3, 0.0, int(ph), 0, q_ref=q_ref if q_ref_given else None)
+    return rec.finish({"holes": [{"name": "hole1", "center": [0.5, 0, 0], "axis": [0, 0, 1]}],
+                       "passes_completed": [True]})
+
+
+def test_approach_tracking_error_percentiles_on_trajectory_steps_only():
+    errs = np.arange(101) * 1e-3  # 0 .. 0.1 rad over the approach
+    phases = [Phase.TRAJECTORY] * 101 + [Phase.INSERTION] * 20
+    log = _approach_log(np.concatenate([errs, np.full(20, 5.0)]), phases)  # large errors outside the approach
+    m = run_metrics(log)["approach_tracking_error_rad"]
+    assert m["p50"] == pytest.approx(0.05, rel=1e-9)
+    assert m["p99"] == pytest.approx(0.099, rel=1e-9)
+    # saved and loaded: q_ref travels with the log
+    assert approach_tracking_error(log, log.hole_index == 0) == m
+
+
+def test_approach_tracking_error_round_trip_and_missing(tmp_path):
+    log = _approach_log([0.02] * 10, [Phase.TRAJECTORY] * 10)
+    log.save(tmp_path)
+    back = RunLog.load(tmp_path)
+    assert run_metrics(back)["approach_tracking_error_rad"]["p99"] == pytest.approx(0.02, rel=1e-9)
+    m = run_metrics(_approach_log([0.02] * 10, [Phase.TRAJECTORY] * 10, q_ref_given=False))
+    assert np.isnan(m["approach_tracking_error_rad"]["p99"])  # an old log without q_ref: undefined, not 0

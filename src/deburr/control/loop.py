@@ -126,6 +126,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
             t, meas.q, meas.v, tau, world.tip_center(), world.true_tip_force(), lam, ref.p_ref, ref.f_ref,
             ref.phase, hi, clearance, world.other_collision(), tip_ok,
             slipped[hi], ee_pos=world.data.site_xpos[ft_site], ee_ref=ref.p_ref - lever * ref.R_ref[:, 2],
+            q_ref=ref.q_ref,
         )
         if video is not None:
             video.capture(world.data)

@@ -29,6 +29,8 @@ HOLE_METRIC_KEYS = (
     "deadline_misses",
     "fallbacks",
     "limit_violations",
+    "approach_tracking_error_rad",
+    "joint_speed_max_ratio",
 )
 SOLVE_PERCENTILE_KEYS = ("p50", "p90", "p99", "max")
 # extra keys by scenario
@@ -135,6 +137,27 @@ def time_to_reach(log: RunLog, hole_index: int) -> float:
     return t1 - t0
 
 
+def approach_tracking_error(log: RunLog, mask: np.ndarray) -> dict:
+    """{p50, p99} [rad] of the joint-space distance ||q - q_ref|| over the TRAJECTORY-phase steps in
+    ``mask`` (the approach, where the MPC follows the joint reference); nan when the log carries
+    no q_ref or there is no such step."""
+    m = mask & (log.phase == Phase.TRAJECTORY)
+    m &= np.all(np.isfinite(log.q_ref), axis=1)
+    if not m.any():
+        return {"p50": float("nan"), "p99": float("nan")}
+    e = np.linalg.norm(log.q[m] - log.q_ref[m], axis=1)
+    p = np.percentile(e, [50, 99])
+    return {"p50": float(p[0]), "p99": float(p[1])}
+
+
+def joint_speed_max_ratio(log: RunLog, mask: np.ndarray) -> float:
+    """max over the steps in ``mask`` and the joints of |v| / velocity limit [-] (> 1: over a limit)."""
+    if not mask.any():
+        return float("nan")
+    _, _, vel = _limits(log)
+    return float(np.max(np.abs(log.v[mask]) / vel))
+
+
 def hole_metrics(log: RunLog, hole_index: int, include_unassigned: bool = False) -> dict:
     """Metrics of one hole (keys: :data:`HOLE_METRIC_KEYS`, plus scenario extras).
 
@@ -181,6 +204,8 @@ def hole_metrics(log: RunLog, hole_index: int, include_unassigned: bool = False)
         "deadline_misses": int(log.deadline_miss[smask].sum()),
         "fallbacks": int(log.fallback[smask].sum()),
         "limit_violations": limit_violations(log, window),
+        "approach_tracking_error_rad": approach_tracking_error(log, in_hole),
+        "joint_speed_max_ratio": joint_speed_max_ratio(log, window),
     }
     scenario = log.meta.get("scenario")
     hole = log.holes[hole_index]

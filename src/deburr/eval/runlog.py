@@ -62,8 +62,9 @@ STEP_FIELDS: dict[str, tuple[tuple[int, ...], Any]] = {
     "slip": ((), np.bool_),
     "ee_pos": ((3,), np.float64),  # end effector (the F/T sensor frame, on the tool axis), world [m]
     "ee_ref": ((3,), np.float64),  # its reference (tip reference moved up the reference tool axis) [m]
+    "q_ref": ((7,), np.float64),  # joint reference of the task at t (the state reference's q) [rad]
 }
-OPTIONAL_STEP_FIELDS = ("ee_pos", "ee_ref")  # NaN when a log does not carry them
+OPTIONAL_STEP_FIELDS = ("ee_pos", "ee_ref", "q_ref")  # NaN when a log does not carry them
 
 SOLVE_FIELDS: dict[str, tuple[tuple[int, ...], Any]] = {
     "solve_t": ((), np.float64),  # simulation time of the solve [s]
@@ -127,11 +128,13 @@ class RunLog:
     meta: dict = dataclasses.field(default_factory=dict)
     ee_pos: np.ndarray | None = None
     ee_ref: np.ndarray | None = None
+    q_ref: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         for name in OPTIONAL_STEP_FIELDS:
             if getattr(self, name) is None:
-                setattr(self, name, np.full((np.asarray(self.t).reshape(-1).shape[0], 3), np.nan))
+                shape = STEP_FIELDS[name][0]
+                setattr(self, name, np.full((np.asarray(self.t).reshape(-1).shape[0], *shape), np.nan))
         for fields in (STEP_FIELDS, SOLVE_FIELDS):
             n = None
             for name, (shape, dt) in fields.items():
@@ -234,7 +237,7 @@ class RunLogRecorder:
     def step(self, t: float, q, v, tau, tip_pos, force_true, force_meas, p_ref, f_ref: float,
              phase: int, hole_index: int = NO_HOLE, clearance: float = np.nan,
              other_collision: bool = False, tip_in_hole: bool = False,
-             slip: bool = False, ee_pos=None, ee_ref=None) -> None:
+             slip: bool = False, ee_pos=None, ee_ref=None, q_ref=None) -> None:
         """Record one physics step (units and frames: see :data:`STEP_FIELDS`)."""
         i = self._n
         b = self._steps
@@ -257,6 +260,7 @@ class RunLogRecorder:
         b["slip"][i] = slip
         b["ee_pos"][i] = np.nan if ee_pos is None else ee_pos
         b["ee_ref"][i] = np.nan if ee_ref is None else ee_ref
+        b["q_ref"][i] = np.nan if q_ref is None else q_ref
         self._n = i + 1
 
     def solve(self, solve_t: float, solve_ms: float, sqp_iters: int = 0, qp_iters: int = 0,
