@@ -58,6 +58,9 @@ def _print_summary(metrics: dict) -> None:
 
 
 def _print_holes(metrics: dict) -> None:
+    if "normal_force_rmse_N" in metrics:  # a single hole (--holes with one number)
+        _print_summary({"hole": metrics})
+        return
     for name, m in (metrics.items() if "holes" not in metrics else [("run", metrics)]):
         print(f"{name}: success rate {m['success_rate']:.2f}")
         _print_summary({h: hm for h, hm in zip(m.get("hole_names", range(len(m["holes"]))), m["holes"])})
@@ -76,9 +79,17 @@ def _cmd_scenario(args) -> int:
         from deburr.task.scenario2 import SCENARIO2_SETTINGS, run_scenario2
 
         base = SCENARIO2_SETTINGS if args.mpc == "paper" else MPCSettings(contact="3d")
+        holes = None
+        if args.holes:
+            try:
+                holes = [int(h) - 1 for h in args.holes.split(",")]
+            except ValueError:
+                raise ConfigError(f"--holes: a comma-separated list of hole numbers (1-based), got {args.holes!r}")
+            if any(h < 0 for h in holes):
+                raise ConfigError(f"--holes: hole numbers start at 1, got {args.holes!r}")
         metrics = run_scenario2(out, dataset=args.dataset, scene=args.scene or "workpiece",
                                 settings=replace(base, solve_timing=args.solve_timing), video=video,
-                                duration=args.duration)
+                                duration=args.duration, holes=holes)
         _print_holes(metrics)
     elif args.number == 3:
         from deburr.task.scenario3 import SCENARIO3_SETTINGS, run_scenario3
@@ -155,6 +166,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mpc", choices=["paper", "scenario1"], default="paper",
                    help="scenario 2: the paper's MPC (500 Hz, 30 ms horizon, 25 QP iterations; default) or "
                         "Scenario 1's (200 Hz, 300 ms, 150 QP iterations)")
+    p.add_argument("--holes", default=None,
+                   help="scenario 2: the holes to run, in this order, 1-based and comma-separated (default: all five)")
     p.add_argument("--no-prior", action="store_true", help="scenario 3: baseline references instead of the prior")
     p.add_argument("--compare", action="store_true", help="scenario 3: run with and without the prior")
     p.add_argument("--ckpt", default=None, help="scenario 3: prior checkpoint (default: the shipped one)")

@@ -5,6 +5,7 @@ from dataclasses import fields
 import pytest
 
 from deburr.models.errors import ConfigError
+from deburr.ocp import phases
 from deburr.ocp.phases import DEBURRING, INSERTION, PHASES, PRE_CONTACT, TRAJECTORY_FOLLOWING, PhaseWeights, blend
 
 
@@ -49,7 +50,12 @@ def test_deburring_tracks_circle_with_force_and_tangential_suppression():
 def test_published_starting_values():
     # running weights are cost rates [1/s]: the published values are the cost of one 20 ms node
     node = 0.02
-    assert DEBURRING.normal_force * node == pytest.approx(0.01) and DEBURRING.normal_force_terminal == 0.05
+    # force weights: the published ones scaled down together (see phases.py, _FORCE_SCALE)
+    fs = phases._FORCE_SCALE
+    assert 0 < fs <= 1
+    assert DEBURRING.normal_force * node == pytest.approx(fs * 0.01)
+    assert DEBURRING.normal_force_terminal == pytest.approx(fs * 0.05)
+    assert DEBURRING.tangential_force * node == pytest.approx(fs * 0.05)
     assert DEBURRING.position * node == pytest.approx(65.0) and DEBURRING.position_terminal == 100.0
     assert DEBURRING.orientation * node == pytest.approx(20.0) and DEBURRING.control * node == pytest.approx(1e-4)
     # tracking weight (see phases.py), not posture regularisation

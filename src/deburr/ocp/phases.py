@@ -79,16 +79,25 @@ PRE_CONTACT = PhaseWeights(
     position=65.0 / _TUNED_DT, position_terminal=100.0, orientation=20.0 / _TUNED_DT, orientation_terminal=20.0,
     state_q=0.002 / _TUNED_DT, state_v=0.02 / _TUNED_DT, control=1e-4 / _TUNED_DT,
 )
+# Force weights: the published values (0.01 / 0.05 normal, 0.05 or 0.1 tangential) times
+# _FORCE_SCALE. With the soft-contact model the OCP can change lambda through the tip acceleration
+# (lambda_dot = -K J v - B J a), so the force loop it plans is as fast as the force weight against the
+# control regularisation allows (a time constant of a few ms with the published ratio 0.01 / 1e-4).
+# Its first torque then pushes the real, stiff seat directly, and the measured force comes back
+# through the 10 Hz Butterworth 20-30 ms later: with 2 ms nodes that loop oscillated and diverged
+# (Scenario 2, first pass; with 20 ms nodes the node grid itself capped the loop's speed). 100x less
+# force weight (10x lower loop gain) was stable at 2 ms nodes through insertion and both passes.
+_FORCE_SCALE = 0.01
 INSERTION = PhaseWeights(
     position=30.0 / _TUNED_DT, position_terminal=30.0, orientation=20.0 / _TUNED_DT, orientation_terminal=20.0,
-    normal_force=0.01 / _TUNED_DT, normal_force_terminal=0.05,
-    tangential_force=0.1 / _TUNED_DT, tangential_force_terminal=0.1,
+    normal_force=_FORCE_SCALE * 0.01 / _TUNED_DT, normal_force_terminal=_FORCE_SCALE * 0.05,
+    tangential_force=_FORCE_SCALE * 0.1 / _TUNED_DT, tangential_force_terminal=_FORCE_SCALE * 0.1,
     state_q=0.0, state_v=0.02 / _TUNED_DT, control=1e-4 / _TUNED_DT,
 )
 DEBURRING = PhaseWeights(
     position=65.0 / _TUNED_DT, position_terminal=100.0, orientation=20.0 / _TUNED_DT, orientation_terminal=20.0,
-    normal_force=0.01 / _TUNED_DT, normal_force_terminal=0.05,
-    tangential_force=0.05 / _TUNED_DT, tangential_force_terminal=0.05,
+    normal_force=_FORCE_SCALE * 0.01 / _TUNED_DT, normal_force_terminal=_FORCE_SCALE * 0.05,
+    tangential_force=_FORCE_SCALE * 0.05 / _TUNED_DT, tangential_force_terminal=_FORCE_SCALE * 0.05,
     state_q=0.0, state_v=0.02 / _TUNED_DT, control=1e-4 / _TUNED_DT,
 )
 

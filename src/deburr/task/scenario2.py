@@ -101,7 +101,10 @@ def run_scenario2(out: Path, dataset: str | Path | None = None, scene: Scene | s
     scene = load_scene(scene) if isinstance(scene, str) else scene
     q_start = scene.start_q if scene.start_q is not None else Q_HOME
     motions = load_motions(dataset or shipped_motions(), scene, q_start)
-    order = holes if holes is not None else list(range(len(scene.holes)))
+    order = list(holes) if holes is not None else list(range(len(scene.holes)))
+    bad = [h for h in order if not 0 <= h < len(scene.holes)]
+    if not order or bad:
+        raise ConfigError(f"scene '{scene.name}' has holes 1-{len(scene.holes)}; asked for {[h + 1 for h in bad] or 'none'}")
     tasks = sequence_tasks(robot, scene, motions, order, TaskTiming())
     q_start = motions[order[0]]["q0"]  # the robot starts at rest where the first motion starts
     pairs = tuple((FOREARM, o.name) for o in scene.obstacles if o.tag == BASE_PLANE_TAG)
