@@ -5,7 +5,9 @@ from dataclasses import fields
 import pytest
 
 from deburr.models.errors import ConfigError
-from deburr.ocp.phases import DEBURRING_WEIGHTS, INSERTION_WEIGHTS, PHASE_WEIGHTS, PRE_CONTACT_WEIGHTS, Phase, TRAJECTORY_WEIGHTS, PhaseWeights, blend
+from deburr.ocp import phases
+from deburr.ocp.phases import (DEBURRING_WEIGHTS, INSERTION_WEIGHTS, PHASE_WEIGHTS, PRE_CONTACT_WEIGHTS,
+                               TRAJECTORY_WEIGHTS, Phase, PhaseWeights, blend)
 
 
 def changed(a: PhaseWeights, b: PhaseWeights) -> set[str]:
@@ -47,10 +49,20 @@ def test_deburring_tracks_circle_with_force_and_tangential_suppression():
 
 
 def test_published_starting_values():
-    assert DEBURRING_WEIGHTS.normal_force == 0.01 and DEBURRING_WEIGHTS.normal_force_terminal == 0.05
-    assert DEBURRING_WEIGHTS.position == 65.0 and DEBURRING_WEIGHTS.position_terminal == 100.0
-    assert DEBURRING_WEIGHTS.orientation == 20.0 and DEBURRING_WEIGHTS.control == 1e-4
-    assert TRAJECTORY_WEIGHTS.state_q == 10.0  # tracking weight (see phases.py), not posture regularisation
+    # running weights are cost rates [1/s]: the published values are the cost of one 20 ms node
+    node = 0.02
+    # force weights: the published ones scaled down together (see phases.py, _FORCE_SCALE)
+    fs = phases._FORCE_SCALE
+    assert 0 < fs <= 1
+    assert DEBURRING_WEIGHTS.normal_force * node == pytest.approx(fs * 0.01)
+    assert DEBURRING_WEIGHTS.normal_force_terminal == pytest.approx(fs * 0.05)
+    assert DEBURRING_WEIGHTS.tangential_force * node == pytest.approx(fs * 0.05)
+    assert DEBURRING_WEIGHTS.position * node == pytest.approx(65.0) and DEBURRING_WEIGHTS.position_terminal == 100.0
+    assert DEBURRING_WEIGHTS.orientation * node == pytest.approx(20.0) and DEBURRING_WEIGHTS.control * node == pytest.approx(1e-4)
+    # tracking weight (see phases.py), not posture regularisation
+    assert TRAJECTORY_WEIGHTS.state_q * node == pytest.approx(10.0)
+    # terminal state weights: the running rates over one 20 ms node, as before the rates
+    assert DEBURRING_WEIGHTS.state_terminal_scale == pytest.approx(node)
     assert set(PHASE_WEIGHTS) == set(Phase)  # every phase has its weights
     assert PHASE_WEIGHTS[Phase.RETRACT] is INSERTION_WEIGHTS  # the force ramps down as it ramped up
 
