@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch.optim.swa_utils import AveragedModel
 from tqdm import tqdm
 
 from deburr.models.errors import ConfigError
@@ -54,12 +55,15 @@ def _lr(step: int, tc: TrainConfig) -> float:
     return tc.lr * (tc.lr_min_ratio + (1 - tc.lr_min_ratio) * 0.5 * (1 + math.cos(math.pi * frac)))
 
 
-@torch.no_grad()
-def _ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
-    for pe, p in zip(ema.parameters(), model.parameters()):
-        pe.lerp_(p, 1 - decay)
-    for be, b in zip(ema.buffers(), model.buffers()):
-        be.copy_(b)
+def _ema(model: torch.nn.Module, decay: float) -> AveragedModel:
+    """Exponential moving average of ``model``'s weights (torch's AveragedModel), with a warm-up: after n
+    updates the decay is min(decay, (1 + n) / (10 + n)), so that early weights are forgotten quickly."""
+
+    def avg(avg_p: torch.Tensor, p: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
+        d = min(decay, (1.0 + float(n)) / (10.0 + float(n)))
+        return torch.lerp(avg_p, p, 1.0 - d)
+
+    return AveragedModel(model, avg_fn=avg, use_buffers=True)
 
 
 @torch.no_grad()
@@ -152,19 +156,20 @@ def train(
     gen = torch.Generator().manual_seed(seed + 1)
     if ck is None:
         model.set_normalization(data["q"][tr_idx], data["v0"][tr_idx], data["target_pos"][tr_idx])
-        ema = copy.deepcopy(model)
+        ema = _ema(model, tc.ema_decay)
         step = 0
         history = {"step": [], "loss": [], "val_step": [], "val_loss": []}
     else:
         model.load_state_dict(ck["model"])
-        ema = copy.deepcopy(model)
-        ema.load_state_dict(ck["ema"])
+        ema = _ema(model, tc.ema_decay)
+        ema.module.load_state_dict(ck["ema"])
+        ema.n_averaged.fill_(int(ck["step"]))
         opt.load_state_dict(ck["optimizer"])
         gen.set_state(ck["rng"]["generator"])
         torch.set_rng_state(ck["rng"]["torch"])
         step = int(ck["step"])
         history = {k: list(v) for k, v in ck["history"].items()}
-    for p in ema.parameters():
+    for p in ema.module.parameters():
         p.requires_grad_(False)
     train_t = _Tensors(data, tr_idx, model)
     val_t = _Tensors(data, va_idx, model) if len(va_idx) else None
@@ -177,7 +182,7 @@ def train(
             "config": cfg.to_dict(),
             "seed": int(seed),
             "model": model.state_dict(),
-            "ema": ema.state_dict(),
+            "ema": ema.module.state_dict(),
             "optimizer": opt.state_dict(),
             "step": int(step),
             "rng": {"generator": gen.get_state(), "torch": torch.get_rng_state()},
@@ -203,12 +208,12 @@ def train(
             if tc.grad_clip > 0:
                 torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
             opt.step()
-            _ema_update(ema, model, min(tc.ema_decay, (1 + step) / (10 + step)))
+            ema.update_parameters(model)
             step += 1
             history["step"].append(step)
             history["loss"].append(float(loss.detach()))
             if val_t is not None and (step % tc.val_every == 0 or step == tc.steps):
-                last_val = validation_loss(ema, diffusion, val_t, tc.val_repeats, seed + 2)
+                last_val = validation_loss(ema.module, diffusion, val_t, tc.val_repeats, seed + 2)
                 history["val_step"].append(step)
                 history["val_loss"].append(last_val)
             if step % tc.ckpt_every == 0:
