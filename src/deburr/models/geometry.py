@@ -10,7 +10,7 @@ which the planner and the MPC do not need (the tip is meant to touch it).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import coal
 import numpy as np
@@ -109,6 +109,7 @@ class CollisionModel:
     geom_model: pin.GeometryModel
     robot_geoms: list[str]
     scene_geoms: list[str]
+    solids: dict[str, Solid] = field(default_factory=dict)  # scene solid of each scene geometry name
 
     def geom_id(self, name: str) -> int:
         gid = self.geom_model.getGeometryId(name)
@@ -124,12 +125,19 @@ class CollisionModel:
         return idx
 
 
-def _excluded(robot_geom: str, solid: Solid) -> bool:
-    # the tip is meant to touch the plates of the holes; the sensor/shaft may come close too
-    return robot_geom == "tool_tip" and solid.role == "plate"
+TIP_GEOM = "tool_tip"
 
 
-def build_collision_model(robot: RobotModel, scene: Scene) -> CollisionModel:
+def _excluded(robot_geom: str, solid: Solid, tip_plates: bool) -> bool:
+    # the tip is meant to touch the plates of the holes (unless asked for: then the user of the model
+    # exempts the tip against its own hole's plate); the sensor/shaft may come close too
+    return robot_geom == TIP_GEOM and solid.role == "plate" and not tip_plates
+
+
+def build_collision_model(robot: RobotModel, scene: Scene, tip_plates: bool = False) -> CollisionModel:
+    """coal model of the robot capsules and the scene solids with every robot-scene pair, except the tip
+    sphere against the hole plates; ``tip_plates=True`` keeps those too (the whole-body MPC exempts only
+    the pairs of the tip and the plate of the hole it works on, see :mod:`deburr.models.proximity`)."""
     model = robot.model
     gm = pin.GeometryModel()
     robot_geoms, scene_geoms = [], []
@@ -146,9 +154,38 @@ def build_collision_model(robot: RobotModel, scene: Scene) -> CollisionModel:
         scene_geoms.append(s.name)
     for rg in robot_geoms:
         for s in solids:
-            if not _excluded(rg, s):
+            if not _excluded(rg, s, tip_plates):
                 gm.addCollisionPair(pin.CollisionPair(gm.getGeometryId(rg), gm.getGeometryId(s.name)))
-    return CollisionModel(gm, robot_geoms, scene_geoms)
+    return CollisionModel(gm, robot_geoms, scene_geoms, {s.name: s for s in solids})
+
+
+def robot_side(gm: pin.GeometryModel, pair_index: int) -> tuple[int, bool]:
+    """(robot geometry id, robot_first) of robot-scene pair ``pair_index``: the robot body is the one
+    attached to a joint (scene solids hang from the universe, joint 0)."""
+    cp = gm.collisionPairs[pair_index]
+    if gm.geometryObjects[cp.first].parentJoint != 0:
+        return int(cp.first), True
+    return int(cp.second), False
+
+
+def robot_witness(res, robot_first: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Witness point p on the robot body [m] and the unit normal n from the robot body towards the
+    scene body, from coal's DistanceResult of the pair (coal's normal points from the pair's first
+    object to its second)."""
+    n12 = np.asarray(res.normal, dtype=float).copy()
+    if robot_first:
+        return np.asarray(res.getNearestPoint1(), dtype=float).copy(), n12
+    return np.asarray(res.getNearestPoint2(), dtype=float).copy(), -n12
+
+
+def distance_gradient(model: pin.Model, data: pin.Data, joint: int, p_robot: np.ndarray,
+                      n_out: np.ndarray) -> np.ndarray:
+    """d/dq of the signed distance of a robot-scene pair (nq,): ``-n^T J(p)``, J(p) the world linear
+    Jacobian of the robot witness point p attached to ``joint`` (the joint Jacobians of ``data`` must
+    be computed at q). The paper's linearisation; the one used by the MPC and the planner."""
+    jj = pin.getJointJacobian(model, data, joint, pin.ReferenceFrame.WORLD)
+    jp = jj[:3] - pin.skew(np.asarray(p_robot, dtype=float)) @ jj[3:]
+    return -np.asarray(n_out, dtype=float) @ jp
 
 
 def min_distance(robot: RobotModel, cm: CollisionModel, q: np.ndarray, data=None, gdata=None):

@@ -24,6 +24,7 @@ import mim_solvers
 import numpy as np
 import pinocchio as pin
 
+from deburr.models.geometry import distance_gradient, robot_side, robot_witness
 from deburr.models.robot import VELOCITY_LIMIT, RobotModel
 from deburr.planning.collision import CollisionChecker
 
@@ -45,10 +46,7 @@ class ResidualCollision(crocoddyl.ResidualModelAbstract):
         self.checker = checker
         self.pairs = list(pairs)
         gm = checker.gm
-        self.robot_first = []
-        for idx in self.pairs:
-            cp = gm.collisionPairs[idx]
-            self.robot_first.append(gm.geometryObjects[cp.first].parentJoint != 0)
+        self.sides = [robot_side(gm, idx) for idx in self.pairs]  # (robot geom id, robot_first)
 
     def createData(self, collector):
         return ResidualCollisionData(self, collector)
@@ -62,22 +60,16 @@ class ResidualCollision(crocoddyl.ResidualModelAbstract):
         for k, idx in enumerate(self.pairs):
             res = pin.computeDistance(gm, data.gdata, idx)
             data.r[k] = res.min_distance
-            n12 = np.asarray(res.normal, float).copy()
-            if self.robot_first[k]:
-                data.witness.append((res.getNearestPoint1().copy(), n12, gm.collisionPairs[idx].first))
-            else:
-                data.witness.append((res.getNearestPoint2().copy(), -n12, gm.collisionPairs[idx].second))
+            data.witness.append(robot_witness(res, self.sides[k][1]))
 
     def calcDiff(self, data, x, u=None):
         q = np.asarray(x[: self.state.nq])
         m, gm = self.checker.robot.model, self.checker.gm
         pin.computeJointJacobians(m, data.pdata, q)
         rx = np.zeros((len(self.pairs), self.state.ndx))
-        for k, (p, n_out, gid) in enumerate(data.witness):
-            jid = gm.geometryObjects[gid].parentJoint
-            jj = pin.getJointJacobian(m, data.pdata, jid, pin.WORLD)
-            jp = jj[:3] - pin.skew(p) @ jj[3:]
-            rx[k, : self.state.nq] = -n_out @ jp
+        for k, (p, n_out) in enumerate(data.witness):
+            jid = gm.geometryObjects[self.sides[k][0]].parentJoint
+            rx[k, : self.state.nq] = distance_gradient(m, data.pdata, jid, p, n_out)
         data.Rx[:, :] = rx
 
 
