@@ -1,6 +1,8 @@
 // Python bindings (boost.python + eigenpy) of the native soft-contact action model: module deburr.native._native.
 // The classes derive from crocoddyl's ActionModelAbstract / ActionDataAbstract (bp::bases) with std::shared_ptr
 // holders, so crocoddyl.ShootingProblem and mim_solvers.SolverCSQP take them like crocoddyl's own models.
+#include <stdexcept>
+
 #include <boost/python.hpp>
 #include <eigenpy/eigenpy.hpp>
 
@@ -57,6 +59,14 @@ Eigen::Matrix3d dyn_B(const SoftContactDynamics& self) { return self.B; }
 Eigen::Vector3d dyn_n(const SoftContactDynamics& self) { return self.n; }
 Eigen::Vector3d dyn_anchor(const SoftContactDynamics& self) { return self.anchor; }
 double dyn_kappa(const SoftContactDynamics& self) { return self.kappa; }
+
+// (pair_index, robot_geom, robot_first) of an active slot, None for an empty one
+bp::object collision_slot(const CollisionSet& self, std::size_t slot) {
+  if (slot >= self.pairs.size()) throw std::invalid_argument("collision slot out of range");
+  const CollisionSet::Pair& p = self.pairs[slot];
+  if (!p.active) return bp::object();
+  return bp::make_tuple(p.pair_index, p.robot_geom, p.robot_first);
+}
 
 Eigen::VectorXd data_a(const SoftContactActionData& d) { return d.a; }
 Eigen::VectorXd data_lamdot(const SoftContactActionData& d) { return d.lamdot; }
@@ -119,7 +129,12 @@ BOOST_PYTHON_MODULE(_native) {
   bp::class_<CollisionSet, std::shared_ptr<CollisionSet>, boost::noncopyable>(
       "CollisionSet", "Robot-scene collision pairs of a pinocchio GeometryModel (a copy of it).",
       bp::init<const pinocchio::GeometryModel&>(bp::args("self", "geom_model")))
-      .def("add_pair", &CollisionSet::add_pair, bp::args("self", "pair_index", "robot_geom", "robot_first"));
+      .def("add_pair", &CollisionSet::add_pair, bp::args("self", "pair_index", "robot_geom", "robot_first"))
+      .def("add_slots", &CollisionSet::add_slots, bp::args("self", "n"))
+      .def("set_slot", &CollisionSet::set_slot, bp::args("self", "slot", "pair_index", "robot_geom", "robot_first"))
+      .def("clear_slot", &CollisionSet::clear_slot, bp::args("self", "slot"))
+      .def("slot", &collision_slot, bp::args("self", "slot"))
+      .def("__len__", &CollisionSet::size);
 
   bp::class_<SoftContactActionModel, std::shared_ptr<SoftContactActionModel>, bp::bases<ActionModelAbstract>,
              boost::noncopyable>("SoftContactActionModel",

@@ -75,15 +75,42 @@ void SoftContactDynamics::set_params(const Matrix3d& K_, const Matrix3d& B_, dou
 // ---------------------------------------------------------------------------------------------------
 CollisionSet::CollisionSet(const pinocchio::GeometryModel& gm) : geom_model(gm) {}
 
-void CollisionSet::add_pair(std::size_t pair_index, std::size_t robot_geom, bool robot_first) {
+CollisionSet::Pair CollisionSet::make_pair(std::size_t pair_index, std::size_t robot_geom, bool robot_first) const {
   if (pair_index >= geom_model.collisionPairs.size()) throw std::invalid_argument("collision pair index out of range");
   if (robot_geom >= geom_model.geometryObjects.size()) throw std::invalid_argument("geometry index out of range");
-  Pair p{pair_index, robot_geom, robot_first, geom_model.geometryObjects[robot_geom].parentJoint};
-  pairs.push_back(p);
-  if (std::find(robot_geoms.begin(), robot_geoms.end(), robot_geom) == robot_geoms.end()) {
-    robot_geoms.push_back(robot_geom);
-    std::sort(robot_geoms.begin(), robot_geoms.end());
-  }
+  const pinocchio::CollisionPair& cp = geom_model.collisionPairs[pair_index];
+  if ((robot_first ? cp.first : cp.second) != robot_geom)
+    throw std::invalid_argument("robot geometry is not the named side of the collision pair");
+  return Pair{pair_index, robot_geom, robot_first, geom_model.geometryObjects[robot_geom].parentJoint, true};
+}
+
+void CollisionSet::update_robot_geoms() {
+  robot_geoms.clear();
+  for (const Pair& p : pairs)
+    if (p.active) robot_geoms.push_back(p.robot_geom);
+  std::sort(robot_geoms.begin(), robot_geoms.end());
+  robot_geoms.erase(std::unique(robot_geoms.begin(), robot_geoms.end()), robot_geoms.end());
+}
+
+void CollisionSet::add_pair(std::size_t pair_index, std::size_t robot_geom, bool robot_first) {
+  pairs.push_back(make_pair(pair_index, robot_geom, robot_first));
+  update_robot_geoms();
+}
+
+void CollisionSet::add_slots(std::size_t n) {
+  for (std::size_t i = 0; i < n; ++i) pairs.push_back(Pair{0, 0, true, 0, false});
+}
+
+void CollisionSet::set_slot(std::size_t slot, std::size_t pair_index, std::size_t robot_geom, bool robot_first) {
+  if (slot >= pairs.size()) throw std::invalid_argument("collision slot out of range");
+  pairs[slot] = make_pair(pair_index, robot_geom, robot_first);
+  update_robot_geoms();
+}
+
+void CollisionSet::clear_slot(std::size_t slot) {
+  if (slot >= pairs.size()) throw std::invalid_argument("collision slot out of range");
+  pairs[slot].active = false;
+  update_robot_geoms();
 }
 
 // ---------------------------------------------------------------------------------------------------
@@ -429,6 +456,12 @@ void SoftContactActionModel::eval(SoftContactActionData* d, bool terminal) {
         d->witness_n.resize(collision_->pairs.size());
         for (std::size_t j = 0; j < collision_->pairs.size(); ++j) {
           const CollisionSet::Pair& pr = collision_->pairs[j];
+          if (!pr.active) {  // empty slot: a zero row
+            d->g[k + static_cast<int>(j)] = 0.0;
+            d->witness_p[j].setZero();
+            d->witness_n[j].setZero();
+            continue;
+          }
           const coal::DistanceResult& res = pinocchio::computeDistance(gm, gd, pr.pair_index);
           d->g[k + static_cast<int>(j)] = res.min_distance;
           const Vector3d n12 = res.normal;  // from the pair's first object to its second
@@ -531,6 +564,7 @@ void SoftContactActionModel::eval_diff(SoftContactActionData* d, bool terminal) 
       case CON_COLLISION:
         for (std::size_t j = 0; j < collision_->pairs.size(); ++j) {
           const CollisionSet::Pair& pr = collision_->pairs[j];
+          if (!pr.active) continue;  // empty slot: its row stays zero
           d->Jj.setZero();
           pinocchio::getJointJacobian(dyn.model, d->pdata, pr.joint, pinocchio::WORLD, d->Jj);
           const Matrix3x Jp = d->Jj.topRows<3>() - skew(d->witness_p[j]) * d->Jj.bottomRows<3>();

@@ -62,20 +62,32 @@ struct SoftContactDynamics {
   Vector3d anchor;
 };
 
-// Robot-scene collision pairs evaluated through pinocchio's GeometryModel / coal.
+// Robot-scene collision pairs evaluated through pinocchio's GeometryModel / coal, in slots: each slot
+// holds one pair (index in geom_model.collisionPairs) or is inactive. An inactive slot is a zero row
+// of the constraint (g = 0, zero Jacobian); its bounds are set infinite from Python. A slot's pair can
+// be changed at any time (set_slot / clear_slot) without rebuilding the action models that share the set.
 struct CollisionSet {
   struct Pair {
     std::size_t pair_index;  // index in geom_model.collisionPairs
     std::size_t robot_geom;  // geometry index of the robot body
     bool robot_first;        // whether the robot body is the pair's first object
     std::size_t joint;       // parent joint of the robot body
+    bool active;             // false: an empty slot (zero row)
   };
   explicit CollisionSet(const pinocchio::GeometryModel& gm);
-  void add_pair(std::size_t pair_index, std::size_t robot_geom, bool robot_first);
+  void add_pair(std::size_t pair_index, std::size_t robot_geom, bool robot_first);  // a new active slot
+  void add_slots(std::size_t n);                                                     // n new empty slots
+  void set_slot(std::size_t slot, std::size_t pair_index, std::size_t robot_geom, bool robot_first);
+  void clear_slot(std::size_t slot);
+  std::size_t size() const { return pairs.size(); }
 
   pinocchio::GeometryModel geom_model;
-  std::vector<Pair> pairs;
-  std::vector<std::size_t> robot_geoms;  // sorted, unique
+  std::vector<Pair> pairs;                // the slots
+  std::vector<std::size_t> robot_geoms;  // sorted, unique: the robot bodies of the active slots
+
+ private:
+  Pair make_pair(std::size_t pair_index, std::size_t robot_geom, bool robot_first) const;
+  void update_robot_geoms();
 };
 
 struct CostTerm {

@@ -43,6 +43,7 @@ class OCPConfig:
     weights: PhaseWeights = field(default_factory=lambda: DEBURRING_WEIGHTS)
     collision_pairs: tuple[tuple[str, str], ...] = ()  # (robot capsule, scene solid) names
     collision_eps: float = 0.01  # [m] signed-distance margin
+    collision_slots: int = 0  # assignable collision slots on every node (pairs set by OCP.set_collision_slots)
     torque_limits: bool = True
     joint_limits: bool = True
     joint_limit_margin: float = 0.02  # [rad]
@@ -71,6 +72,8 @@ class OCPConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise ConfigError(f"OCPConfig.{name} must be a number >= 0, got {v!r}")
+        if not (isinstance(self.collision_slots, int) and 0 <= self.collision_slots <= 64):
+            raise ConfigError(f"OCPConfig.collision_slots must be an integer in [0, 64], got {self.collision_slots!r}")
         if self.backend not in ("native", "python"):
             raise ConfigError(f"OCPConfig.backend must be 'native' or 'python', got {self.backend!r}")
         if not isinstance(self.weights, PhaseWeights):
@@ -161,8 +164,9 @@ class OCP:
         dyn = self.dyn
         self.nx, self.nu, self.m, self.N = dyn.nx, dyn.nv, dyn.m, config.n_nodes
         x0 = self._check_x(x0, "x0")
-        if config.collision_pairs and collision_model is None:
-            raise ConfigError("OCPConfig.collision_pairs is set but no collision model was given")
+        if (config.collision_pairs or config.collision_slots) and collision_model is None:
+            raise ConfigError("OCPConfig.collision_pairs / collision_slots is set but no collision model was given")
+        self.collision_constraints: list[CollisionConstraint] = []  # one per node
         self.nodes: list[NodeTerms] = []
         running = []
         for k in range(self.N + 1):
@@ -174,8 +178,11 @@ class OCP:
                 cons.append(TorqueLimitConstraint(dyn, robot.torque_limit))
             if config.joint_limits:
                 cons.append(JointLimitConstraint(dyn, robot.q_lower, robot.q_upper, config.joint_limit_margin))
-            if config.collision_pairs:
-                cons.append(CollisionConstraint(dyn, collision_model, config.collision_pairs, config.collision_eps))
+            if config.collision_pairs or config.collision_slots:
+                con = CollisionConstraint(dyn, collision_model, config.collision_pairs, config.collision_eps,
+                                          n_slots=config.collision_slots)
+                cons.append(con)
+                self.collision_constraints.append(con)
             model = SoftContactActionModel(dyn, config.dt, terms.costs(), cons, terminal=terminal)
             self.nodes.append(terms)
             if terminal:
@@ -184,9 +191,11 @@ class OCP:
                 running.append(model)
         self.running_models = running
         self.native_models = None
+        self._collision_sets: list = []
         if native is not None:
             cache: dict = {}
             self.native_models = [native.native_twin(m, self.dyn.native, cache) for m in running + [self.terminal_model]]
+            self._collision_sets = list(cache.values())
             self.problem = crocoddyl.ShootingProblem(x0, self.native_models[:-1], self.native_models[-1])
         else:
             self.problem = crocoddyl.ShootingProblem(x0, running, self.terminal_model)
@@ -272,6 +281,29 @@ class OCP:
         self._native.push_dynamics(self.dyn, self.dyn.native)
         for model, nmodel in zip(self.models(), self.native_models):
             self._native.push_params(model, nmodel)
+
+    def collision_slots(self) -> list[int | None]:
+        """Pair index (in the collision model's collisionPairs) held by each assignable collision slot."""
+        return self.collision_constraints[0].slot_pairs() if self.collision_constraints else []
+
+    def set_collision_slots(self, slots, eps=None) -> None:
+        """Put pairs into the assignable collision slots of every node: ``slots`` has one entry per slot, a
+        pair index or None (an empty slot: a zero row with infinite bounds); ``eps`` [m] per slot (None: the
+        configured margin). Nothing is rebuilt: the constraint dimension stays the same."""
+        if not self.collision_constraints or self.collision_constraints[0].n_slots == 0:
+            raise ConfigError("set_collision_slots: this OCP has no assignable collision slots (collision_slots=0)")
+        slots = list(slots)
+        for con in self.collision_constraints:
+            con.set_slots(slots, eps)
+        for model in self.models():
+            model.refresh_bounds()
+        if self.native_models is None:
+            return
+        con = self.collision_constraints[0]
+        for cs in self._collision_sets:
+            self._native.push_slots(con, cs)
+        for model, nmodel in zip(self.models(), self.native_models):
+            self._native.push_bounds(model, nmodel)
 
     def set_anchor(self, p_c) -> None:
         """Anchor p_c [m] (world) of the spring law (used by the kappa consistency term)."""

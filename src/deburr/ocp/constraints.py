@@ -13,7 +13,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from deburr.contact.soft import NodeContext, SoftContactDynamics, skew
+from deburr.contact.soft import NodeContext, SoftContactDynamics
+from deburr.models.geometry import distance_gradient, robot_side, robot_witness
 from deburr.models.errors import ConfigError
 
 BIG = 1e10  # stands for "no bound" (CSQP needs finite numbers)
@@ -63,21 +64,29 @@ class JointLimitConstraint:
 
 
 class CollisionConstraint:
-    """Signed distances d_ij(q) >= eps [m] between robot geometries and scene geometries."""
+    """Signed distances d_ij(q) >= eps [m] between robot geometries and scene geometries, in slots.
+
+    ``pairs`` (robot geom, scene geom) names fill the first slots, always active (the paper's fixed
+    pair). ``n_slots`` more slots start empty and are given a pair (by its index in the coal model's
+    collisionPairs) with :meth:`set_slots` at any time, without rebuilding the problem: an empty slot is
+    a zero row (g = 0, zero Jacobian) with infinite bounds (-BIG, BIG), which the QP cannot notice."""
 
     name = "collision"
     uses_control = False
 
-    def __init__(self, dyn: SoftContactDynamics, collision_model, pairs, eps: float = 0.01):
+    def __init__(self, dyn: SoftContactDynamics, collision_model, pairs=(), eps: float = 0.01, n_slots: int = 0):
         if not eps >= 0:
             raise ConfigError(f"collision eps must be >= 0 [m], got {eps!r}")
-        if not pairs:
-            raise ConfigError("collision constraint needs at least one (robot, scene) pair")
+        if not (isinstance(n_slots, int) and n_slots >= 0):
+            raise ConfigError(f"collision n_slots must be an integer >= 0, got {n_slots!r}")
+        if not pairs and n_slots == 0:
+            raise ConfigError("collision constraint needs at least one (robot, scene) pair or slot")
         self.dyn = dyn
         self.cm = collision_model
         gm = collision_model.geom_model
         self.gm = gm
-        self.pairs = []
+        self.eps = float(eps)  # [m]
+        fixed = []
         for pair in pairs:
             if len(pair) != 2:
                 raise ConfigError(f"collision pair must be (robot_geom, scene_geom), got {pair!r}")
@@ -86,20 +95,61 @@ class CollisionConstraint:
                 idx = collision_model.pair_index(a, b)
             except KeyError as exc:
                 raise ConfigError(f"collision pair ({a}, {b}): {exc.args[0]}") from None
-            cp = gm.collisionPairs[idx]
-            ga, gb = collision_model.geom_id(a), collision_model.geom_id(b)
-            # which side of coal's pair is the robot (first or second)
-            robot_first = cp.first == ga
-            self.pairs.append((a, b, idx, ga, gb, robot_first))
-        self.robot_geoms = sorted({p[3] for p in self.pairs})
-        self.ng = len(self.pairs)
-        self.eps = float(eps)  # [m]
+            fixed.append(self._entry(idx))
+        self.n_fixed = len(fixed)
+        self.slots: list[tuple | None] = fixed + [None] * n_slots
+        self.ng = len(self.slots)
         self.lb = np.full(self.ng, self.eps)
         self.ub = np.full(self.ng, BIG)
+        self.lb[self.n_fixed:] = -BIG
+        self._slot_eps = np.full(self.ng, self.eps)
+        self._refresh()
+
+    def _entry(self, idx: int) -> tuple:
+        """(robot name, scene name, pair index, robot geom id, scene geom id, robot_first) of pair ``idx``."""
+        gm = self.gm
+        if not 0 <= idx < len(gm.collisionPairs):
+            raise ConfigError(f"collision pair index {idx} out of range (0..{len(gm.collisionPairs) - 1})")
+        ga, robot_first = robot_side(gm, idx)
+        cp = gm.collisionPairs[idx]
+        gb = int(cp.second if robot_first else cp.first)
+        return (gm.geometryObjects[ga].name, gm.geometryObjects[gb].name, int(idx), ga, gb, robot_first)
+
+    def _refresh(self) -> None:
+        self.pairs = [e for e in self.slots if e is not None]  # the active pairs
+        self.robot_geoms = sorted({e[3] for e in self.pairs})
+
+    @property
+    def n_slots(self) -> int:
+        """Number of assignable (non-fixed) slots."""
+        return self.ng - self.n_fixed
+
+    def slot_pairs(self) -> list[int | None]:
+        """Pair index held by each assignable slot (None: empty)."""
+        return [None if e is None else e[2] for e in self.slots[self.n_fixed:]]
+
+    def set_slots(self, pair_indices, eps=None) -> None:
+        """Assign the assignable slots: ``pair_indices`` has one entry per slot (a pair index, or None for
+        an empty slot); ``eps`` [m] (one per slot, or None: ``self.eps``) the margin of each."""
+        pair_indices = list(pair_indices)
+        if len(pair_indices) != self.n_slots:
+            raise ConfigError(f"set_slots needs {self.n_slots} entries (pair index or None), got {len(pair_indices)}")
+        eps = [self.eps] * self.n_slots if eps is None else list(eps)
+        for k, (idx, e) in enumerate(zip(pair_indices, eps)):
+            s = self.n_fixed + k
+            if idx is None:
+                self.slots[s] = None
+                self.lb[s], self.ub[s] = -BIG, BIG
+            else:
+                if self.slots[s] is None or self.slots[s][2] != idx:
+                    self.slots[s] = self._entry(int(idx))
+                self.lb[s], self.ub[s] = float(e), BIG
+            self._slot_eps[s] = float(e)
+        self._refresh()
 
     def set_eps(self, eps: float) -> None:
         self.eps = float(eps)
-        self.lb[:] = self.eps
+        self.lb[: self.n_fixed] = self.eps
 
     def prepare_context(self, ctx: NodeContext) -> None:
         key = ("collision", id(self))
@@ -120,17 +170,15 @@ class CollisionConstraint:
 
     def calc(self, ctx):
         store, gdata = self._update(ctx)
-        g = np.empty(self.ng)
+        g = np.zeros(self.ng)
         witness = []
-        for k, (_, _, idx, ga, _, robot_first) in enumerate(self.pairs):
-            res = pin.computeDistance(self.gm, gdata, idx)
+        for k, e in enumerate(self.slots):
+            if e is None:  # empty slot: a zero row
+                witness.append(None)
+                continue
+            res = pin.computeDistance(self.gm, gdata, e[2])
             g[k] = res.min_distance
-            p1, p2 = res.getNearestPoint1().copy(), res.getNearestPoint2().copy()
-            n12 = np.asarray(res.normal, dtype=float).copy()  # from the pair's first object to its second
-            if robot_first:
-                witness.append((p1, n12))
-            else:
-                witness.append((p2, -n12))
+            witness.append(robot_witness(res, e[5]))
         store["witness"] = witness
         return g
 
@@ -138,10 +186,10 @@ class CollisionConstraint:
         store = ctx.extra[("collision", id(self))]
         d, model = ctx.pdata, self.dyn.model
         G = np.zeros((self.ng, self.dyn.nx))
-        for k, (_, _, _, ga, _, _) in enumerate(self.pairs):
+        for k, e in enumerate(self.slots):
+            if e is None:
+                continue
             p_robot, n_out = store["witness"][k]
-            jid = self.gm.geometryObjects[ga].parentJoint
-            Jj = pin.getJointJacobian(model, d, jid, pin.ReferenceFrame.WORLD)
-            Jp = Jj[:3] - skew(p_robot) @ Jj[3:]  # world linear Jacobian of the robot witness point
-            G[k, : self.dyn.nq] = -n_out @ Jp
+            jid = self.gm.geometryObjects[e[3]].parentJoint
+            G[k, : self.dyn.nq] = distance_gradient(model, d, jid, p_robot, n_out)
         return G, None

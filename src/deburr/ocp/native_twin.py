@@ -21,7 +21,7 @@ from deburr.ocp.residuals import (
     TipPositionResidual,
 )
 
-__all__ = ["LinkedDynamics", "native_twin", "push_dynamics", "push_params"]
+__all__ = ["LinkedDynamics", "native_twin", "push_bounds", "push_dynamics", "push_params", "push_slots"]
 
 _COST_KINDS = {
     TipPositionResidual: _native.COST_POSITION,
@@ -39,13 +39,37 @@ _CONSTRAINT_KINDS = {
 
 
 def _collision_set(con: CollisionConstraint, cache: dict) -> CollisionSet:
-    key = (id(con.gm), tuple((p[2], p[3], p[5]) for p in con.pairs))
+    """The C++ collision set of ``con``: one per (geometry model, fixed pairs, number of slots), shared by the
+    nodes of a problem, so that one :func:`push_slots` reassigns the slots of every node at once."""
+    fixed = tuple((e[2], e[3], e[5]) for e in con.slots[: con.n_fixed])
+    key = (id(con.gm), fixed, con.n_slots)
     if key not in cache:
         cs = CollisionSet(con.gm)
-        for _, _, idx, ga, _, robot_first in con.pairs:
+        for idx, ga, robot_first in fixed:
             cs.add_pair(int(idx), int(ga), bool(robot_first))
+        cs.add_slots(int(con.n_slots))
         cache[key] = cs
-    return cache[key]
+    cs = cache[key]
+    push_slots(con, cs)
+    return cs
+
+
+def push_slots(con: CollisionConstraint, cs: CollisionSet) -> None:
+    """Copy the pair held by each assignable slot of Python ``con`` into the C++ set ``cs``."""
+    for k in range(con.n_fixed, con.ng):
+        e = con.slots[k]
+        if e is None:
+            cs.clear_slot(k)
+        else:
+            cs.set_slot(k, int(e[2]), int(e[3]), bool(e[5]))
+
+
+def push_bounds(model, nmodel) -> None:
+    """Copy the constraint bounds of Python ``model`` into C++ ``nmodel``."""
+    if model.constraints:
+        lb = np.concatenate([np.asarray(c.lb, dtype=float) for c in model.constraints])
+        ub = np.concatenate([np.asarray(c.ub, dtype=float) for c in model.constraints])
+        nmodel.set_bounds(lb, ub)
 
 
 def native_twin(model, ndyn: NativeDynamics | None = None, collision_cache: dict | None = None):
@@ -95,7 +119,4 @@ def push_params(model, nmodel) -> None:
     """Copy the current weights, references and constraint bounds of Python ``model`` into C++ ``nmodel``."""
     for i, term in enumerate(model.costs):
         nmodel.set_cost_params(i, np.asarray(term.weight, dtype=float), _cost_ref(term))
-    if model.constraints:
-        lb = np.concatenate([np.asarray(c.lb, dtype=float) for c in model.constraints])
-        ub = np.concatenate([np.asarray(c.ub, dtype=float) for c in model.constraints])
-        nmodel.set_bounds(lb, ub)
+    push_bounds(model, nmodel)

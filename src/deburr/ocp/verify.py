@@ -125,6 +125,25 @@ def derivative_checks(seed: int = 0) -> list[dict]:
         worst = max(worst, float(np.abs(Gx - num).max()))
         done += 1
     rows.append(_row("collision distance gradient (plane, box, capsule)", worst, 1e-5))
+    # the whole-body constraint's slots: assigned pairs (one of them changed between samples), empty slots
+    # zero rows
+    con = CollisionConstraint(dyn, cm, (), eps=0.01, n_slots=4)
+    idx = [cm.pair_index(a, b) for a, b in CHECK_PAIRS]
+    worst, done = 0.0, 0
+    while done < N_SAMPLES:
+        con.set_slots([idx[done % 4], None, idx[(done + 1) % 4], idx[(done + 2) % 4]])
+        x, u = _sample(rng, 3)
+        ctx = _ctx(dyn, con, x, u)
+        g = con.calc(ctx)
+        if np.min(g[[0, 2, 3]]) < 0.02:
+            continue
+        Gx, _ = con.calc_diff(ctx)
+        num = central_jacobian(lambda xx: con.calc(_ctx(dyn, con, xx, u)), x, h=1e-7)
+        err = float(np.abs(Gx - num).max())
+        empty = float(abs(g[1]) + np.abs(Gx[1]).max())  # an empty slot is a zero row
+        worst = max(worst, err, empty if con.lb[1] <= -1e9 else float("inf"))
+        done += 1
+    rows.append(_row("collision slot gradient (assigned and empty slots)", worst, 1e-5))
     # full action models
     for kind in ("1d", "3d"):
         for kappa in (0.0, 5.0):
