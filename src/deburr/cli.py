@@ -77,7 +77,8 @@ def _cmd_scenario(args) -> int:
 
         base = SCENARIO2_SETTINGS if args.mpc == "paper" else MPCSettings(contact="3d")
         metrics = run_scenario2(out, dataset=args.dataset, scene=args.scene or "workpiece",
-                                settings=replace(base, solve_timing=args.solve_timing), video=video,
+                                settings=replace(base, solve_timing=args.solve_timing,
+                                                 collision=args.collision or "wholebody"), video=video,
                                 duration=args.duration)
         _print_holes(metrics)
     elif args.number == 3:
@@ -85,7 +86,8 @@ def _cmd_scenario(args) -> int:
 
         metrics = run_scenario3(out, use_prior=not args.no_prior, compare=args.compare, ckpt=args.ckpt,
                                 scene=args.scene or "workpiece",
-                                settings=replace(SCENARIO3_SETTINGS, solve_timing=args.solve_timing), video=video,
+                                settings=replace(SCENARIO3_SETTINGS, solve_timing=args.solve_timing,
+                                                 collision=args.collision or "wholebody"), video=video,
                                 duration=args.duration)
         _print_holes(metrics)
     else:
@@ -93,7 +95,7 @@ def _cmd_scenario(args) -> int:
         from deburr.scenarios.scenario1 import ALL_CONDITIONS, Condition, run_condition, write_scenario1_report
 
         conds = ALL_CONDITIONS if args.all else [Condition(args.contact, args.obstacle)]
-        settings = MPCSettings(solve_timing=args.solve_timing)
+        settings = MPCSettings(solve_timing=args.solve_timing, collision=args.collision or "paper")
         runs, video_file = {}, None
         for cond in conds:
             for rep in range(args.repetitions):
@@ -155,6 +157,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mpc", choices=["paper", "scenario1"], default="paper",
                    help="scenario 2: the paper's MPC (500 Hz, 30 ms horizon, 25 QP iterations; default) or "
                         "Scenario 1's (200 Hz, 300 ms, 150 QP iterations)")
+    p.add_argument("--collision", choices=["paper", "wholebody"], default=None,
+                   help="collision constraints of the MPC: the paper's single pair (forearm / wall or base plane; "
+                        "default of scenario 1) or every robot capsule against every scene solid, the nearest "
+                        "pairs chosen each step (default of scenarios 2 and 3)")
     p.add_argument("--no-prior", action="store_true", help="scenario 3: baseline references instead of the prior")
     p.add_argument("--compare", action="store_true", help="scenario 3: run with and without the prior")
     p.add_argument("--ckpt", default=None, help="scenario 3: prior checkpoint (default: the shipped one)")

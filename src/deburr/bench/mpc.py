@@ -48,7 +48,8 @@ def mpc_settings(name: str) -> MPCSettings:
     if name == "scenario2":
         from deburr.scenarios.scenario2 import SCENARIO2_SETTINGS
 
-        return replace(SCENARIO2_SETTINGS, solve_budget=0.0)  # 500 Hz, 15 nodes over 30 ms, 3 SQP, 25 QP
+        # 500 Hz, 15 nodes over 30 ms, 3 SQP, 25 QP; the paper's fixed pair (the configurations name it)
+        return replace(SCENARIO2_SETTINGS, solve_budget=0.0, collision="paper")
     raise ConfigError(f"unknown settings '{name}', allowed: {list(SETTINGS)}")
 
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from deburr.control.interp import TorquePlan
 from deburr.models.errors import ConfigError
+from deburr.models.proximity import NearPair, PairRanker, assign_slots
 from deburr.models.robot import RobotModel
 from deburr.ocp import PHASE_WEIGHTS, OCPConfig, SolveResult, blend, build_ocp
 from deburr.task.timeline import TaskRef
@@ -55,8 +56,14 @@ class MPCSettings:
     max_qp_iters: int = 150
     stiffness: float = 3000.0  # [N/m] K of the soft-contact model, every axis
     damping: float = 100.0  # [N s/m] B
-    collision_pairs: tuple[tuple[str, str], ...] = ()
+    collision_pairs: tuple[tuple[str, str], ...] = ()  # "paper": the fixed (robot capsule, scene solid) pairs
     collision_eps: float = 0.01  # [m]
+    # "paper": only ``collision_pairs``; "wholebody": every robot capsule against every scene solid, the
+    # nearest ``collision_slots`` pairs within ``collision_activation`` chosen each step from the measured q
+    collision: str = "paper"
+    collision_slots: int = 8
+    collision_activation: float = 0.08  # [m]
+    collision_eps_tool: float = 0.003  # [m] margin of the tool shaft and tip (they work a few mm from the part)
     solve_timing: str = "measured"  # "measured": a plan reaches the motors after its solve time; "ideal": at once
     solve_budget: float = 0.6  # [-] share of the MPC period the solver may use (it stops there); 0: no budget
 
@@ -65,6 +72,10 @@ class MPCSettings:
             raise ConfigError(f"MPC contact must be '1d' or '3d', got {self.contact!r}")
         if self.solve_timing not in ("measured", "ideal"):
             raise ConfigError(f"solve_timing must be 'measured' or 'ideal', got {self.solve_timing!r}")
+        if self.collision not in ("paper", "wholebody"):
+            raise ConfigError(f"MPC collision must be 'paper' or 'wholebody', got {self.collision!r}")
+        if self.collision == "wholebody" and not (isinstance(self.collision_slots, int) and self.collision_slots >= 1):
+            raise ConfigError(f"MPC collision_slots must be an integer >= 1, got {self.collision_slots!r}")
         if not (self.rate_hz > 0 and self.horizon_s > 0 and self.n_nodes >= 1):
             raise ConfigError("MPC rate_hz, horizon_s and n_nodes must be positive")
 
@@ -92,9 +103,11 @@ class ForceFeedbackMPC:
         self.settings = settings
         s = settings
         self.m = 1 if s.contact == "1d" else 3
+        wholebody = s.collision == "wholebody"
         cfg = OCPConfig(
             contact=s.contact, dt=s.dt, n_nodes=s.n_nodes, stiffness=(s.stiffness,) * 3, damping=(s.damping,) * 3,
-            collision_pairs=tuple(s.collision_pairs), collision_eps=s.collision_eps,
+            collision_pairs=() if wholebody else tuple(s.collision_pairs), collision_eps=s.collision_eps,
+            collision_slots=s.collision_slots if wholebody else 0,
             max_sqp_iters=s.max_sqp_iters, max_qp_iters=s.max_qp_iters,
             max_solve_time=s.solve_budget * s.period if s.solve_budget > 0 else float("inf"),
         )
@@ -105,6 +118,27 @@ class ForceFeedbackMPC:
         self._weights_key: tuple | None = None
         self.clipped_plans = 0  # plans saturated at the torque limits  # (prev_phase, phase, blend) per node of the weights in place
         self.n = np.array([0.0, 0.0, 1.0])
+        # whole-body collision avoidance: the pairs of the slots, chosen every step
+        self.ranker = PairRanker(robot, collision_model, s.collision_activation) if wholebody else None
+        self.near: list[NearPair] = []  # the pairs of the last step's selection, nearest first
+        self.slot_changes = 0  # steps whose selection changed the slots
+        if self.ranker is not None:
+            names = self.ranker.robot_names
+            self._pair_eps = np.array([s.collision_eps_tool if names[k].startswith("tool_") else s.collision_eps
+                                       for k in range(self.ranker.n_pairs)])
+
+    # ------------------------------------------------------------------------------------------
+    def select_pairs(self, q: np.ndarray, hole: str | None) -> list[int | None]:
+        """Rank every robot-scene pair at the measured q and put the nearest ones (within the activation
+        distance, the tip against ``hole``'s plate exempt) into the OCP's collision slots; returns the slots."""
+        n = self.settings.collision_slots
+        self.near = self.ranker.rank(q, hole, n)
+        slots = assign_slots(self.ocp.collision_slots(), [p.pair_index for p in self.near])
+        if slots != self.ocp.collision_slots():
+            eps = [self.settings.collision_eps if k is None else float(self._pair_eps[k]) for k in slots]
+            self.ocp.set_collision_slots(slots, eps)
+            self.slot_changes += 1
+        return slots
 
     # ------------------------------------------------------------------------------------------
     def x0(self, q: np.ndarray, v: np.ndarray, force_world: np.ndarray) -> np.ndarray:
@@ -161,6 +195,8 @@ class ForceFeedbackMPC:
         """Solve from the measured state at time t; return the torque plan, or None with a reason."""
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(np.isfinite(force_world))):
             return StepOutput(None, None, "non-finite measurement")
+        if self.ranker is not None:
+            self.select_pairs(q, task.hole.name)
         refs = self._set_references(t, q, v, force_world, task)
         x0 = self.x0(q, v, force_world if refs[0].in_contact else np.zeros(3))
         xs, us = self._warm_start(t, x0)

@@ -53,7 +53,8 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], settings
 
     ``world_scene`` (default ``scene``) is the scene the simulated world is built from: a different
     one models a workpiece placed with a pose error the controller does not know."""
-    cm = build_collision_model(robot, scene)
+    # the whole-body constraint also keeps the tip off the plates of the holes it is not working on
+    cm = build_collision_model(robot, scene, tip_plates=settings.collision == "wholebody")
     world = World(robot, world_scene or scene, world_params or WorldParams(), SensorNoise(), seed=seed,
                   disturbances=disturbances)
     world.reset(q_start)
@@ -63,7 +64,9 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], settings
         "mpc_rate_hz": settings.rate_hz, "horizon_s": settings.horizon_s, "n_nodes": settings.n_nodes,
         "max_sqp_iters": settings.max_sqp_iters, "max_qp_iters": settings.max_qp_iters,
         "solve_timing": settings.solve_timing, "contact": settings.contact,
-        "collision_pairs": [list(p) for p in settings.collision_pairs], "mu": 0.6, "scene": scene.name,
+        "collision_pairs": [list(p) for p in settings.collision_pairs], "collision": settings.collision,
+        "collision_slots": settings.collision_slots if settings.collision == "wholebody" else 0,
+        "mu": 0.6, "scene": scene.name,
         "holes": [{"name": t.hole.name, "center": t.hole.center.tolist(), "axis": t.hole.axis.tolist()}
                   for t in tasks],
         "phase_bounds_s": [(t.bounds + t.t0).tolist() for t in tasks],

@@ -25,7 +25,7 @@ from deburr.planning.collision import CollisionChecker
 from deburr.task.timeline import HoleTask, TaskTiming, smoothstep
 
 SCENARIO2_SETTINGS = MPCSettings(contact="3d", rate_hz=500.0, horizon_s=0.03, n_nodes=15, max_sqp_iters=3,
-                                 max_qp_iters=25)
+                                 max_qp_iters=25, collision="wholebody")
 BASE_PLANE_TAG = "base_plane"
 
 

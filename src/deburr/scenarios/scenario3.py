@@ -40,7 +40,7 @@ SEQUENCE = [0, 3, 4, 1, 2]  # hole indices of the workpiece, in the order they a
 # The paper gives no MPC settings for Scenario 3. Scenario 1's (200 Hz, 300 ms, 15 nodes, 3 SQP, 150 QP)
 # are used: on this machine the 30 ms horizon of Scenario 2 does not follow the long approach motions
 # (measured: joint tracking errors above 1 rad in Scenario 2), the 300 ms one does.
-SCENARIO3_SETTINGS = MPCSettings(contact="3d")
+SCENARIO3_SETTINGS = MPCSettings(contact="3d", collision="wholebody")
 POSE_ERROR_SHIFT = np.array([0.002, -0.0015, 0.001])  # [m] of the simulated workpiece
 POSE_ERROR_YAW_DEG = 1.0  # [deg] about the vertical through the holes' centroid
 PUSH = dict(body="panda_link5", force=np.array([0.0, 20.0, 0.0]), duration=0.3)  # [N], [s]

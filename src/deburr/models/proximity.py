@@ -1,0 +1,155 @@
+"""Which robot-scene pairs are near: every pair of the coal collision model ranked by signed distance.
+
+The whole-body collision constraint of the MPC holds a fixed number of slots; each control step,
+:class:`PairRanker` picks the pairs that go into them from the measured configuration:
+
+1. a cheap lower bound on every pair's distance (vectorised): the robot capsule's bounding sphere
+   against the scene solid's bounding sphere, or exactly its signed distance along a plane's normal;
+2. coal's exact signed distance only for the pairs whose bound is below the activation distance;
+3. the nearest ``n`` of those within the activation distance, the tip sphere against the plate of the
+   hole it works on exempt (the tip is meant to seat in that plate's countersink).
+
+:func:`assign_slots` then places the chosen pairs into the slots, leaving a pair that stays chosen in
+the slot it had (so the QP's warm start keeps its multiplier).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from deburr.models.errors import ConfigError
+from deburr.models.geometry import TIP_GEOM, CollisionModel, robot_side
+from deburr.models.robot import RobotModel
+
+
+@dataclass(frozen=True)
+class NearPair:
+    pair_index: int  # in the coal model's collisionPairs
+    distance: float  # [m] signed distance at the ranked configuration
+    robot_geom: str
+    scene_geom: str
+
+
+class PairRanker:
+    """Every robot-scene pair of ``cm``, ranked by distance at a configuration."""
+
+    def __init__(self, robot: RobotModel, cm: CollisionModel, activation: float = 0.08):
+        if not (np.isfinite(activation) and activation > 0):
+            raise ConfigError(f"collision activation distance must be > 0 [m], got {activation!r}")
+        self.activation = float(activation)  # [m]
+        self.model = robot.model
+        self.data = robot.model.createData()
+        self.cm = cm
+        gm = cm.geom_model
+        self.gm = gm
+        self.gdata = pin.GeometryData(gm)
+        robot_ids = sorted({robot_side(gm, k)[0] for k in range(len(gm.collisionPairs))})
+        self._robot_ids = [int(g) for g in robot_ids]
+        self._robot_objs = [(g, gm.geometryObjects[g].parentJoint, gm.geometryObjects[g].placement) for g in robot_ids]
+        local = {g: i for i, g in enumerate(robot_ids)}
+        self._robot_radius = np.array([self._bound_radius(gm.geometryObjects[g].geometry) for g in robot_ids])
+        n = len(gm.collisionPairs)
+        self._pr = np.empty(n, dtype=int)  # local robot index of each pair
+        self._is_plane = np.zeros(n, dtype=bool)
+        self._c = np.zeros((n, 3))  # scene: bounding-sphere centre, or plane point
+        self._nrm = np.zeros((n, 3))  # plane normal (occupied side behind it)
+        self._sr = np.zeros(n)  # scene bounding radius
+        self.robot_names, self.scene_names, self.hole_of = [], [], []
+        for k in range(n):
+            ga, first = robot_side(gm, k)
+            cp = gm.collisionPairs[k]
+            gb = int(cp.second if first else cp.first)
+            go = gm.geometryObjects[gb]
+            self._pr[k] = local[ga]
+            if type(go.geometry).__name__ == "Halfspace":
+                self._is_plane[k] = True
+                self._c[k] = go.placement.translation
+                self._nrm[k] = go.placement.rotation @ np.asarray(go.geometry.n, dtype=float)
+            else:
+                self._c[k] = go.placement.translation
+                self._sr[k] = self._bound_radius(go.geometry)
+            self.robot_names.append(gm.geometryObjects[ga].name)
+            self.scene_names.append(go.name)
+            solid = cm.solids.get(go.name)
+            self.hole_of.append(solid.hole if solid is not None and solid.role == "plate" else "")
+        self._tip = np.array([r == TIP_GEOM for r in self.robot_names])
+        self._hole_of = np.array(self.hole_of)
+        self.n_pairs = n
+        self.last_exact = 0  # pairs whose exact distance the last rank computed
+
+    @staticmethod
+    def _bound_radius(shape) -> float:
+        name = type(shape).__name__
+        if name == "Capsule":
+            return float(shape.radius + shape.halfLength)
+        if name == "Sphere":
+            return float(shape.radius)
+        if name == "Box":
+            return float(np.linalg.norm(shape.halfSide))
+        if name == "Cylinder":
+            return float(np.hypot(shape.radius, shape.halfLength))
+        raise ConfigError(f"no bounding sphere for a {name} collision shape")
+
+    def exempt_mask(self, hole: str | None) -> np.ndarray:
+        """Pairs never constrained while working on ``hole``: the tip against that hole's plate."""
+        if not hole:
+            return np.zeros(self.n_pairs, dtype=bool)
+        return self._tip & (self._hole_of == hole)
+
+    def lower_bounds(self, q: np.ndarray) -> np.ndarray:
+        """A lower bound [m] on every pair's signed distance at q (one forward kinematics pass)."""
+        pin.forwardKinematics(self.model, self.data, q)
+        gd = self.gdata
+        centres = np.empty((len(self._robot_ids), 3))
+        for i, (g, joint, placement) in enumerate(self._robot_objs):
+            oMg = self.data.oMi[joint] * placement
+            gd.oMg[g] = oMg
+            centres[i] = oMg.translation
+        rc = centres[self._pr]
+        rr = self._robot_radius[self._pr]
+        lb = np.linalg.norm(rc - self._c, axis=1) - rr - self._sr
+        plane = self._is_plane
+        lb[plane] = np.einsum("ij,ij->i", rc[plane] - self._c[plane], self._nrm[plane]) - rr[plane]
+        return lb
+
+    def rank(self, q: np.ndarray, hole: str | None = None, n: int | None = None) -> list[NearPair]:
+        """The pairs within the activation distance at q, nearest first (at most ``n``), the tip
+        against ``hole``'s plate left out."""
+        q = np.asarray(q, dtype=float).reshape(-1)
+        lb = self.lower_bounds(q)
+        cand = np.flatnonzero((lb < self.activation) & ~self.exempt_mask(hole))
+        for gid, go in enumerate(self.gm.geometryObjects):
+            if go.parentJoint == 0:
+                self.gdata.oMg[gid] = go.placement
+        near = []
+        for k in cand:
+            d = float(pin.computeDistance(self.gm, self.gdata, int(k)).min_distance)
+            if d < self.activation:
+                near.append(NearPair(int(k), d, self.robot_names[k], self.scene_names[k]))
+        self.last_exact = len(cand)
+        near.sort(key=lambda p: p.distance)
+        return near if n is None else near[:n]
+
+    def exact(self, q: np.ndarray) -> np.ndarray:
+        """Every pair's exact signed distance [m] at q (for tests and checks)."""
+        pin.updateGeometryPlacements(self.model, self.data, self.gm, self.gdata, np.asarray(q, dtype=float))
+        return np.array([pin.computeDistance(self.gm, self.gdata, k).min_distance for k in range(self.n_pairs)])
+
+
+def assign_slots(previous: list[int | None], chosen: list[int]) -> list[int | None]:
+    """Slots (pair index or None) holding exactly the pairs ``chosen`` (at most as many as slots): a
+    pair already in a slot stays there, the others fill the free slots in order."""
+    if len(chosen) > len(previous):
+        raise ConfigError(f"{len(chosen)} pairs chosen for {len(previous)} slots")
+    keep = set(chosen)
+    slots = [p if p in keep else None for p in previous]
+    placed = {p for p in slots if p is not None}
+    free = iter(i for i, p in enumerate(slots) if p is None)
+    for p in chosen:
+        if p not in placed:
+            slots[next(free)] = p
+            placed.add(p)
+    return slots

@@ -1,0 +1,132 @@
+"""Whole-body collision avoidance: the pair ranking, the fixed slots, and the native twin of the slots."""
+
+import numpy as np
+import pytest
+
+from deburr.models.geometry import build_collision_model
+from deburr.models.proximity import PairRanker, assign_slots
+from deburr.models.robot import Q_HOME, build_robot
+from deburr.models.scene import load_scene, parse_scene
+from deburr.ocp.builder import OCPConfig, build_ocp
+from deburr.ocp.constraints import BIG
+from deburr.ocp.phases import INSERTION_WEIGHTS
+from deburr.ocp.verify import CHECK_PAIRS, CHECK_SCENE
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return build_robot()
+
+
+@pytest.fixture(scope="module")
+def workpiece(robot):
+    scene = load_scene("workpiece")
+    return scene, build_collision_model(robot, scene, tip_plates=True)
+
+
+def test_ranker_picks_the_nearest_pairs(robot, workpiece):
+    scene, cm = workpiece
+    ranker = PairRanker(robot, cm, activation=0.10)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        q = scene.start_q + rng.normal(0, 0.4, 7)
+        exact = ranker.exact(q)
+        # the bound is a lower bound on every pair
+        assert np.all(ranker.lower_bounds(q) <= exact + 1e-9)
+        near = ranker.rank(q, hole="hole1", n=8)
+        exempt = ranker.exempt_mask("hole1")
+        allowed = np.flatnonzero(~exempt & (exact < 0.10))
+        expect = allowed[np.argsort(exact[allowed])][:8]
+        assert [p.pair_index for p in near] == list(expect)
+        assert all(abs(p.distance - exact[p.pair_index]) < 1e-12 for p in near)
+        assert ranker.last_exact <= ranker.n_pairs
+
+
+def test_tip_exempt_only_against_its_own_plate(robot, workpiece):
+    _, cm = workpiece
+    ranker = PairRanker(robot, cm)
+    ex = ranker.exempt_mask("hole2")
+    names = [(ranker.robot_names[k], ranker.scene_names[k]) for k in np.flatnonzero(ex)]
+    assert names and all(r == "tool_tip" and s.startswith("hole2_plate") for r, s in names)
+    # the shaft against its own plate and the tip against the other plates stay candidates
+    pairs = set(zip(ranker.robot_names, ranker.scene_names))
+    assert ("tool_shaft", "hole2_plate0") in pairs and ("tool_tip", "hole1_plate0") in pairs
+    assert ("link6", "rib_left") in pairs and ("tool_sensor", "base_plane") in pairs
+
+
+def test_assign_slots_keeps_pairs_in_place():
+    assert assign_slots([None] * 4, [7, 3]) == [7, 3, None, None]
+    assert assign_slots([7, 3, None, None], [3, 9, 7]) == [7, 3, 9, None]
+    assert assign_slots([7, 3, 9, None], [9]) == [None, None, 9, None]
+    with pytest.raises(Exception):
+        assign_slots([None], [1, 2])
+
+
+def _ocp(robot, cm, backend, slots=4):
+    x0 = np.concatenate([Q_HOME, np.zeros(7), np.zeros(3)])
+    cfg = OCPConfig(contact="3d", dt=0.02, n_nodes=6, weights=INSERTION_WEIGHTS, max_qp_iters=100,
+                    collision_slots=slots, backend=backend)
+    ocp = build_ocp(robot, cm, cfg, x0)
+    tip = robot.tip_pose(Q_HOME)
+    ocp.set_references(p_ref=tip.translation + np.array([0.05, 0.0, -0.05]), R_ref=tip.rotation, f_ref=0.0)
+    return ocp, x0
+
+
+def test_slots_change_without_rebuilding(robot):
+    pytest.importorskip("deburr.ocp.native_twin", reason="native extension not built")
+    cm = build_collision_model(robot, parse_scene(CHECK_SCENE))
+    ocp, x0 = _ocp(robot, cm, "native")
+    problem, models, solver = ocp.problem, list(ocp.native_models), ocp.solver
+    ng = [m.ng for m in models]
+    idx = [cm.pair_index(a, b) for a, b in CHECK_PAIRS]
+    ocp.set_collision_slots([idx[0], None, idx[2], None])
+    assert ocp.collision_slots() == [idx[0], None, idx[2], None]
+    res = ocp.solve(x0)
+    ocp.set_collision_slots([None, idx[1], idx[2], idx[3]], eps=[0.01, 0.02, 0.01, 0.005])
+    res2 = ocp.solve(x0, *ocp.shift_warm_start(res))
+    assert ocp.problem is problem and ocp.solver is solver and list(ocp.native_models) == models
+    assert [m.ng for m in models] == ng  # the constraint dimension never changes
+    lb = np.array(models[0].g_lb)
+    k0 = 7 + 7  # torque and joint rows come first on a running node
+    np.testing.assert_array_equal(lb[k0:k0 + 4], [-BIG, 0.02, 0.01, 0.005])
+    assert res.ok and res2.ok
+
+
+def test_native_equals_python_with_slots(robot):
+    pytest.importorskip("deburr.ocp.native_twin", reason="native extension not built")
+    cm = build_collision_model(robot, parse_scene(CHECK_SCENE))
+    idx = [cm.pair_index(a, b) for a, b in CHECK_PAIRS]
+    res = {}
+    for backend in ("python", "native"):
+        ocp, x0 = _ocp(robot, cm, backend)
+        ocp.set_collision_slots([idx[3], None, idx[0], idx[1]])
+        x = np.concatenate([Q_HOME + 0.1, np.zeros(7), np.zeros(3)])
+        models = ocp.native_models or ocp.models()
+        vals = []
+        for m in models:
+            d = m.createData()
+            if m is models[-1]:
+                m.calc(d, x)
+                m.calcDiff(d, x)
+            else:
+                m.calc(d, x, np.zeros(7))
+                m.calcDiff(d, x, np.zeros(7))
+            vals.append((np.array(d.g).copy(), np.array(d.Gx).copy(), np.array(m.g_lb).copy()))
+        res[backend] = (vals, ocp.solve(x0, max_sqp_iters=2))
+    for (gp, Gp, lp), (gn, Gn, ln) in zip(res["python"][0], res["native"][0]):
+        np.testing.assert_allclose(gn, gp, atol=1e-10, rtol=0)
+        np.testing.assert_allclose(Gn, Gp, atol=1e-9, rtol=0)
+        np.testing.assert_array_equal(ln, lp)
+    py, nat = res["python"][1], res["native"][1]
+    np.testing.assert_allclose(nat.us, py.us, atol=1e-6, rtol=0)
+
+
+def test_empty_slots_are_invisible_to_the_qp(robot):
+    """An OCP with only empty slots solves exactly like one without a collision constraint."""
+    pytest.importorskip("deburr.ocp.native_twin", reason="native extension not built")
+    cm = build_collision_model(robot, parse_scene(CHECK_SCENE))
+    a, x0 = _ocp(robot, cm, "native", slots=8)
+    b, _ = _ocp(robot, cm, "native", slots=0)
+    ra, rb = a.solve(x0), b.solve(x0)
+    np.testing.assert_allclose(ra.us, rb.us, atol=1e-8, rtol=0)
+    assert ra.qp_iters == rb.qp_iters
