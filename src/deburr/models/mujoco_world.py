@@ -19,6 +19,10 @@ from deburr.models.scene import Scene
 
 ROBOT_GROUP = 1  # contype bit of the robot geoms
 SCENE_GROUP = 2  # contype bit of the scene geoms
+# Robot geoms collide with the scene and with each other (conaffinity ROBOT | SCENE): self-collision is
+# simulated. MuJoCo never collides two bodies welded together (the flange, the sensor and the tool move with
+# link 7) nor a body with its parent: adjacent links stay excluded.
+ROBOT_AFFINITY = ROBOT_GROUP | SCENE_GROUP
 
 
 @dataclass(frozen=True)
@@ -96,7 +100,7 @@ def build_spec(robot: RobotModel, scene: Scene | None, params: WorldParams | Non
             k = link_count.get(body, 0)
             link_count[body] = k + 1
             g.name = f"{body}_collision" if k == 0 else f"{body}_collision{k}"
-        g.contype, g.conaffinity = ROBOT_GROUP, SCENE_GROUP
+        g.contype, g.conaffinity = ROBOT_GROUP, ROBOT_AFFINITY
         g.rgba = [0.85, 0.85, 0.88, 1.0]
     tip = spec.geom("tool_tip_collision")
     tip.friction = [params.friction, 0.005, 0.0001]

@@ -376,15 +376,40 @@ class World:
         """True when the tip, supposed to be seated in ``hole``, has left it."""
         return self.hole_contact(hole, seated=True).slipped
 
-    def other_collisions(self) -> list[Contact]:
-        """Robot-scene contacts other than the tip touching a hole (its cone or plate)."""
-        return [
-            c for c in self.contacts()
-            if not (c.robot_geom == TIP_GEOM and self.model.geom(c.scene_geom).id in self._all_hole_geoms)
-        ]
+    def self_collisions(self) -> list[tuple[str, str]]:
+        """Robot-robot contacts of the last forward pass (geom names): two links that are not adjacent
+        (MuJoCo never collides a body with its parent or with a body welded to it)."""
+        d, out = self.data, []
+        for i in range(d.ncon):
+            g1, g2 = int(d.contact[i].geom1), int(d.contact[i].geom2)
+            if self._is_robot_geom[g1] and self._is_robot_geom[g2]:
+                out.append((self._geom_names[g1], self._geom_names[g2]))
+        return out
 
-    def other_collision(self) -> bool:
-        return len(self.other_collisions()) > 0
+    def other_collisions(self, hole: Hole | str | None = None) -> list[Contact]:
+        """Contacts that count as collisions: every robot-scene contact except the tip touching the hole
+        it works on (``hole``: its cone or plate; None: any hole), and every self-collision (reported as
+        a Contact whose ``scene_geom`` is the other robot geom, force zero)."""
+        if hole is None:
+            allowed = self._all_hole_geoms
+        else:
+            name = hole if isinstance(hole, str) else hole.name
+            if name not in self._hole_geoms:
+                raise ConfigError(f"hole '{name}' is not part of this world's scene")
+            allowed = self._hole_geoms[name]
+        out = [c for c in self.contacts()
+               if not (c.robot_geom == TIP_GEOM and self.model.geom(c.scene_geom).id in allowed)]
+        d = self.data
+        for i in range(d.ncon):
+            c = d.contact[i]
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if self._is_robot_geom[g1] and self._is_robot_geom[g2]:
+                out.append(Contact(self._geom_names[g1], self._geom_names[g2], c.pos.copy(), float(c.dist),
+                                   np.zeros(3)))
+        return out
+
+    def other_collision(self, hole: Hole | str | None = None) -> bool:
+        return len(self.other_collisions(hole)) > 0
 
     def min_clearance(self, cutoff: float = 0.10) -> tuple[float, str, str]:
         """Smallest signed distance [m] between a robot geom other than the tip and a scene geom
