@@ -24,6 +24,7 @@ HOLE_METRIC_KEYS = (
     "slip",
     "collision",
     "min_clearance_m",
+    "seated_fraction",
     "success",
     "mpc_solve_ms",
     "deadline_misses",
@@ -166,6 +167,8 @@ def hole_metrics(log: RunLog, hole_index: int, include_unassigned: bool = False)
     collision = bool(np.any(log.other_collision[window]))
     passes = log.meta.get("passes_completed", [])
     passes_ok = bool(passes[hole_index]) if hole_index < len(passes) else False
+    fractions = log.meta.get("seated_fraction", [])
+    seated_fraction = [float(x) for x in fractions[hole_index]] if hole_index < len(fractions) else []
 
     smask = _solve_mask(log, window)
     out = {
@@ -176,6 +179,7 @@ def hole_metrics(log: RunLog, hole_index: int, include_unassigned: bool = False)
         "slip": slip,
         "collision": collision,
         "min_clearance_m": float(np.min(clearance[finite])) if finite.any() else float("nan"),
+        "seated_fraction": seated_fraction,
         "success": bool(passes_ok and not slip and not collision),
         "mpc_solve_ms": solve_percentiles(log.solve_ms[smask]),
         "deadline_misses": int(log.deadline_miss[smask].sum()),
@@ -189,6 +193,10 @@ def hole_metrics(log: RunLog, hole_index: int, include_unassigned: bool = False)
         out["force_manipulability"] = float(w) if w is not None else float("nan")
     if scenario == 3:
         out["time_to_reach_s"] = time_to_reach(log, hole_index)
+    for key in ("collision_bodies", "min_clearance_pair", "slip_episodes_s"):  # what the loop recorded
+        per_hole = log.meta.get(key, [])
+        if hole_index < len(per_hole):
+            out[key] = per_hole[hole_index]
     return out
 
 

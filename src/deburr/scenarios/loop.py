@@ -26,13 +26,14 @@ from tqdm import tqdm
 from deburr.control.interp import RateLimiter, SafeHold, TorquePlan
 from deburr.control.mpc import ForceFeedbackMPC
 from deburr.eval.runlog import RunLogRecorder
+from deburr.eval.seating import SeatMonitor, SeatSample
 from deburr.models.robot import TORQUE_RATE_LIMIT
 from deburr.sim.filters import Butterworth
 from deburr.sim.world import World
 from deburr.task.timeline import DEBURRING, INSERTION, HoleTask
 
 
-SLIP_PERSIST_S = 0.05  # [s] how long the tip must stay out of its seat to count as a slip
+SEAT_SETTLE_S = 0.5  # [s] after the insertion starts, the tip must be in its seat
 
 
 @dataclass
@@ -66,11 +67,11 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     plan: TorquePlan | None = None
     pending: tuple[int, TorquePlan | None] | None = None  # (step at which it applies, plan)
     next_solve = 0
-    clearance = float("nan")
-    tip_ok, slip_run = True, 0
-    slipped = [False] * len(tasks)  # per hole: has the tip left this hole's seat
-    seated_once = [False] * len(tasks)  # per hole: has the tip been seated in it
-    passes_done = {i: set() for i in range(len(tasks))}
+    clearance, clearance_pair = float("nan"), ("", "")
+    # per hole: the slip / pass-completion rule, fed every physics step
+    seat = [SeatMonitor(dt_sim, len(t.timing.tilts_deg)) for t in tasks]
+    collided: list[dict] = [{} for _ in tasks]  # per hole: (robot geom, other geom) -> deepest penetration [m]
+    min_clear: list[tuple[float, str, str]] = [(float("inf"), "", "") for _ in tasks]
     bar = tqdm(total=n_steps, desc=label, unit="ms", disable=not progress, mininterval=1.0,
                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} ms sim [{elapsed}<{remaining}, {rate_fmt}]")
     q_good, v_good = world.data.qpos.copy(), np.zeros(7)
@@ -108,24 +109,23 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
         # -- record (state of this step, before it advances) ----------------------------------
         ref = task.at(t)
         if step % clearance_every == 0:
-            clearance = world.min_clearance()[0]
-            hc = world.hole_contact(task.hole)
-            tip_ok = hc.in_hole
-            seated_phase = ref.phase in (INSERTION, DEBURRING) and t - task.t0 - task.bounds[INSERTION] > 0.5
-            # a slip is the tip leaving the seat for good: the contact classification must say
-            # "slipped" for SLIP_PERSIST_S in a row (a single-sample bounce on the stiff seat is not)
-            # and only once it had been seated (a tip still sliding into its seat has not slipped out)
-            if seated_phase and hc.in_hole:
-                seated_once[hi] = True
-            slip_run = slip_run + 1 if (seated_phase and seated_once[hi] and hc.slipped) else 0
-            if slip_run * clearance_every * dt_sim >= SLIP_PERSIST_S:
-                slipped[hi] = True
-            if ref.phase == DEBURRING and hc.in_hole:
-                passes_done[hi].add(task.pass_index(t))
+            clearance, *clearance_pair = world.min_clearance()
+            if clearance < min_clear[hi][0]:
+                min_clear[hi] = (clearance, *clearance_pair)
+        # the seat, every physics step (the contact list of this step and the tip centre: cheap)
+        hc = world.hole_contact(task.hole)
+        tip_ok = hc.in_hole
+        must_seat = ref.phase in (INSERTION, DEBURRING) and t - task.t0 - task.bounds[INSERTION] > SEAT_SETTLE_S
+        p = task.pass_index(t) if ref.phase == DEBURRING else -1
+        seat[hi].update(SeatSample(must_seat, hc.in_hole, hc.slipped, p if p >= 0 else None))
+        hits = world.other_collisions(task.hole)
+        for c in hits:
+            key = (c.robot_geom, c.scene_geom)
+            collided[hi][key] = min(collided[hi].get(key, 0.0), c.dist)
         recorder.step(
             t, meas.q, meas.v, tau, world.tip_center(), world.true_tip_force(), lam, ref.p_ref, ref.f_ref,
-            ref.phase, hi, clearance, world.other_collision(), tip_ok,
-            slipped[hi], ee_pos=world.data.site_xpos[ft_site], ee_ref=ref.p_ref - lever * ref.R_ref[:, 2],
+            ref.phase, hi, clearance, bool(hits), tip_ok,
+            seat[hi].slipped, ee_pos=world.data.site_xpos[ft_site], ee_ref=ref.p_ref - lever * ref.R_ref[:, 2],
         )
         if video is not None:
             video.capture(world.data)
@@ -139,9 +139,16 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     recorder.count("torque_clips", int(lim.torque_clipped.sum()))
     recorder.count("torque_rate_violations", int(lim.torque_rate.sum()))
     recorder.count("velocity_violations", int(lim.velocity.sum()))
-    recorder.meta["passes_completed"] = [
-        len(passes_done[i]) == len(tasks[i].timing.tilts_deg) for i in range(len(tasks))
+    recorder.meta["passes_completed"] = [m.all_passes_complete for m in seat]
+    recorder.meta["seated_fraction"] = [m.seated_fraction for m in seat]
+    recorder.meta["slip_episodes_s"] = [[(a * dt_sim, n * dt_sim) for a, n in m.episodes] for m in seat]
+    recorder.meta["collision_bodies"] = [
+        [{"robot": a, "other": b, "penetration_m": -d} for (a, b), d in sorted(c.items())] for c in collided
     ]
+    recorder.meta["min_clearance_pair"] = [
+        {"clearance_m": d if np.isfinite(d) else None, "robot": a, "scene": b} for d, a, b in min_clear
+    ]
+    recorder.meta["collision_slot_changes"] = getattr(mpc, "slot_changes", 0)
     recorder.meta["rate_limited_steps"] = limiter.limited_steps
     recorder.meta["clipped_plans"] = mpc.clipped_plans
     recorder.meta["wall_time_s"] = wall
