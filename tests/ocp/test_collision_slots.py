@@ -130,3 +130,31 @@ def test_empty_slots_are_invisible_to_the_qp(robot):
     ra, rb = a.solve(x0), b.solve(x0)
     np.testing.assert_allclose(ra.us, rb.us, atol=1e-8, rtol=0)
     assert ra.qp_iters == rb.qp_iters
+
+
+def test_controller_selects_the_nearest_pairs_each_step(robot, workpiece):
+    pytest.importorskip("deburr.ocp.native_twin", reason="native extension not built")
+    from deburr.control.mpc import ForceFeedbackMPC, MPCSettings
+
+    scene, cm = workpiece
+    s = MPCSettings(collision="wholebody", collision_slots=4, collision_activation=0.10)
+    mpc = ForceFeedbackMPC(robot, cm, s, scene.start_q)
+    problem, models = mpc.ocp.problem, list(mpc.ocp.native_models)
+    ng = [m.ng for m in models]
+    ranker = PairRanker(robot, cm, activation=0.10)
+    from deburr.scenarios.scenario2 import load_motions, shipped_motions
+
+    motions = load_motions(shipped_motions(), scene, scene.start_q)
+    prev, seen = [None] * 4, 0
+    for m in motions[:2]:  # along the approaches of two holes, near the part at the end
+        q = m["q"][-1]
+        slots = mpc.select_pairs(q, "hole1")
+        expect = [p.pair_index for p in ranker.rank(q, "hole1", 4)]
+        assert sorted(k for k in slots if k is not None) == sorted(expect)
+        # a pair chosen again keeps its slot
+        assert all(slots[i] == prev[i] for i in range(4) if prev[i] is not None and prev[i] in expect)
+        assert mpc.ocp.collision_slots() == slots
+        prev, seen = slots, seen + len(expect)
+    assert seen > 4  # the configurations do bring pairs within reach
+    assert mpc.ocp.problem is problem and list(mpc.ocp.native_models) == models
+    assert [m.ng for m in models] == ng

@@ -63,7 +63,9 @@ class MPCSettings:
     collision: str = "paper"
     collision_slots: int = 8
     collision_activation: float = 0.08  # [m]
-    collision_eps_tool: float = 0.003  # [m] margin of the tool shaft and tip (they work a few mm from the part)
+    collision_eps_body: float = 0.005  # [m] "wholebody" margin of the links and the sensor (the wrist works
+    # in a channel about 2 cm wider than itself on each side; seated there, IK postures keep 5-7 mm)
+    collision_eps_tool: float = 0.003  # [m] "wholebody" margin of the tool shaft and tip (seated: 7-9 mm)
     solve_timing: str = "measured"  # "measured": a plan reaches the motors after its solve time; "ideal": at once
     solve_budget: float = 0.6  # [-] share of the MPC period the solver may use (it stops there); 0: no budget
 
@@ -124,8 +126,8 @@ class ForceFeedbackMPC:
         self.slot_changes = 0  # steps whose selection changed the slots
         if self.ranker is not None:
             names = self.ranker.robot_names
-            self._pair_eps = np.array([s.collision_eps_tool if names[k].startswith("tool_") else s.collision_eps
-                                       for k in range(self.ranker.n_pairs)])
+            self._pair_eps = np.array([s.collision_eps_tool if names[k] in ("tool_shaft", "tool_tip")
+                                       else s.collision_eps_body for k in range(self.ranker.n_pairs)])
 
     # ------------------------------------------------------------------------------------------
     def select_pairs(self, q: np.ndarray, hole: str | None) -> list[int | None]:
@@ -135,7 +137,7 @@ class ForceFeedbackMPC:
         self.near = self.ranker.rank(q, hole, n)
         slots = assign_slots(self.ocp.collision_slots(), [p.pair_index for p in self.near])
         if slots != self.ocp.collision_slots():
-            eps = [self.settings.collision_eps if k is None else float(self._pair_eps[k]) for k in slots]
+            eps = [self.settings.collision_eps_body if k is None else float(self._pair_eps[k]) for k in slots]
             self.ocp.set_collision_slots(slots, eps)
             self.slot_changes += 1
         return slots
