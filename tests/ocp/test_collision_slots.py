@@ -36,10 +36,25 @@ def test_ranker_picks_the_nearest_pairs(robot, workpiece):
         near = ranker.rank(q, hole="hole1", n=8)
         exempt = ranker.exempt_mask("hole1")
         allowed = np.flatnonzero(~exempt & (exact < 0.10))
-        expect = allowed[np.argsort(exact[allowed])][:8]
-        assert [p.pair_index for p in near] == list(expect)
+        expect, groups = [], set()
+        for k in allowed[np.argsort(exact[allowed])]:  # the nearest pair of each (body, part)
+            if ranker.group[k] not in groups:
+                groups.add(ranker.group[k])
+                expect.append(int(k))
+        assert [p.pair_index for p in near] == expect[:8]
         assert all(abs(p.distance - exact[p.pair_index]) < 1e-12 for p in near)
         assert ranker.last_exact <= ranker.n_pairs
+
+
+def test_ranking_over_several_configurations_takes_the_smallest_distance(robot, workpiece):
+    scene, cm = workpiece
+    ranker = PairRanker(robot, cm, activation=0.10)
+    q1, q2 = scene.start_q, scene.start_q + np.array([0.3, 0.4, 0.0, 0.3, 0.0, -0.3, 0.0])
+    both = {p.pair_index: p.distance for p in ranker.rank(np.array([q1, q2]), "hole1")}
+    e1, e2 = ranker.exact(q1), ranker.exact(q2)
+    for k, d in both.items():
+        assert d == pytest.approx(min(e1[k], e2[k]), abs=1e-12)
+    assert both
 
 
 def test_tip_exempt_only_against_its_own_plate(robot, workpiece):
@@ -137,7 +152,7 @@ def test_controller_selects_the_nearest_pairs_each_step(robot, workpiece):
     from deburr.control.mpc import ForceFeedbackMPC, MPCSettings
 
     scene, cm = workpiece
-    s = MPCSettings(collision="wholebody", collision_slots=4, collision_activation=0.10)
+    s = MPCSettings(collision="wholebody", collision_slots=4, collision_activation=0.10, collision_lookahead=False)
     mpc = ForceFeedbackMPC(robot, cm, s, scene.start_q)
     problem, models = mpc.ocp.problem, list(mpc.ocp.native_models)
     ng = [m.ng for m in models]

@@ -63,6 +63,7 @@ class MPCSettings:
     collision: str = "paper"
     collision_slots: int = 8
     collision_activation: float = 0.08  # [m]
+    collision_lookahead: bool = True  # also rank at the middle and last states of the previous plan
     collision_eps_body: float = 0.005  # [m] "wholebody" margin of the links and the sensor (the wrist works
     # in a channel about 2 cm wider than itself on each side; seated there, IK postures keep 5-7 mm)
     collision_eps_tool: float = 0.003  # [m] "wholebody" margin of the tool shaft and tip (seated: 7-9 mm)
@@ -131,10 +132,16 @@ class ForceFeedbackMPC:
 
     # ------------------------------------------------------------------------------------------
     def select_pairs(self, q: np.ndarray, hole: str | None) -> list[int | None]:
-        """Rank every robot-scene pair at the measured q and put the nearest ones (within the activation
-        distance, the tip against ``hole``'s plate exempt) into the OCP's collision slots; returns the slots."""
+        """Rank every robot-scene pair at the measured q (and, with ``collision_lookahead``, at the middle and
+        last states of the previous plan: the arm may be fast) and put the nearest ones (within the
+        activation distance, the tip against ``hole``'s plate exempt) into the OCP's collision slots;
+        returns the slots."""
         n = self.settings.collision_slots
-        self.near = self.ranker.rank(q, hole, n)
+        qs = [np.asarray(q, dtype=float)]
+        if self.settings.collision_lookahead and self._last is not None:
+            xs = self._last[1].xs
+            qs += [xs[len(xs) // 2, :7], xs[-1, :7]]
+        self.near = self.ranker.rank(np.array(qs), hole, n)
         slots = assign_slots(self.ocp.collision_slots(), [p.pair_index for p in self.near])
         if slots != self.ocp.collision_slots():
             eps = [self.settings.collision_eps_body if k is None else float(self._pair_eps[k]) for k in slots]

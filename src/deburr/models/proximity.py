@@ -6,8 +6,10 @@ The whole-body collision constraint of the MPC holds a fixed number of slots; ea
 1. a cheap lower bound on every pair's distance (vectorised): the robot capsule's bounding sphere
    against the scene solid's bounding sphere, or exactly its signed distance along a plane's normal;
 2. coal's exact signed distance only for the pairs whose bound is below the activation distance;
-3. the nearest ``n`` of those within the activation distance, the tip sphere against the plate of the
-   hole it works on exempt (the tip is meant to seat in that plate's countersink).
+3. the nearest ``n`` of those within the activation distance, one per (robot body, scene part) (a plate's
+   four boxes are one part), the tip sphere against the plate of the hole it works on exempt (the tip is
+   meant to seat in that plate's countersink). Ranked over several configurations (the measured one and
+   states the last plan predicts), a pair counts with its smallest distance.
 
 :func:`assign_slots` then places the chosen pairs into the slots, leaving a pair that stays chosen in
 the slot it had (so the QP's warm start keeps its multiplier).
@@ -76,6 +78,10 @@ class PairRanker:
             solid = cm.solids.get(go.name)
             self.hole_of.append(solid.hole if solid is not None and solid.role == "plate" else "")
         self._tip = np.array([r == TIP_GEOM for r in self.robot_names])
+        # one group per (robot body, scene part): the four boxes of a plate are one part (its nearest box
+        # stands for it), so that one plate cannot fill the slots while another solid comes close
+        part = [f"plate:{h}" if h else s for h, s in zip(self.hole_of, self.scene_names)]
+        self.group = [(r, g) for r, g in zip(self.robot_names, part)]
         self._hole_of = np.array(self.hole_of)
         self.n_pairs = n
         self.last_exact = 0  # pairs whose exact distance the last rank computed
@@ -115,22 +121,33 @@ class PairRanker:
         lb[plane] = np.einsum("ij,ij->i", rc[plane] - self._c[plane], self._nrm[plane]) - rr[plane]
         return lb
 
-    def rank(self, q: np.ndarray, hole: str | None = None, n: int | None = None) -> list[NearPair]:
-        """The pairs within the activation distance at q, nearest first (at most ``n``), the tip
-        against ``hole``'s plate left out."""
-        q = np.asarray(q, dtype=float).reshape(-1)
-        lb = self.lower_bounds(q)
-        cand = np.flatnonzero((lb < self.activation) & ~self.exempt_mask(hole))
-        for gid, go in enumerate(self.gm.geometryObjects):
-            if go.parentJoint == 0:
-                self.gdata.oMg[gid] = go.placement
-        near = []
-        for k in cand:
-            d = float(pin.computeDistance(self.gm, self.gdata, int(k)).min_distance)
-            if d < self.activation:
-                near.append(NearPair(int(k), d, self.robot_names[k], self.scene_names[k]))
-        self.last_exact = len(cand)
-        near.sort(key=lambda p: p.distance)
+    def rank(self, q, hole: str | None = None, n: int | None = None) -> list[NearPair]:
+        """The pairs within the activation distance, nearest first (at most ``n``), the tip against
+        ``hole``'s plate left out, one pair per (robot body, scene part). ``q``: one configuration, or
+        several (rows; e.g. the measured one and states of the last plan): a pair's distance is then its
+        smallest over them."""
+        qs = np.atleast_2d(np.asarray(q, dtype=float))
+        exempt = self.exempt_mask(hole)
+        best: dict[int, float] = {}
+        exact = 0
+        for qk in qs:
+            lb = self.lower_bounds(qk)
+            cand = np.flatnonzero((lb < self.activation) & ~exempt)
+            for gid, go in enumerate(self.gm.geometryObjects):
+                if go.parentJoint == 0:
+                    self.gdata.oMg[gid] = go.placement
+            for k in cand:
+                d = float(pin.computeDistance(self.gm, self.gdata, int(k)).min_distance)
+                if d < self.activation and d < best.get(int(k), np.inf):
+                    best[int(k)] = d
+            exact += len(cand)
+        self.last_exact = exact
+        near, seen = [], set()
+        for k, d in sorted(best.items(), key=lambda kv: kv[1]):
+            if self.group[k] in seen:
+                continue
+            seen.add(self.group[k])
+            near.append(NearPair(k, d, self.robot_names[k], self.scene_names[k]))
         return near if n is None else near[:n]
 
     def exact(self, q: np.ndarray) -> np.ndarray:

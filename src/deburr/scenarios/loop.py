@@ -1,6 +1,6 @@
 """The closed loop: the simulated world at 1 kHz, the MPC at its own rate, solve time accounted.
 
-Per physics step (1 ms):
+Per physics step (1 ms) (besides the seat, checked every step by :class:`~deburr.eval.seating.SeatMonitor`):
 
 1. measure (q, v, F/T), filter the force with the 10 Hz Butterworth;
 2. if no solve is in flight and the next solve is due, solve from this measurement. With
