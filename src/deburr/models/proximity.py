@@ -38,7 +38,8 @@ class NearPair:
 class PairRanker:
     """Every robot-scene pair of ``cm``, ranked by distance at a configuration."""
 
-    def __init__(self, robot: RobotModel, cm: CollisionModel, activation: float = 0.08):
+    def __init__(self, robot: RobotModel, cm: CollisionModel, activation: float = 0.08,
+                 skip_robot: tuple[str, ...] = ("link1",)):
         if not (np.isfinite(activation) and activation > 0):
             raise ConfigError(f"collision activation distance must be > 0 [m], got {activation!r}")
         self.activation = float(activation)  # [m]
@@ -78,6 +79,8 @@ class PairRanker:
             solid = cm.solids.get(go.name)
             self.hole_of.append(solid.hole if solid is not None and solid.role == "plate" else "")
         self._tip = np.array([r == TIP_GEOM for r in self.robot_names])
+        # bodies never constrained: link 1 only turns about the vertical axis at the base
+        self._skip = np.array([r in skip_robot for r in self.robot_names])
         # one group per (robot body, scene part): the four boxes of a plate are one part (its nearest box
         # stands for it), so that one plate cannot fill the slots while another solid comes close
         part = [f"plate:{h}" if h else s for h, s in zip(self.hole_of, self.scene_names)]
@@ -100,10 +103,11 @@ class PairRanker:
         raise ConfigError(f"no bounding sphere for a {name} collision shape")
 
     def exempt_mask(self, hole: str | None) -> np.ndarray:
-        """Pairs never constrained while working on ``hole``: the tip against that hole's plate."""
+        """Pairs never constrained while working on ``hole``: the tip against that hole's plate (and the
+        pairs of the skipped robot bodies)."""
         if not hole:
-            return np.zeros(self.n_pairs, dtype=bool)
-        return self._tip & (self._hole_of == hole)
+            return self._skip.copy()
+        return self._skip | (self._tip & (self._hole_of == hole))
 
     def lower_bounds(self, q: np.ndarray) -> np.ndarray:
         """A lower bound [m] on every pair's signed distance at q (one forward kinematics pass)."""
