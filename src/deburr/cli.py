@@ -68,18 +68,20 @@ def _print_holes(metrics: dict) -> None:
         _print_summary({h: hm for h, hm in zip(m.get("hole_names", range(len(m["holes"]))), m["holes"])})
 
 
-def _run_config(args, preset: str, scene):
-    """The run configuration of a closed-loop command: the preset, then the scene file's sections, then
-    ``--config FILE``, then the flags (see deburr.scenarios.config)."""
+def _run_config(args, preset: str, scene, collision: str = "paper"):
+    """The run configuration of a closed-loop command: the preset (with the scenario's collision model), then the
+    scene file's sections, then ``--config FILE``, then the flags (see deburr.scenarios.config)."""
     from dataclasses import replace
 
     from deburr.scenarios.config import RunConfig
 
-    cfg = RunConfig.preset(preset).with_overrides(scene.run_config or None, f"scene '{scene.source or scene.name}'")
+    cfg = RunConfig.preset(preset, collision=collision).with_overrides(scene.run_config or None, f"scene '{scene.source or scene.name}'")
     if args.config:
         cfg = cfg.with_file(args.config)
     if args.solve_timing is not None:
         cfg = replace(cfg, mpc=replace(cfg.mpc, solve_timing=args.solve_timing))
+    if args.collision is not None:
+        cfg = replace(cfg, mpc=replace(cfg.mpc, collision=args.collision))
     if args.seed is not None:
         cfg = cfg.with_overrides({"seed": args.seed}, "--seed")
     return cfg
@@ -108,7 +110,7 @@ def _cmd_scenario(args) -> int:
             if any(h < 0 for h in holes):
                 raise ConfigError(f"--holes: hole numbers start at 1, got {args.holes!r}")
         scene = load_scene(args.scene or "workpiece")
-        config = _run_config(args, "scenario2" if args.mpc == "paper" else "scenario1", scene)
+        config = _run_config(args, "scenario2" if args.mpc == "paper" else "scenario1", scene, collision="wholebody")
         metrics = run_scenario2(out, dataset=args.dataset, scene=scene, config=config, video=video,
                                 duration=args.duration, holes=holes)
         _print_holes(metrics)
@@ -116,7 +118,7 @@ def _cmd_scenario(args) -> int:
         from deburr.scenarios.scenario3 import SCENARIO3_PRESET, run_scenario3
 
         scene = load_scene(args.scene or "workpiece")
-        config = _run_config(args, SCENARIO3_PRESET, scene)
+        config = _run_config(args, SCENARIO3_PRESET, scene, collision="wholebody")
         metrics = run_scenario3(out, use_prior=not args.no_prior, compare=args.compare, ckpt=args.ckpt,
                                 scene=scene, config=config, video=video, duration=args.duration)
         _print_holes(metrics)
@@ -195,6 +197,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "Scenario 1's (200 Hz, 300 ms, 150 QP iterations)")
     p.add_argument("--holes", default=None,
                    help="scenario 2: the holes to run, in this order, 1-based and comma-separated (default: all five)")
+    p.add_argument("--collision", choices=["paper", "wholebody"], default=None,
+                   help="collision constraints of the MPC: the paper's single pair (forearm / wall or base plane; "
+                        "default of scenario 1) or every robot capsule against every scene solid, the nearest "
+                        "pairs chosen each step (default of scenarios 2 and 3)")
     p.add_argument("--no-prior", action="store_true", help="scenario 3: baseline references instead of the prior")
     p.add_argument("--compare", action="store_true", help="scenario 3: run with and without the prior")
     p.add_argument("--ckpt", default=None, help="scenario 3: prior checkpoint (default: the shipped one)")

@@ -55,7 +55,8 @@ def mpc_settings(name: str) -> MPCSettings:
     what the iterations cost (the budget would cut "exactly 3 SQP iterations" short)."""
     if name not in MPC_PRESETS:
         raise ConfigError(f"unknown settings '{name}', allowed: {list(SETTINGS)}")
-    return replace(MPC_PRESETS[name], solve_budget=0.0)
+    # the paper's fixed pair (the configurations name it)
+    return replace(MPC_PRESETS[name], solve_budget=0.0, collision="paper")
 
 
 @dataclass(frozen=True)

@@ -34,10 +34,11 @@ from deburr.sim.world import SensorNoise
 from deburr.task.timeline import TaskTiming
 
 # The paper's controllers. Scenario 1: 200 Hz, 300 ms horizon of 15 nodes, 3 SQP / 150 QP iterations (the
-# defaults of MPCSettings). Scenario 2: 500 Hz, 30 ms of 15 nodes, 3 SQP / 25 QP iterations.
+# defaults of MPCSettings), the paper's single collision pair. Scenario 2: 500 Hz, 30 ms of 15 nodes, 3 SQP / 25 QP
+# iterations, whole-body collision avoidance.
 MPC_PRESETS: dict[str, MPCSettings] = {
     "scenario1": MPCSettings(),
-    "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, max_qp_iters=25),
+    "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, max_qp_iters=25, collision="wholebody"),
 }
 
 SECTIONS = ("mpc", "world", "sensor", "timing")
@@ -63,8 +64,9 @@ class RunConfig:
             raise ConfigError(f"seed must be an integer >= 0, got {self.seed!r}")
 
     @classmethod
-    def preset(cls, name: str) -> "RunConfig":
-        return cls(mpc=mpc_preset(name))
+    def preset(cls, name: str, **mpc_changes) -> "RunConfig":
+        """The configuration of the MPC preset ``name``, with ``mpc_changes`` (MPCSettings fields) applied."""
+        return cls(mpc=replace(mpc_preset(name), **mpc_changes))
 
     def to_dict(self) -> dict:
         """The resolved configuration as plain JSON-able data (tuples become lists)."""

@@ -57,7 +57,8 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: 
     one models a workpiece placed with a pose error the controller does not know."""
     started = utc_now()
     settings = config.mpc
-    cm = build_collision_model(robot, scene)
+    # the whole-body constraint also keeps the tip off the plates of the holes it is not working on
+    cm = build_collision_model(robot, scene, tip_plates=settings.collision == "wholebody")
     world = World(robot, world_scene or scene, config.world, config.sensor, seed=config.seed,
                   disturbances=disturbances)
     world.reset(q_start)
@@ -67,8 +68,9 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: 
         "mpc_rate_hz": settings.rate_hz, "horizon_s": settings.horizon_s, "n_nodes": settings.n_nodes,
         "max_sqp_iters": settings.max_sqp_iters, "max_qp_iters": settings.max_qp_iters,
         "solve_timing": settings.solve_timing, "contact": settings.contact,
-        "collision_pairs": [list(p) for p in settings.collision_pairs], "mu": config.world.friction,
-        "scene": scene.name, "seed": config.seed,
+        "collision_pairs": [list(p) for p in settings.collision_pairs], "collision": settings.collision,
+        "collision_slots": settings.collision_slots if settings.collision == "wholebody" else 0,
+        "mu": config.world.friction, "scene": scene.name, "seed": config.seed,
         "holes": [{"name": t.hole.name, "center": t.hole.center.tolist(), "axis": t.hole.axis.tolist()}
                   for t in tasks],
         "phase_bounds_s": [(t.bounds + t.t0).tolist() for t in tasks],

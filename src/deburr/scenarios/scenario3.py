@@ -41,7 +41,7 @@ from deburr.task.timeline import DEBURRING, HoleTask, TaskTiming
 
 SEQUENCE = [0, 3, 4, 1, 2]  # hole indices of the workpiece, in the order they are deburred
 # The paper gives no MPC settings for Scenario 3. Scenario 1's preset (200 Hz, 300 ms, 15 nodes, 3 SQP, 150 QP)
-# is used: on this machine the 30 ms horizon of Scenario 2 does not follow the long approach motions
+# is used, with whole-body collision avoidance: on this machine the 30 ms horizon of Scenario 2 does not follow the long approach motions
 # (measured: joint tracking errors above 1 rad in Scenario 2), the 300 ms one does.
 SCENARIO3_PRESET = "scenario1"
 POSE_ERROR_SHIFT = np.array([0.002, -0.0015, 0.001])  # [m] of the simulated workpiece
@@ -179,7 +179,7 @@ def run_scenario3(out: Path, use_prior: bool = True, compare: bool = False, ckpt
                   video: bool = True, progress: bool = True, duration: float | None = None) -> dict:
     scene = load_scene(scene) if isinstance(scene, str) else scene
     order = order if order is not None else [i for i in SEQUENCE if i < len(scene.holes)]
-    config = config or RunConfig.preset(SCENARIO3_PRESET)
+    config = config or RunConfig.preset(SCENARIO3_PRESET, collision="wholebody")
     modes = [True, False] if compare else [use_prior]
     runs = {}
     for p in modes:
