@@ -369,13 +369,6 @@ class World:
         slipped = bool(seated and (not near_axis or cone == 0))
         return HoleContact(hole.name, lateral, height, cone, foreign, in_hole, slipped)
 
-    def tip_in_hole(self, hole: Hole | str) -> bool:
-        return self.hole_contact(hole).in_hole
-
-    def slip(self, hole: Hole | str) -> bool:
-        """True when the tip, supposed to be seated in ``hole``, has left it."""
-        return self.hole_contact(hole, seated=True).slipped
-
     def self_collisions(self) -> list[tuple[str, str]]:
         """Robot-robot contacts of the last forward pass (geom names): two links that are not adjacent
         (MuJoCo never collides a body with its parent or with a body welded to it)."""
