@@ -200,7 +200,9 @@ def hole_metrics(log: RunLog, hole_index: int, include_unassigned: bool = False)
     passes = log.meta.get("passes_completed", [])
     passes_ok = bool(passes[hole_index]) if hole_index < len(passes) else False
     fractions = log.meta.get("seated_fraction", [])
-    seated_fraction = [float(x) for x in fractions[hole_index]] if hole_index < len(fractions) else []
+    # per pass; None for a pass the run never reached (stopped early)
+    seated_fraction = ([None if x is None else float(x) for x in fractions[hole_index]]
+                       if hole_index < len(fractions) else [])
 
     smask = _solve_mask(log, window)
     out = {
