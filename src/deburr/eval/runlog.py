@@ -17,6 +17,11 @@ A log is two tables and two dictionaries:
 * ``meta``: anything JSON-serialisable (scenario, condition, contact, obstacle, holes, mu,
   mpc_rate_hz, passes_completed, ...).
 
+Optionally, per physics step, ``pair_clearance`` (N, P): the signed distance [m] of each pair the
+MPC constrains (``meta["collision_pairs"]``, P pairs, in that order) in the controller's own
+collision model, sampled every few steps and held in between (NaN before the first sample). A log
+without constrained pairs, or written before this column existed, has P = 0.
+
 On disk (:meth:`RunLog.save`): ``<dir>/runlog.npz`` holds the arrays, ``<dir>/meta.json`` holds
 ``{"meta": ..., "limit_counters": ...}``.
 """
@@ -118,11 +123,19 @@ class RunLog:
     meta: dict = dataclasses.field(default_factory=dict)
     ee_pos: np.ndarray | None = None
     ee_ref: np.ndarray | None = None
+    pair_clearance: np.ndarray | None = None  # (N, P) [m], see the module docstring
 
     def __post_init__(self) -> None:
+        n_rows = np.asarray(self.t).reshape(-1).shape[0]
         for name in OPTIONAL_STEP_FIELDS:
             if getattr(self, name) is None:
-                setattr(self, name, np.full((np.asarray(self.t).reshape(-1).shape[0], 3), np.nan))
+                setattr(self, name, np.full((n_rows, 3), np.nan))
+        pc = np.zeros((n_rows, 0)) if self.pair_clearance is None else np.asarray(self.pair_clearance, float)
+        if pc.ndim == 1:
+            pc = pc[:, None]
+        if pc.ndim != 2 or pc.shape[0] != n_rows:
+            raise ValueError(f"RunLog.pair_clearance: shape {pc.shape}, expected ({n_rows}, P)")
+        self.pair_clearance = pc
         for fields in (STEP_FIELDS, SOLVE_FIELDS):
             n = None
             for name, (shape, dt) in fields.items():
@@ -181,6 +194,8 @@ class RunLog:
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
         arrays = {k: getattr(self, k) for k in (*STEP_FIELDS, *SOLVE_FIELDS)}
+        if self.pair_clearance.shape[1]:
+            arrays["pair_clearance"] = self.pair_clearance
         np.savez_compressed(d / "runlog.npz", **arrays)
         doc = {"meta": to_jsonable(self.meta), "limit_counters": to_jsonable(self.limit_counters)}
         (d / "meta.json").write_text(json.dumps(doc, indent=2))
@@ -193,7 +208,7 @@ class RunLog:
             missing = [k for k in (*STEP_FIELDS, *SOLVE_FIELDS) if k not in z.files and k not in OPTIONAL_STEP_FIELDS]
             if missing:
                 raise ValueError(f"{d / 'runlog.npz'}: missing arrays {missing}")
-            arrays = {k: z[k] for k in (*STEP_FIELDS, *SOLVE_FIELDS) if k in z.files}
+            arrays = {k: z[k] for k in (*STEP_FIELDS, *SOLVE_FIELDS, "pair_clearance") if k in z.files}
         doc = json.loads((d / "meta.json").read_text())
         return cls(**arrays, limit_counters=doc.get("limit_counters", {}), meta=doc.get("meta", {}))
 
@@ -210,6 +225,7 @@ class RunLogRecorder:
                  meta: dict | None = None) -> None:
         self._steps = _empty(STEP_FIELDS, max(1, int(capacity_steps)))
         self._solves = _empty(SOLVE_FIELDS, max(1, int(capacity_solves)))
+        self._pairs: np.ndarray | None = None  # (capacity, P) once a step carries pair_clearance
         self._n = 0
         self._k = 0
         self.limit_counters = {k: 0 for k in LIMIT_COUNTERS}
@@ -225,12 +241,21 @@ class RunLogRecorder:
     def step(self, t: float, q, v, tau, tip_pos, force_true, force_meas, p_ref, f_ref: float,
              phase: int, hole_index: int = NO_HOLE, clearance: float = np.nan,
              other_collision: bool = False, tip_in_hole: bool = False,
-             slip: bool = False, ee_pos=None, ee_ref=None) -> None:
-        """Record one physics step (units and frames: see :data:`STEP_FIELDS`)."""
+             slip: bool = False, ee_pos=None, ee_ref=None, pair_clearance=None) -> None:
+        """Record one physics step (units and frames: see :data:`STEP_FIELDS`; ``pair_clearance``:
+        the constrained pairs' distances [m], same length at every step that gives it)."""
         i = self._n
         b = self._steps
         if i == b["t"].shape[0]:
             self._grow(b)
+            if self._pairs is not None:
+                grown = np.full((b["t"].shape[0], self._pairs.shape[1]), np.nan)
+                grown[: self._pairs.shape[0]] = self._pairs
+                self._pairs = grown
+        if pair_clearance is not None:
+            if self._pairs is None:
+                self._pairs = np.full((b["t"].shape[0], len(pair_clearance)), np.nan)
+            self._pairs[i] = pair_clearance
         b["t"][i] = t
         b["q"][i] = q
         b["v"][i] = v
@@ -278,4 +303,6 @@ class RunLogRecorder:
         m.update(meta or {})
         steps = {k: a[: self._n].copy() for k, a in self._steps.items()}
         solves = {k: a[: self._k].copy() for k, a in self._solves.items()}
-        return RunLog(**steps, **solves, limit_counters=dict(self.limit_counters), meta=m)
+        pairs = None if self._pairs is None else self._pairs[: self._n].copy()
+        return RunLog(**steps, **solves, limit_counters=dict(self.limit_counters), meta=m,
+                      pair_clearance=pairs)
