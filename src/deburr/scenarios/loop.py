@@ -12,6 +12,11 @@ Per physics step (1 ms):
    libfranka's limit; the steps it acted on are counted); a failed, non-finite or out-of-limit
    solve never reaches the motors: the safe hold (gravity compensation + damping) takes over,
    is counted, and the MPC retries at its next tick.
+
+Every ``clearance_every`` steps (10 ms) the loop also measures the world's smallest robot-scene
+clearance and, given the controller's collision model, the signed distance of each pair the MPC
+constrains (``settings.collision_pairs``) at the true configuration: the quantity the collision
+constraint keeps above its margin. Both are logged (held between samples).
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 from tqdm import tqdm
 
 from deburr.control.interp import RateLimiter, SafeHold, TorquePlan
@@ -35,6 +41,21 @@ from deburr.task.timeline import DEBURRING, INSERTION, HoleTask
 SLIP_PERSIST_S = 0.05  # [s] how long the tip must stay out of its seat to count as a slip
 
 
+class PairDistances:
+    """Signed distances [m] of the given (robot capsule, scene solid) pairs of a collision model."""
+
+    def __init__(self, robot_model, collision_model, pairs) -> None:
+        self.model = robot_model
+        self.gm = collision_model.geom_model
+        self.data = robot_model.createData()
+        self.gdata = pin.GeometryData(self.gm)
+        self.index = [collision_model.pair_index(a, b) for a, b in pairs]
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        pin.updateGeometryPlacements(self.model, self.data, self.gm, self.gdata, q)
+        return np.array([pin.computeDistance(self.gm, self.gdata, k).min_distance for k in self.index])
+
+
 @dataclass
 class LoopStats:
     wall_s: float
@@ -43,6 +64,16 @@ class LoopStats:
     @property
     def realtime_factor(self) -> float:
         return self.wall_s / self.sim_s if self.sim_s > 0 else float("nan")
+
+
+def _overlay(t: float, ref, task: HoleTask, f_normal: float) -> tuple[str, str]:
+    """The video's text overlay: (labels, values), one line each."""
+    phase = ref.phase.name.lower().replace("_", " ")
+    k = task.pass_index(t) if ref.phase == DEBURRING else -1
+    if 0 <= k < len(task.timing.tilts_deg):
+        phase += f", pass {k + 1} ({task.timing.tilts_deg[k]:g} deg)"
+    values = f"{t:5.2f} s\n{phase}\n{f_normal:5.1f} N (ref {ref.f_ref:.0f} N)"
+    return "time\nphase\nnormal force", values
 
 
 def _active_task(tasks: list[HoleTask], t: float) -> tuple[int, HoleTask]:
@@ -54,7 +85,8 @@ def _active_task(tasks: list[HoleTask], t: float) -> tuple[int, HoleTask]:
 
 def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], recorder: RunLogRecorder,
                     duration: float | None = None, video=None, clearance_every: int = 10,
-                    progress: bool = True, label: str = "closed loop") -> LoopStats:
+                    progress: bool = True, label: str = "closed loop", collision_model=None,
+                    clearance_cutoff: float = 0.10) -> LoopStats:
     settings = mpc.settings
     dt_sim = world.dt
     period_steps = max(1, int(round(settings.period / dt_sim)))
@@ -67,6 +99,10 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     pending: tuple[int, TorquePlan | None] | None = None  # (step at which it applies, plan)
     next_solve = 0
     clearance = float("nan")
+    pair_dist = None
+    if collision_model is not None and settings.collision_pairs:
+        pair_distances = PairDistances(world.robot.model, collision_model, settings.collision_pairs)
+        pair_dist = np.full(len(settings.collision_pairs), np.nan)
     tip_ok, slip_run = True, 0
     slipped = [False] * len(tasks)  # per hole: has the tip left this hole's seat
     seated_once = [False] * len(tasks)  # per hole: has the tip been seated in it
@@ -108,7 +144,9 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
         # -- record (state of this step, before it advances) ----------------------------------
         ref = task.at(t)
         if step % clearance_every == 0:
-            clearance = world.min_clearance()[0]
+            clearance = world.min_clearance(clearance_cutoff)[0]
+            if pair_dist is not None:
+                pair_dist = pair_distances(world.data.qpos[:7])
             hc = world.hole_contact(task.hole)
             tip_ok = hc.in_hole
             seated_phase = ref.phase in (INSERTION, DEBURRING) and t - task.t0 - task.bounds[INSERTION] > 0.5
@@ -126,9 +164,10 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
             t, meas.q, meas.v, tau, world.tip_center(), world.true_tip_force(), lam, ref.p_ref, ref.f_ref,
             ref.phase, hi, clearance, world.other_collision(), tip_ok,
             slipped[hi], ee_pos=world.data.site_xpos[ft_site], ee_ref=ref.p_ref - lever * ref.R_ref[:, 2],
+            pair_clearance=pair_dist,
         )
-        if video is not None:
-            video.capture(world.data)
+        if video is not None and video.due(world.data.time):
+            video.capture(world.data, text=_overlay(t, ref, task, float(task.n @ lam)), inset_at=task.hole.center)
         world.step(tau)
         if step % 100 == 0:
             bar.update(100 if step else 1)
@@ -142,6 +181,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     recorder.meta["passes_completed"] = [
         len(passes_done[i]) == len(tasks[i].timing.tilts_deg) for i in range(len(tasks))
     ]
+    recorder.meta["clearance_cutoff_m"] = clearance_cutoff  # a clearance of this value means "at least this"
     recorder.meta["rate_limited_steps"] = limiter.limited_steps
     recorder.meta["clipped_plans"] = mpc.clipped_plans
     recorder.meta["wall_time_s"] = wall

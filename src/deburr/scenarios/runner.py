@@ -45,6 +45,15 @@ def obstacle_segments_xy(scene: Scene, around: np.ndarray, half_length: float = 
     return segs
 
 
+def video_views(tasks: list[HoleTask]):
+    """The video's camera (robot base and every hole in view) and its close-up of the active hole."""
+    from deburr.sim.render import View, frame_view
+
+    view = frame_view(np.zeros(3), np.array([t.hole.center for t in tasks]))
+    inset = View(tuple(float(x) for x in tasks[0].hole.center), 0.15, view.azimuth, -35.0)
+    return view, inset
+
+
 def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], settings: MPCSettings, out: Path,
                 meta: dict, q_start: np.ndarray, world_params: WorldParams | None = None, seed: int = 0,
                 disturbances: tuple[Disturbance, ...] = (), video: bool = True, progress: bool = True,
@@ -71,8 +80,13 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], settings
         "obstacle_segments_xy": obstacle_segments_xy(scene, tasks[0].hole.center),
         "disturbances": [{"body": d.body, "wrench": d.wrench.tolist(), "t_start": d.t_start, "t_end": d.t_end}
                          for d in disturbances],
+        "collision_eps": settings.collision_eps,
     })
-    total = duration if duration is not None else tasks[-1].t0 + tasks[-1].duration
+    full = float(tasks[-1].t0 + tasks[-1].duration)
+    total = duration if duration is not None else full
+    # a run asked to stop before the task's end says so (the report marks it and hides the paper's numbers)
+    meta.update({"duration_full_s": full, "duration_requested_s": float(total),
+                 "truncated": bool(total < full - 1e-9)})
     rec = RunLogRecorder(capacity_steps=int(total * 1000) + 10, capacity_solves=int(total * settings.rate_hz) + 10,
                          meta=meta)
     out.mkdir(parents=True, exist_ok=True)
@@ -80,15 +94,24 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], settings
     if video:
         from deburr.sim.render import RenderError, VideoRecorder
 
+        view, inset = video_views(tasks)
+        first = tasks[0]
+        poster_t = first.t0 + first.bounds[DEBURRING] + 0.5 * first.timing.pass_duration  # mid first pass
         try:
-            recorder = VideoRecorder(world.model, out / "run.mp4", fps=25, width=640, height=360)
+            recorder = VideoRecorder(world.model, out / "run.mp4", fps=25, width=1280, height=720, view=view,
+                                     inset=inset, poster_time=min(poster_t, total),
+                                     title=f"{meta.get('condition', label)} (simulated)")
         except RenderError as exc:
             print(f"deburr: no video ({exc})")
     try:
-        run_closed_loop(world, mpc, tasks, rec, duration=duration, video=recorder, progress=progress, label=label)
+        run_closed_loop(world, mpc, tasks, rec, duration=duration, video=recorder, progress=progress, label=label,
+                        collision_model=cm)
     finally:
         if recorder is not None:
             recorder.close()
+            rec.meta["video"] = {"file": recorder.path.name, "poster": recorder.poster_path.name,
+                                 "frames": recorder.frames, "width": recorder.width, "height": recorder.height,
+                                 "render_s": recorder.render_s}
     log = rec.finish()
     # force manipulability at each hole's deburring pose (mid-deburring configuration of the run)
     for i, t in enumerate(tasks):
