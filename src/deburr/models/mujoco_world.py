@@ -131,6 +131,17 @@ def build_spec(robot: RobotModel, scene: Scene | None, params: WorldParams | Non
     y_axis -= x_axis * (x_axis @ y_axis)
     y_axis /= np.linalg.norm(y_axis)
     cam.quat = _quat(np.column_stack([x_axis, y_axis, np.cross(x_axis, y_axis)]))
+    # a light grey gradient behind the scene instead of black (rendering only)
+    sky = spec.add_texture()
+    sky.name = "sky"
+    sky.type = mujoco.mjtTexture.mjTEXTURE_SKYBOX
+    sky.builtin = mujoco.mjtBuiltin.mjBUILTIN_GRADIENT
+    sky.rgb1 = [0.93, 0.94, 0.96]
+    sky.rgb2 = [0.62, 0.66, 0.72]
+    sky.width, sky.height = 64, 64
+    # the URDF's visual elements were dropped when it was parsed; compiling with discardvisual
+    # would also drop this unreferenced texture (same geoms, meshes and inertias either way)
+    spec.compiler.discardvisual = False
 
     if scene is not None:
         colours = {"table": [0.55, 0.45, 0.35, 1.0], "plate": [0.6, 0.62, 0.66, 1.0], "obstacle": [0.3, 0.5, 0.8, 0.5]}
