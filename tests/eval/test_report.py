@@ -36,9 +36,9 @@ def test_report_scenario1(tmp_path):
     _no_network(page)
     assert "<table" in page and "5.35" in page and "4.40" in page
     assert "physics simulation" in page
-    assert '<video controls width="800" src="run.mp4">' in page
+    assert re.search(r'<video [^>]*src="run.mp4"', page)
     imgs = re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', page)
-    assert len(imgs) == 3
+    assert len(imgs) == 5  # path, force, conditions overlay, clearance, solve times
     for b in imgs:
         assert base64.b64decode(b)[:8] == b"\x89PNG\r\n\x1a\n"
     doc = json.loads((tmp_path / "metrics.json").read_text())
@@ -67,8 +67,8 @@ def test_report_scenario2_scatter_and_extra_table(tmp_path):
     page = write_report(tmp_path, "Scenario 2", [("multi-hole", log, m)], PAPER_SCENARIO2,
                         extra_tables=[("Extra", ["a", "b"], [["x", 1.5]])]).read_text()
     _no_network(page)
-    assert len(re.findall(r"data:image/png;base64,", page)) == 4  # + manipulability scatter
-    for v in ("10.6956", "19.0211", "17.41", "100%", "Extra"):
+    assert len(re.findall(r"data:image/png;base64,", page)) == 5  # path, force, clearance, solve, w_f scatter
+    for v in ("10.70", "19.02", "17.41", "100%", "Extra"):  # w_f to 2 decimals
         assert v in page
     r = pearson([10.0, 6.0, 7.0, 19.0, 12.0], [h["normal_force_rmse_N"] for h in m["holes"]])
     assert f"Pearson r = {r:.2f}" in page

@@ -67,34 +67,67 @@ def hole_plane_basis(n: np.ndarray) -> np.ndarray:
     return np.stack([e1, np.cross(n, e1)])
 
 
+def reference_force(log: RunLog, hole: int) -> float:
+    """The normal-force reference [N] of the hole's deburring phase (its median; 30 N if none)."""
+    m = (log.hole_index == hole) & (log.phase == Phase.DEBURRING)
+    f = log.f_ref[m]
+    f = f[np.isfinite(f) & (f > 0)]
+    return float(np.median(f)) if f.size else 30.0
+
+
+def pass_windows(log: RunLog, hole: int) -> list[tuple[float, float, str]]:
+    """(start, end, label) [s] of each circular pass of the hole, from the run's meta
+    (``phase_bounds_s``, ``pass_duration_s``, ``tilts_deg``); empty when the meta lacks them."""
+    m = log.meta
+    bounds = m.get("phase_bounds_s")
+    tilts = m.get("tilts_deg")
+    dur = m.get("pass_duration_s")
+    if not bounds or hole >= len(bounds) or not tilts or not dur:
+        return []
+    t0 = float(bounds[hole][int(Phase.DEBURRING)])
+    return [(t0 + k * float(dur), t0 + (k + 1) * float(dur), f"pass {k + 1} ({float(a):g}\N{DEGREE SIGN})")
+            for k, a in enumerate(tilts)]
+
+
+def _segment_box_distance(seg: np.ndarray, lo: np.ndarray, hi: np.ndarray, n: int = 64) -> float:
+    """Smallest distance [m] from a 2D segment (2, 2) to the box [lo, hi] (0 when it crosses it)."""
+    pts = seg[0] + np.linspace(0.0, 1.0, n)[:, None] * (seg[1] - seg[0])
+    d = np.maximum(np.maximum(lo - pts, pts - hi), 0.0)
+    return float(np.min(np.linalg.norm(d, axis=1)))
+
+
 def plot_xy_force(panels: Sequence[Panel], path: str | Path,
                   phases: Sequence[int] | None = (Phase.INSERTION, Phase.DEBURRING),
                   use_true_force: bool = False, half_width_m: float | None = None,
-                  suptitle: str | None = None, plane: str = "xy") -> Path:
+                  suptitle: str | None = None, plane: str = "xy",
+                  force_span: float = 10.0) -> Path | None:
     """Force-coloured tip x-y trajectory, one panel each (the paper's Scenario 1 figure).
 
-    Colour = normal force n^T lambda [N] (measured, or true with ``use_true_force``), one colour
-    scale and colourbar shared by all panels; hole centre marked; reference tip path of the
-    deburring phase dashed; obstacle traces from ``meta["obstacle_segments_xy"]``
-    (list of [[x0, y0], [x1, y1]] [m]) drawn as red lines.
+    Colour = normal force n^T lambda [N] (measured, or true with ``use_true_force``) on a diverging
+    scale centred on the force reference (reference +- ``force_span``; beyond it the end colours),
+    one scale for all panels; start and end of the path marked, each pass labelled with its tilt;
+    hole centre marked; reference path of the deburring phase dashed; obstacle traces from
+    ``meta["obstacle_segments_xy"]`` (list of [[x0, y0], [x1, y1]] [m]) drawn when they cross
+    the view, otherwise their distance is written in the panel.
 
     ``plane="xy"`` projects on world x-y (the paper's view); ``plane="hole"`` on the plane
     orthogonal to the hole axis, centred on the hole, in mm (for tilted holes; no obstacles).
+    Returns None (and writes nothing) when no panel has a sample in ``phases``.
     """
     if plane not in ("xy", "hole"):
         raise ValueError(f"plot_xy_force: plane must be 'xy' or 'hole', got {plane!r}")
-    fig, axes = _grid(len(panels))
     data = []
     for title, log, hole in panels:
         m = _panel_mask(log, hole, phases)
         force = log.force_true if use_true_force else log.force_meas
         par, _ = normal_tangential(force[m], log.hole_axis(hole))
         data.append((m, par))
-    allpar = np.concatenate([p for _, p in data]) if data else np.zeros(0)
-    vmax = max(1.0, float(np.nanmax(allpar))) if allpar.size else 1.0
-    vmin = min(0.0, float(np.nanmin(allpar))) if allpar.size else 0.0
-    norm = Normalize(vmin=vmin, vmax=vmax)
-    lc = None
+    if not any(m.sum() >= 2 for m, _ in data):
+        return None
+    f_c = reference_force(panels[0][1], panels[0][2])
+    norm = Normalize(vmin=f_c - force_span, vmax=f_c + force_span)
+    cmap = "RdBu_r"
+    fig, axes = _grid(len(panels), size=(4.6, 4.6))
     for ax, (title, log, hole), (m, par) in zip(axes, panels, data):
         c3 = log.hole_center(hole)
         if plane == "xy":
@@ -107,42 +140,71 @@ def plot_xy_force(panels: Sequence[Panel], path: str | Path,
         # the passes while the tip pivots in the seat; the tip otherwise
         use_ee = bool(np.all(np.isfinite(log.ee_pos[m]))) and m.any()
         xy = proj((log.ee_pos if use_ee else log.tip_pos)[m])
+        t_m = log.t[m]
         if len(xy) >= 2:
             seg = np.stack([xy[:-1], xy[1:]], axis=1)  # (M-1, 2, 2)
-            lc = LineCollection(seg, cmap="viridis", norm=norm, linewidths=2.0)
+            lc = LineCollection(seg, cmap=cmap, norm=norm, linewidths=2.2)
             lc.set_array(0.5 * (par[:-1] + par[1:]))
             ax.add_collection(lc)
         ref_all = log.ee_ref if use_ee else log.p_ref
         ref = proj(ref_all[(log.hole_index == hole) & (log.phase == Phase.DEBURRING)])
         if len(ref):
-            ax.plot(ref[:, 0], ref[:, 1], "k--", lw=0.8, label="reference")
-        ax.plot(c[0], c[1], "r+", ms=12, mew=2, label="hole centre")
-        for s in (log.meta.get("obstacle_segments_xy", []) or []) if plane == "xy" else []:
-            s = np.asarray(s, dtype=float)
-            ax.plot(s[:, 0], s[:, 1], color="tab:red", lw=2.5, label="obstacle")
+            ax.plot(ref[:, 0], ref[:, 1], "k--", lw=0.8, label="reference (deburring)")
+        ax.plot(c[0], c[1], "+", color="k", ms=12, mew=1.5, label="hole centre")
+        if len(xy):
+            ax.plot(*xy[0], "o", color="tab:green", ms=7, mec="k", label="start (insertion)", zorder=5)
+            ax.plot(*xy[-1], "s", color="k", ms=6, label="end", zorder=5)
         pts = np.vstack([xy, ref, c[None, :2]]) if len(xy) or len(ref) else c[None, :2]
         scale = 1.0 if plane == "xy" else 1e3  # axis unit per metre
         hw = (half_width_m * scale if half_width_m else
               max(0.005 * scale, 1.15 * float(np.max(np.abs(pts - c[:2])))))
-        ax.set_xlim(c[0] - hw, c[0] + hw)
-        ax.set_ylim(c[1] - hw, c[1] + hw)
+        lo, hi = c[:2] - hw, c[:2] + hw
+        # each pass labelled where the path is a quarter of the way through it
+        for t0, t1, lab in pass_windows(log, hole):
+            k = np.flatnonzero((t_m >= t0) & (t_m < t1))
+            if k.size < 10:
+                continue
+            p_lab = xy[k[k.size // 4]]
+            ax.annotate(lab, p_lab, xytext=(p_lab + 0.12 * (p_lab - c[:2])), fontsize=8, ha="center",
+                        bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="0.6", alpha=0.85), zorder=6)
+        notes = []
+        for s in (log.meta.get("obstacle_segments_xy", []) or []) if plane == "xy" else []:
+            s = np.asarray(s, dtype=float)
+            dist = _segment_box_distance(s, lo, hi)
+            if dist == 0.0:
+                ax.plot(s[:, 0], s[:, 1], color="tab:purple", lw=3.0, label="obstacle (wall)")
+            else:
+                # distance from the hole to the obstacle's trace, for the note
+                dh = _segment_box_distance(s, c[:2], c[:2])
+                notes.append(f"wall {1e3 * dh:.0f} mm from the hole: outside this view")
+        if notes:
+            ax.text(0.02, 0.02, "\n".join(notes), transform=ax.transAxes, fontsize=7, va="bottom",
+                    color="tab:purple", bbox=dict(fc="white", ec="none", alpha=0.8))
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
         ax.set_aspect("equal")
-        ax.xaxis.set_major_locator(MaxNLocator(3))
+        ax.xaxis.set_major_locator(MaxNLocator(4))
         ax.yaxis.set_major_locator(MaxNLocator(5))
         ax.set_xlabel("x [m]" if plane == "xy" else "in hole plane, e1 [mm]")
         ax.set_ylabel("y [m]" if plane == "xy" else "in hole plane, e2 [mm]")
         ax.set_title(title, fontsize=10)
         h, lab = ax.get_legend_handles_labels()
         uniq = dict(zip(lab, h))
-        ax.legend(uniq.values(), uniq.keys(), fontsize=7, loc="upper right")
-    sm = plt.cm.ScalarMappable(norm=norm, cmap="viridis")
-    fig.colorbar(sm, ax=axes, label="normal force [N]", shrink=0.9)
+        ax.legend(uniq.values(), uniq.keys(), fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14),
+                  ncol=2, frameon=False)
+    sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
+    fig.colorbar(sm, ax=axes, label=f"normal force [N] (reference {f_c:g} N)", shrink=0.8, extend="both")
     if suptitle:
         fig.suptitle(suptitle)
     return save_png(fig, path)
 
 
-def _shade_phases(ax, t: np.ndarray, phase: np.ndarray) -> None:
+PASS_COLOURS = ("#b6d7a8", "#d9ead3", "#a2c4c9", "#d0e0e3")
+
+
+def _shade_phases(ax, t: np.ndarray, phase: np.ndarray, passes: Sequence[tuple[float, float, str]] = (),
+                  ) -> None:
+    """Background bands of the phases; the deburring phase split into its passes (labelled)."""
     if t.size == 0:
         return
     cuts = np.flatnonzero(np.diff(phase.astype(int))) + 1
@@ -152,18 +214,32 @@ def _shade_phases(ax, t: np.ndarray, phase: np.ndarray) -> None:
     for s, e in zip(starts, ends):
         p = Phase(int(phase[s]))
         t1 = t[e] if e < t.size else t[-1]
+        if p == Phase.DEBURRING and passes:
+            continue
         ax.axvspan(t[s], t1, color=PHASE_COLOURS[p], alpha=0.6, lw=0,
                    label=None if p in seen else p.name.lower().replace("_", " "))
         seen.add(p)
+    for k, (a, b, lab) in enumerate(passes):
+        a, b = max(a, t[0]), min(b, t[-1])
+        if b <= a:
+            continue
+        ax.axvspan(a, b, color=PASS_COLOURS[k % len(PASS_COLOURS)], alpha=0.8, lw=0)
+        ax.axvline(a, color="0.35", lw=0.8, ls="-")
+        ax.text(0.5 * (a + b), 1.0, lab, transform=ax.get_xaxis_transform(), ha="center", va="bottom",
+                fontsize=8)
 
 
 def plot_force_timeseries(panels: Sequence[Panel], path: str | Path,
-                          suptitle: str | None = None) -> Path:
+                          suptitle: str | None = None) -> Path | None:
     """Normal force (measured and true), |tangential| force, the cone bound mu*lambda_par and
-    f_ref over the hole's steps, phases shaded, first slip marked; one row per panel."""
+    f_ref over the hole's steps, phases shaded and each pass marked, first slip marked; one row
+    per panel. Returns None when no panel has a step of its hole."""
+    panels = [pn for pn in panels if np.any(pn[1].hole_index == pn[2])]
+    if not panels:
+        return None
     n = len(panels)
-    fig, axes = plt.subplots(n, 1, figsize=(9, 2.8 * n), squeeze=False)
-    fig.subplots_adjust(hspace=0.45)
+    fig, axes = plt.subplots(n, 1, figsize=(10, 3.0 * n), squeeze=False)
+    fig.subplots_adjust(hspace=0.6)
     for ax, (title, log, hole) in zip(axes[:, 0], panels):
         m = log.hole_index == hole
         t = log.t[m]
@@ -171,7 +247,7 @@ def plot_force_timeseries(panels: Sequence[Panel], path: str | Path,
         par, tan = normal_tangential(log.force_meas[m], ax_n)
         par_true, _ = normal_tangential(log.force_true[m], ax_n)
         mu = float(log.meta.get("mu", MU_DEFAULT))
-        _shade_phases(ax, t, log.phase[m])
+        _shade_phases(ax, t, log.phase[m], pass_windows(log, hole))
         ax.plot(t, par_true, color="tab:blue", lw=0.6, alpha=0.4, label="normal (true)")
         ax.plot(t, par, color="tab:blue", lw=1.2, label=r"normal $\lambda_\parallel$ (meas.)")
         ax.plot(t, tan, color="tab:orange", lw=1.2, label=r"$|\lambda_\perp|$ (meas.)")
@@ -181,8 +257,12 @@ def plot_force_timeseries(panels: Sequence[Panel], path: str | Path,
         slips = np.flatnonzero(log.slip[m])
         if slips.size:
             ax.axvline(t[slips[0]], color="tab:red", lw=1.5, label="first slip")
+        # keep the axis on the forces that matter: a spike of the stiff seat does not flatten the rest
+        hi = np.nanpercentile(np.r_[par, par_true, tan], 99.5) if t.size else 1.0
+        f_ref_max = float(np.nanmax(log.f_ref[m])) if t.size else 0.0
+        ax.set_ylim(min(-2.0, float(np.nanmin(par)) if t.size else 0.0), 1.15 * max(hi, f_ref_max, 1.0))
         ax.set_ylabel("force [N]")
-        ax.set_title(title, fontsize=10)
+        ax.set_title(title, fontsize=10, pad=14)
         ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
     axes[-1, 0].set_xlabel("t [s]")
     if suptitle:
@@ -190,8 +270,105 @@ def plot_force_timeseries(panels: Sequence[Panel], path: str | Path,
     return save_png(fig, path)
 
 
-def plot_solve_times(runs: Sequence[tuple[str, RunLog]], path: str | Path) -> Path:
-    """Histogram of MPC solve wall times [ms] per run, with the control period 1/mpc_rate_hz."""
+def plot_conditions_overlay(panels: Sequence[Panel], path: str | Path,
+                            group_key: str = "obstacle") -> Path | None:
+    """The conditions side by side, like the paper's comparison figure: one column per value of
+    ``meta[group_key]`` (without / with the wall), the conditions of that column overlaid; top
+    row the normal force (true contact force) and its reference, bottom row |lambda_perp| /
+    lambda_par with the cone bound mu; time from the start of each run's deburring phase, passes
+    marked. Returns None with fewer than two panels that reached the deburring phase."""
+    panels = [pn for pn in panels if np.any((pn[1].hole_index == pn[2]) & (pn[1].phase == Phase.DEBURRING))]
+    if len(panels) < 2:
+        return None
+    groups: dict = {}
+    for pn in panels:
+        groups.setdefault(pn[1].meta.get(group_key), []).append(pn)
+    keys = sorted(groups, key=lambda k: (k is None, str(k)))
+    fig, axes = plt.subplots(2, len(keys), figsize=(6.2 * len(keys), 6.4), squeeze=False, sharex=True)
+    fig.subplots_adjust(hspace=0.25, wspace=0.25)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for j, key in enumerate(keys):
+        ax_f, ax_r = axes[0, j], axes[1, j]
+        mu = MU_DEFAULT
+        passes = []
+        for i, (title, log, hole) in enumerate(groups[key]):
+            m = (log.hole_index == hole) & (log.phase == Phase.DEBURRING)
+            t0 = float(log.t[m][0])
+            t = log.t[m] - t0
+            par, tan = normal_tangential(log.force_true[m], log.hole_axis(hole))
+            par_meas, tan_meas = normal_tangential(log.force_meas[m], log.hole_axis(hole))
+            col = colours[i % len(colours)]
+            ax_f.plot(t, par, color=col, lw=0.9, alpha=0.9, label=f"{title}")
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio = np.where(par_meas > 1.0, tan_meas / par_meas, np.nan)
+            ax_r.plot(t, ratio, color=col, lw=1.0, label=title)
+            mu = float(log.meta.get("mu", mu))
+            if not passes:
+                passes = [(a - t0, b - t0, lab) for a, b, lab in pass_windows(log, hole)]
+                ax_f.plot(t, log.f_ref[m], ":", color="k", lw=1.2, label=r"$f_{ref}$")
+        for a, b, lab in passes:
+            for ax in (ax_f, ax_r):
+                ax.axvline(a, color="0.4", lw=0.8)
+            ax_f.text(0.5 * (a + b), 1.0, lab, transform=ax_f.get_xaxis_transform(), ha="center",
+                      va="bottom", fontsize=8)
+        ax_r.axhline(mu, color="tab:red", ls="--", lw=1.0, label=rf"cone bound $\mu$={mu:g}")
+        name = {True: "with wall", False: "without wall", None: "all conditions"}.get(key, f"{group_key} = {key}")
+        ax_f.set_title(name, fontsize=10, pad=14)
+        ax_f.set_ylabel("normal force, true [N]")
+        ax_r.set_ylabel(r"$|\lambda_\perp| / \lambda_\parallel$ (meas.)")
+        ax_r.set_xlabel("time since the start of deburring [s]")
+        ax_r.set_ylim(0.0, max(1.2 * mu, min(2.0, float(np.nanmax(ax_r.get_ylim())))))
+        ax_f.legend(fontsize=7, loc="lower right")
+        ax_r.legend(fontsize=7, loc="upper left")
+    return save_png(fig, path)
+
+
+def plot_clearance(panels: Sequence[Panel], path: str | Path) -> Path | None:
+    """Clearance over time, one row per panel (a whole run: every hole's passes marked): the distance of each pair the MPC constrains (in
+    the controller's collision model, ``log.pair_clearance``) against the constraint margin
+    (``meta["collision_eps"]``), and the world's smallest robot-scene clearance (``log.clearance``,
+    capped at ``meta["clearance_cutoff_m"]``). Phases shaded. Returns None when no panel has a
+    finite clearance sample."""
+    keep = [pn for pn in panels if pn[1].n_steps and (np.any(np.isfinite(pn[1].clearance))
+                                                     or np.any(np.isfinite(pn[1].pair_clearance)))]
+    if not keep:
+        return None
+    fig, axes = plt.subplots(len(keep), 1, figsize=(10, 2.9 * len(keep)), squeeze=False)
+    fig.subplots_adjust(hspace=0.6)
+    for ax, (title, log, hole) in zip(axes[:, 0], keep):
+        t = log.t
+        cap = float(log.meta.get("clearance_cutoff_m", 0.10))
+        passes = [w for h in range(len(log.holes)) for w in pass_windows(log, h)]
+        _shade_phases(ax, t, log.phase, passes)
+        c = 1e3 * log.clearance
+        capped = np.isfinite(c) & (c >= 1e3 * cap - 1e-6)
+        ax.plot(t, np.where(capped, np.nan, c), color="0.3", lw=1.0,
+                label="world: min robot-scene clearance")
+        if capped.any():
+            ax.plot(t, np.where(capped, c, np.nan), color="0.3", lw=1.0, ls=":",
+                    label=f"(at least {1e3 * cap:.0f} mm: not measured beyond)")
+        pairs = log.meta.get("collision_pairs", []) or []
+        pc = log.pair_clearance
+        for k in range(pc.shape[1]):
+            name = " / ".join(pairs[k]) if k < len(pairs) else f"pair {k + 1}"
+            ax.plot(t, 1e3 * pc[:, k], lw=1.6, label=f"{name} (MPC's collision model)")
+        eps = log.meta.get("collision_eps")
+        if pc.shape[1] and eps is not None:
+            ax.axhline(1e3 * float(eps), color="tab:red", ls="--", lw=1.2,
+                       label=f"constraint margin {1e3 * float(eps):g} mm")
+        ax.axhline(0.0, color="k", lw=0.8)
+        ax.set_ylabel("distance [mm]")
+        ax.set_title(title, fontsize=10, pad=14)
+        ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    axes[-1, 0].set_xlabel("t [s]")
+    return save_png(fig, path)
+
+
+def plot_solve_times(runs: Sequence[tuple[str, RunLog]], path: str | Path) -> Path | None:
+    """Histogram of MPC solve wall times [ms] per run, with the control period 1/mpc_rate_hz.
+    None when no run has a solve."""
+    if not any(log.n_solves for _, log in runs):
+        return None
     fig, ax = plt.subplots(figsize=(7, 3.5))
     all_ms = np.concatenate([log.solve_ms for _, log in runs]) if runs else np.zeros(0)
     bins = np.linspace(0.0, max(1.0, float(all_ms.max()) if all_ms.size else 1.0), 60)

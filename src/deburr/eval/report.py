@@ -71,7 +71,7 @@ METRIC_COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("collision", "other collision", "{}"),
     ("min_clearance_m", "min clearance [mm]", "mm"),
     ("success", "success", "{}"),
-    ("force_manipulability", "w<sub>f</sub> [-]", "{:.4f}"),
+    ("force_manipulability", "w<sub>f</sub> [-]", "{:.2f}"),
     ("time_to_reach_s", "time to reach [s]", "{:.2f}"),
 )
 
@@ -106,6 +106,43 @@ def units_of(conditions: Sequence[tuple[str, RunLog, dict]]) -> list[Unit]:
             hn = str(log.holes[0].get("name", "hole1")) if log.holes else "hole1"
             out.append(Unit(name, name, log, 0, hn, m))
     return out
+
+
+def run_status(log: RunLog) -> dict:
+    """Whether the run covered its whole task: ``truncated`` (asked to stop before the task's end,
+    ``meta["truncated"]`` or requested < full duration), ``interrupted`` (``meta["interrupted"]``),
+    the simulated, requested and full durations [s] (None where unknown)."""
+    m = log.meta
+    full, req = m.get("duration_full_s"), m.get("duration_requested_s")
+    sim = float(log.t[-1] - log.t[0] + log.dt) if log.n_steps >= 2 else 0.0
+    truncated = bool(m.get("truncated", False)) or (
+        full is not None and req is not None and float(req) < float(full) - 1e-9)
+    return {"truncated": truncated, "interrupted": bool(m.get("interrupted", False)),
+            "simulated_s": sim, "requested_s": req, "full_s": full}
+
+
+def incomplete(conditions) -> list[tuple[str, dict]]:
+    """(name, :func:`run_status`) of every condition that did not run its whole task."""
+    out = []
+    for name, log, _ in conditions:
+        st = run_status(log)
+        if st["truncated"] or st["interrupted"]:
+            out.append((name, st))
+    return out
+
+
+def status_banner(conditions) -> str:
+    """The warning at the top of a report whose runs stopped before the end of their task."""
+    items = []
+    for name, st in incomplete(conditions):
+        full = f" of the task's {st['full_s']:.1f} s" if st["full_s"] else ""
+        how = "was interrupted" if st["interrupted"] else "was asked to stop early (--duration)"
+        items.append(f"<li><b>{html.escape(name)}</b> {how}: {st['simulated_s']:.1f} s simulated{full}.</li>")
+    if not items:
+        return ""
+    return ('<div class="banner"><b>This run did not complete its task.</b><ul>' + "".join(items)
+            + "</ul>The metrics cover only what was simulated (&ndash;: no deburring sample), the passes "
+            "were not completed, and the paper's numbers are not shown beside them.</div>")
 
 
 def _norm(v: Any) -> Any:
@@ -186,7 +223,12 @@ def metrics_table(units: Sequence[Unit], paper: dict | None) -> str:
     for u, m in zip(units, matched):
         r = [html.escape(u.label)]
         for key, _, spec in present:
-            r.append(fmt(u.metrics.get(key), spec))
+            v = u.metrics.get(key)
+            cap = float(u.log.meta.get("clearance_cutoff_m", 0.10))
+            if key == "min_clearance_m" and v is not None and np.isfinite(v) and v >= cap - 1e-9:
+                r.append(f"&ge; {1e3 * cap:.0f}")  # the world measures clearance only up to the cap
+            else:
+                r.append(fmt(v, spec))
             if key in paper_keys:
                 r.append(fmt(m[1].get(key), spec) if m else "&ndash;")
         if has_note:
@@ -195,7 +237,9 @@ def metrics_table(units: Sequence[Unit], paper: dict | None) -> str:
     note = ("Force metrics over the deburring phase of each hole; normal force "
             "&lambda;<sub>&par;</sub> = n<sup>T</sup>&lambda; on the hole axis n, tangential "
             "&lambda;<sub>&perp;</sub> = (I - nn<sup>T</sup>)&lambda;, cone "
-            "|&lambda;<sub>&perp;</sub>| &le; &mu;&lambda;<sub>&par;</sub>.")
+            "|&lambda;<sub>&perp;</sub>| &le; &mu;&lambda;<sub>&par;</sub>. Min clearance: smallest "
+            "robot-scene distance in the simulated world (tip excluded), measured up to 100 mm "
+            "(&ge; 100: farther). &ndash;: not defined (no deburring sample).")
     if paper:
         note += " Paper values: " + html.escape(paper.get("source", "the paper")) + "."
     return html_table("Metrics (simulation beside the paper)", headers, rows, paper_cols, note)
@@ -235,6 +279,16 @@ def timing_table(units: Sequence[Unit]) -> str:
     return html_table("MPC timing (wall clock of this machine)", headers, rows)
 
 
+LIMIT_HEADERS = {
+    "torque_clips": "torque clipped at the limit (loop)",
+    "torque_rate_violations": "torque rate over 1000 N m/s (loop)",
+    "velocity_violations": "joint velocity over the limit (loop)",
+    "tau_over_limit_samples": "logged |&tau;| over the limit [steps]",
+    "v_over_limit_samples": "logged |v| over the limit [steps]",
+    "tau_rate_over_limit_samples": "logged |d&tau;/dt| over 1000 N m/s [steps]",
+}
+
+
 def limits_table(units: Sequence[Unit]) -> str:
     keys: list[str] = []
     for u in units:
@@ -243,28 +297,82 @@ def limits_table(units: Sequence[Unit]) -> str:
                 keys.append(k)
     rows = [[html.escape(u.label), *[fmt(u.metrics.get("limit_violations", {}).get(k)) for k in keys]]
             for u in units]
-    note = ("torque_clips, torque_rate_violations, velocity_violations: the loop's counters over "
-            "the whole run; *_samples: recounted here from the logged torques and velocities "
-            "against the Panda's limits (87/12 Nm, 1000 Nm/s, 2.175/2.61 rad/s).")
-    return html_table("Actuator limits", ["condition / hole", *keys], rows, note=note)
+    note = ("The loop's counters are totals over the whole run (joint samples); the [steps] columns "
+            "are recounted here from the logged torques and velocities against the Panda's limits "
+            "(87/12 N m, 1000 N m/s, 2.175/2.61 rad/s). The loop sends every command through a "
+            "torque-rate limiter at 980 N m/s.")
+    headers = [LIMIT_HEADERS.get(k, html.escape(k.replace("_", " "))) for k in keys]
+    return html_table("Actuator limits", ["condition / hole", *headers], rows, note=note)
+
+
+def _unit_window(u: Unit) -> np.ndarray:
+    """Steps of the unit's hole (a single-hole run: every step)."""
+    if len(u.log.holes) <= 1:
+        return np.ones(u.log.n_steps, dtype=bool)
+    return u.log.hole_index == u.hole
+
+
+def constraint_table(units: Sequence[Unit]) -> str:
+    """Per unit and constrained pair: margin, smallest distance, time inside the margin and time
+    penetrating, from the logged pair distances (empty string when no unit has any)."""
+    rows = []
+    for u in units:
+        pc = u.log.pair_clearance
+        if pc.shape[1] == 0:
+            continue
+        w = _unit_window(u)
+        pairs = u.log.meta.get("collision_pairs", []) or []
+        eps = u.log.meta.get("collision_eps")
+        dt = u.log.dt
+        for k in range(pc.shape[1]):
+            d = pc[w, k]
+            d = d[np.isfinite(d)]
+            name = " / ".join(pairs[k]) if k < len(pairs) else f"pair {k + 1}"
+            rows.append([html.escape(u.label), html.escape(name),
+                         fmt(eps, "mm"), fmt(float(d.min()) if d.size else None, "mm"),
+                         fmt(float((d < eps).sum() * dt) if d.size and eps is not None else None, "{:.2f}"),
+                         fmt(float((d < 0).sum() * dt) if d.size else None, "{:.2f}")])
+    if not rows:
+        return ""
+    note = ("Signed distance of each robot-obstacle pair the MPC constrains, in the controller's own "
+            "collision model (capsules), at the simulated configuration, every 10 ms; the constraint "
+            "asks for at least the margin over the horizon. See the clearance figure.")
+    return html_table("Collision constraint (pairs the MPC constrains)",
+                      ["condition / hole", "pair", "margin [mm]", "min distance [mm]",
+                       "time inside the margin [s]", "time penetrating [s]"], rows, note=note)
 
 
 # ---- figures ------------------------------------------------------------------------------------
 def standard_figures(units: Sequence[Unit], conditions, fig_dir: Path,
                      paper: dict | None, plane: str = "xy") -> list[tuple[str, Path]]:
+    """The report's figures for the data present: a figure without data is left out."""
     panels = [(u.label, u.log, u.hole) for u in units]
-    figs = [
-        (f"Tip trajectory ({'world x-y' if plane == 'xy' else 'hole plane'}; insertion and deburring) coloured by the measured normal force; "
-         "dashed: reference path; red +: hole centre; red lines: obstacle trace.",
+    figs: list[tuple[str, Path | None]] = [
+        (f"Path of the end effector ({'world x-y' if plane == 'xy' else 'hole plane'}; insertion and "
+         "deburring) coloured by the measured normal force on a scale centred on the force reference "
+         "(white: on the reference, red: pressing harder, blue: lighter); circle: start, square: end, "
+         "each pass labelled with its tilt; dashed: reference path; +: hole centre; an obstacle is drawn "
+         "where it crosses the view, otherwise its distance is written in the panel.",
          plots.plot_xy_force(panels, fig_dir / "xy_force.png", plane=plane)),
         ("Normal and tangential force with the friction-cone bound and the force reference; "
-         "background: task phase.",
+         "background: task phase, the deburring phase split into its passes.",
          plots.plot_force_timeseries(panels, fig_dir / "force_timeseries.png")),
-        ("MPC solve-time histogram; dashed: control period.",
-         plots.plot_solve_times([(n, log) for n, log, _ in conditions], fig_dir / "solve_ms.png")),
     ]
+    if len(conditions) >= 2 and all(len(log.holes) == 1 for _, log, _ in conditions):
+        figs.append(("The conditions compared over the deburring phase (the paper's comparison figure): "
+                     "true normal force (top) and tangential-to-normal ratio against the friction "
+                     "cone (bottom), without and with the wall.",
+                     plots.plot_conditions_overlay(panels, fig_dir / "conditions_overlay.png")))
+    figs.append(("Clearance over time: the distance of each pair the MPC constrains (in its collision "
+                 "model) against the constraint margin, and the simulated world's smallest robot-scene "
+                 "clearance (tip excluded; dotted where it is 100 mm or more, not measured beyond).",
+                 plots.plot_clearance([(n, log, 0) for n, log, _ in conditions], fig_dir / "clearance.png")))
+    figs.append(("MPC solve-time histogram; dashed: control period.",
+                 plots.plot_solve_times([(n, log) for n, log, _ in conditions], fig_dir / "solve_ms.png")))
     wf = [u.metrics.get("force_manipulability") for u in units]
-    if any(w is not None and np.isfinite(w) for w in wf):
+    rmse = [u.metrics.get("normal_force_rmse_N") for u in units]
+    finite = [w is not None and r is not None and np.isfinite(w) and np.isfinite(r) for w, r in zip(wf, rmse)]
+    if sum(finite) >= 3:  # a correlation needs at least three holes
         ref = None
         if paper:
             es = [e for e in paper.get("entries", {}).values()
@@ -273,12 +381,12 @@ def standard_figures(units: Sequence[Unit], conditions, fig_dir: Path,
                 ref = ([e["force_manipulability"] for e in es],
                        [e["normal_force_rmse_N"] for e in es])
         wf = [np.nan if w is None else w for w in wf]
-        rmse = [u.metrics.get("normal_force_rmse_N", np.nan) for u in units]
+        rmse = [np.nan if r is None else r for r in rmse]
         p, r = plots.plot_manipulability_rmse([u.hole_name for u in units], wf, rmse,
                                               fig_dir / "manipulability_rmse.png", paper=ref)
         figs.append((f"Force manipulability vs normal-force RMSE (simulation Pearson r = {r:.2f}"
                      + (f"; paper Table I r = {plots.pearson(*ref):.2f}" if ref else "") + ").", p))
-    return figs
+    return [(c, p) for c, p in figs if p is not None]
 
 
 # ---- the report ---------------------------------------------------------------------------------
@@ -288,21 +396,109 @@ th,td{border:1px solid #bbb;padding:.25em .5em;text-align:right}
 th:first-child,td:first-child{text-align:left}th{background:#eee}
 td.paper,th.paper{background:#fff6dd}.note{font-size:.85em;color:#555}
 figure{margin:1em 0}img{max-width:100%}figcaption{font-size:.85em;color:#444}
-.sim{background:#eef5ff;border-left:4px solid #47c;padding:.5em 1em}"""
+.sim{background:#eef5ff;border-left:4px solid #47c;padding:.5em 1em}
+.banner{background:#fde8e8;border-left:6px solid #c33;padding:.5em 1em;margin:1em 0}
+.banner ul{margin:.3em 0}
+footer{margin-top:2em;border-top:1px solid #bbb;padding-top:.5em;font-size:.8em;color:#555}
+footer td,footer th{border:none;padding:.1em .6em .1em 0;text-align:left;vertical-align:top}
+footer code{word-break:break-all}"""
 
 
 def _describe(conditions) -> str:
     items = []
     for name, log, _ in conditions:
         m = log.meta
+        st = run_status(log)
+        rate = m.get("mpc_rate_hz")
         bits = [f"scenario {m.get('scenario', '?')}", f"contact model {m.get('contact', '?')}",
                 "obstacle" if m.get("obstacle") else "no obstacle",
-                f"MPC {m.get('mpc_rate_hz', '?')} Hz", f"&mu; = {m.get('mu', '?')}",
+                f"MPC {rate:g} Hz" if isinstance(rate, (int, float)) else "MPC ? Hz",
+                f"solve timing {m.get('solve_timing', '?')}", f"&mu; = {m.get('mu', '?')}",
                 f"{len(log.holes)} hole(s)", f"{log.n_steps} physics steps "
-                f"({log.t[-1] - log.t[0]:.1f} s simulated)" if log.n_steps else "no steps",
+                f"({st['simulated_s']:.1f} s simulated"
+                + (f" of {st['full_s']:.1f} s" if st["full_s"] else "") + ")" if log.n_steps else "no steps",
                 f"{log.n_solves} MPC solves"]
+        if st["truncated"] or st["interrupted"]:
+            bits.append("<b>stopped before the end of the task</b>")
         items.append(f"<li><b>{html.escape(name)}</b>: " + ", ".join(bits) + "</li>")
     return "<ul>" + "".join(items) + "</ul>"
+
+
+def load_manifest(*dirs: str | Path) -> dict | None:
+    """The first readable ``manifest.json`` (a JSON object) in ``dirs``, else None."""
+    for d in dirs:
+        f = Path(d) / "manifest.json"
+        try:
+            doc = json.loads(f.read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(doc, dict):
+            return doc
+    return None
+
+
+def _package_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("deburr")
+    except Exception:
+        return "unknown"
+
+
+def provenance_footer(manifest: dict | None) -> str:
+    """Date, version, commit and command line of the run, from its manifest (what is present)."""
+    import datetime as _dt
+    import shlex
+
+    now = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
+    rows = [("report written", html.escape(now))]
+    if not manifest:
+        rows.append(("deburr version", html.escape(_package_version())))
+        rows.append(("run manifest", "none found (manifest.json beside the report or in the run directories)"))
+    else:
+        g = manifest.get
+        if g("started") or g("finished"):
+            rows.append(("run", html.escape(f"started {g('started', '?')}, finished {g('finished', '?')}")))
+        rows.append(("deburr version", html.escape(str(g("package_version") or _package_version()))))
+        if g("git_commit"):
+            dirty = " (with uncommitted changes)" if g("git_dirty") else ""
+            rows.append(("commit", f"<code>{html.escape(str(g('git_commit')))}</code>{dirty}"))
+        cmd = g("command_line")
+        if cmd:
+            cmd = shlex.join(str(c) for c in cmd) if isinstance(cmd, (list, tuple)) else str(cmd)
+            rows.append(("command line", f"<code>{html.escape(cmd)}</code>"))
+        if g("seed") is not None:
+            rows.append(("seed", html.escape(str(g("seed")))))
+        mach = g("machine")
+        if mach:
+            text = ", ".join(f"{k}: {v}" for k, v in mach.items()) if isinstance(mach, dict) else str(mach)
+            rows.append(("machine", html.escape(text)))
+        deps = g("dependencies")
+        if isinstance(deps, dict) and deps:
+            rows.append(("dependencies", html.escape(", ".join(f"{k} {v}" for k, v in deps.items()))))
+    body = "".join(f"<tr><th>{k}</th><td>{v}</td></tr>" for k, v in rows)
+    return f"<footer><b>Provenance</b><table>{body}</table></footer>"
+
+
+def _video_html(out: Path, video: str | Path) -> str:
+    """The video element (with its poster frame, a PNG of the same name, when there is one)."""
+    v = Path(video)
+    src_dir = v.parent if v.is_absolute() or (v.exists() and not (out / v).exists()) else None
+    if src_dir is not None:
+        for f in (v, v.with_suffix(".png")):
+            if f.exists() and f.resolve().parent != out.resolve():
+                shutil.copy2(f, out / f.name)
+        v = Path(v.name)
+    parts = ["<h2>Video</h2>"]
+    if not (out / v).exists():
+        return parts[0] + f"<p>Video file {html.escape(v.as_posix())} not found.</p>"
+    poster = v.with_suffix(".png")
+    pa = f' poster="{html.escape(poster.as_posix())}"' if (out / poster).exists() else ""
+    parts.append(f'<video controls preload="metadata" width="960"{pa} src="{html.escape(v.as_posix())}"></video>')
+    parts.append('<p class="note">Simulated world, rendered off-screen: time, phase and the measured normal '
+                 "force in the top-left corner; close-up of the active hole in the bottom-right.</p>")
+    return "\n".join(parts)
 
 
 def write_report(out_dir: str | Path, title: str,
@@ -310,16 +506,20 @@ def write_report(out_dir: str | Path, title: str,
                  paper_reference: dict | None = None, video: str | Path | None = None,
                  extra_tables: Sequence[tuple[str, Sequence[str], Sequence[Sequence[Any]]]] = (),
                  figures: Sequence[tuple[str, str | Path]] = (),
-                 description: str | None = None, trajectory_plane: str = "xy") -> Path:
+                 description: str | None = None, trajectory_plane: str = "xy",
+                 manifest: dict | None = None) -> Path:
     """Write ``out_dir/metrics.json``, ``out_dir/figures/*.png`` and ``out_dir/report.html``.
 
     conditions: ``(name, log, metrics)`` with ``metrics`` from :func:`run_metrics` (or any dict
     of the same shape). metrics.json holds the metrics dict for one condition, ``{name: metrics}``
     for several (Scenario 3: name the conditions "prior" and "no_prior").
-    paper_reference: e.g. :data:`PAPER_SCENARIO1`; extra_tables: ``(title, headers, rows)``;
+    paper_reference: e.g. :data:`PAPER_SCENARIO1`, not shown when a run stopped before the end of
+    its task (a banner says so at the top); extra_tables: ``(title, headers, rows)``;
     figures: extra ``(caption, png_path)``; video: an MP4, referenced by its name relative to
-    ``out_dir`` (copied there if it lies elsewhere); trajectory_plane: "xy" (world x-y, the
-    paper's view) or "hole" (plane orthogonal to each hole's axis). Returns the report path.
+    ``out_dir`` (copied there with its poster PNG if it lies elsewhere); trajectory_plane: "xy"
+    (world x-y, the paper's view) or "hole" (plane orthogonal to each hole's axis); manifest: the
+    run manifest for the provenance footer (default: ``out_dir/manifest.json`` if present).
+    Returns the report path.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -327,41 +527,40 @@ def write_report(out_dir: str | Path, title: str,
         raise ValueError("write_report: no conditions")
     doc = conditions[0][2] if len(conditions) == 1 else {n: m for n, _, m in conditions}
     (out / "metrics.json").write_text(json.dumps(to_jsonable(doc), indent=2))
+    if manifest is None:
+        manifest = load_manifest(out)
 
     units = units_of(conditions)
-    parts = [f"<h1>{html.escape(title)}</h1>",
-             f'<p class="sim">{SIMULATION_NOTE}</p>']
+    banner = status_banner(conditions)
+    paper = None if banner else paper_reference  # a partial run is not compared with the paper
+    parts = [f"<h1>{html.escape(title)}</h1>"]
+    if banner:
+        parts.append(banner)
+    parts.append(f'<p class="sim">{SIMULATION_NOTE}</p>')
     if description:
         parts.append(f"<p>{html.escape(description)}</p>")
     parts.append("<h2>What was simulated</h2>" + _describe(conditions))
-    parts.append(summary_table(conditions, paper_reference))
-    parts.append(metrics_table(units, paper_reference))
-    for note in (paper_reference or {}).get("notes", []):
+    parts.append(summary_table(conditions, paper))
+    parts.append(metrics_table(units, paper))
+    for note in (paper or {}).get("notes", []):
         parts.append(f'<p class="note">Paper: {html.escape(note)}</p>')
+    parts.append(constraint_table(units))
     parts.append(timing_table(units))
     parts.append(limits_table(units))
     for t_title, headers, rows in extra_tables:
         parts.append(html_table(t_title, [html.escape(str(h)) for h in headers],
                                 [[fmt(c) for c in r] for r in rows]))
-    parts.append("<h2>Figures</h2>")
-    for caption, p in [*standard_figures(units, conditions, out / "figures", paper_reference,
-                                        trajectory_plane),
-                       *figures]:
+    figs = [*standard_figures(units, conditions, out / "figures", paper, trajectory_plane), *figures]
+    if figs:
+        parts.append("<h2>Figures</h2>")
+    for caption, p in figs:
         parts.append(embed_png(p, caption))
     if video is not None:
-        v = Path(video)
-        if v.is_absolute() or not (out / v).exists():
-            if v.exists() and v.resolve().parent != out.resolve():
-                shutil.copy2(v, out / v.name)
-            v = Path(v.name)
-        parts.append("<h2>Video</h2>")
-        if (out / v).exists():
-            parts.append(f'<video controls width="800" src="{html.escape(v.as_posix())}"></video>')
-        else:
-            parts.append(f"<p>Video file {html.escape(v.as_posix())} not found.</p>")
+        parts.append(_video_html(out, video))
+    parts.append(provenance_footer(manifest))
     page = ("<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\">"
             f"<title>{html.escape(title)}</title><style>{CSS}</style></head><body>\n"
-            + "\n".join(parts) + "\n</body></html>\n")
+            + "\n".join(p for p in parts if p) + "\n</body></html>\n")
     path = out / "report.html"
     path.write_text(page, encoding="utf-8")
     return path
@@ -384,4 +583,6 @@ def report_from_runs(out_dir: str | Path, title: str, runs: dict[str, str | Path
         conditions.append((name, log, run_metrics(log)))
     if paper_reference is None and conditions:
         paper_reference = PAPER_REFERENCE.get(conditions[0][1].meta.get("scenario"))
+    if kwargs.get("manifest") is None:
+        kwargs["manifest"] = load_manifest(out_dir, *runs.values())
     return write_report(out_dir, title, conditions, paper_reference, video, **kwargs)
