@@ -16,8 +16,12 @@ def single_hole_log(amp_err: float = 2.0, freq_hz: float = 1.0, t_deburr: float 
                     collision_at: float | None = None, contact: str = "3d",
                     obstacle: bool = False, scenario: int = 1, hole_index: int = 0,
                     rec: RunLogRecorder | None = None, t0: float = 0.0,
-                    meas_minus_true: float = 0.0):
-    """Phases: trajectory (t_other), insertion (t_other), deburring (t_deburr), retract.
+                    meas_minus_true: float = 0.0, wall_pair: bool = False):
+    """Phases: trajectory (t_other), insertion (t_other), deburring (t_deburr: two passes of
+    half of it, 7.5 and 15 deg, as the run meta says), retract.
+
+    With ``wall_pair`` the MPC constrains one pair ("link5", "wall"), margin 10 mm, whose logged
+    distance is 20 mm, 6 mm during deburring.
 
     In the deburring phase the measured normal force is F_REF + amp_err*sin(2 pi f t) (RMSE
     amp_err/sqrt(2) over whole periods), the true one is the measured one minus
@@ -57,7 +61,8 @@ def single_hole_log(amp_err: float = 2.0, freq_hz: float = 1.0, t_deburr: float 
                      hole_index, clearance=0.05 - 0.01 * (phase == Phase.DEBURRING),
                      other_collision=collision_at is not None and abs(t - collision_at) < DT / 2,
                      tip_in_hole=phase in (Phase.INSERTION, Phase.DEBURRING),
-                     slip=slip_at is not None and t >= slip_at)
+                     slip=slip_at is not None and t >= slip_at,
+                     pair_clearance=[0.02 - 0.014 * (phase == Phase.DEBURRING)] if wall_pair else None)
             if t >= next_solve - 1e-12:
                 ms = solve_ms if np.isscalar(solve_ms) else solve_ms[k % len(solve_ms)]
                 rec.solve(t, float(ms), 3, 25, deadline_miss=float(ms) > 1000 * period,
@@ -66,9 +71,14 @@ def single_hole_log(amp_err: float = 2.0, freq_hz: float = 1.0, t_deburr: float 
                 next_solve += period
             t += DT
     holes = [{"name": f"hole{hole_index + 1}", "center": c.tolist(), "axis": n.tolist()}]
+    b = np.cumsum([t0, t_other, 0.0, t_other, t_deburr, t_other])  # phase starts (no pre-contact), end
     meta = {"scenario": scenario, "condition": f"{contact}-{'wall' if obstacle else 'free'}",
             "contact": contact, "obstacle": obstacle, "holes": holes, "mu": 0.6,
-            "mpc_rate_hz": mpc_rate_hz, "passes_completed": [True]}
+            "mpc_rate_hz": mpc_rate_hz, "passes_completed": [True],
+            "phase_bounds_s": [b.tolist()], "tilts_deg": [7.5, 15.0], "pass_duration_s": t_deburr / 2,
+            "duration_full_s": float(b[-1]), "duration_requested_s": float(b[-1]), "truncated": False}
+    if wall_pair:
+        meta.update(collision_pairs=[["link5", "wall"]], collision_eps=0.01)
     if own:
         return rec.finish(meta)
     return rec, t, meta
@@ -80,7 +90,7 @@ def multi_hole_log(amps=(1.0, 2.0, 3.0), w_f=(10.0, 6.0, 19.0), passes=(True, Tr
     hole between holes. meta holes carry force_manipulability = w_f[i]."""
     rec = RunLogRecorder(capacity_steps=64, capacity_solves=8)
     t = 0.0
-    holes = []
+    holes, bounds = [], []
     z7 = np.zeros(7)
     for i, a in enumerate(amps):
         rec, t, meta = single_hole_log(amp_err=a, rec=rec, t0=t, hole_index=i,
@@ -89,9 +99,11 @@ def multi_hole_log(amps=(1.0, 2.0, 3.0), w_f=(10.0, 6.0, 19.0), passes=(True, Tr
         h = meta["holes"][0]
         h["force_manipulability"] = w_f[i]
         holes.append(h)
+        bounds.append(meta["phase_bounds_s"][0])
         for _ in range(200):
             rec.step(t, z7, z7, z7, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), 0.0,
                      int(Phase.TRAJECTORY), NO_HOLE)
             t += DT
-    meta.update(holes=holes, passes_completed=list(passes), scenario=scenario)
+    meta.update(holes=holes, passes_completed=list(passes), scenario=scenario, phase_bounds_s=bounds,
+                duration_full_s=t, duration_requested_s=t)
     return rec.finish(meta)

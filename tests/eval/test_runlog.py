@@ -59,3 +59,21 @@ def test_shape_validation_names_field():
     arrays["slip"] = arrays["slip"][:-1]
     with pytest.raises(ValueError, match="slip"):
         RunLog(**arrays)
+
+
+def test_pair_clearance_recorded_saved_and_optional(tmp_path):
+    rec = RunLogRecorder(capacity_steps=2)
+    z7, z3 = np.zeros(7), np.zeros(3)
+    for i in range(5):  # grows past its capacity with the extra column
+        rec.step(i * 1e-3, z7, z7, z7, z3, z3, z3, z3, 0.0, 0, pair_clearance=[0.01 * i, 0.02])
+    log = rec.finish({"collision_pairs": [["link5", "wall"], ["link6", "wall"]]})
+    assert log.pair_clearance.shape == (5, 2) and log.pair_clearance[4, 0] == pytest.approx(0.04)
+    log.save(tmp_path / "a")
+    np.testing.assert_array_equal(RunLog.load(tmp_path / "a").pair_clearance, log.pair_clearance)
+    # a log without constrained pairs (or written before the column existed) loads with none
+    old = single_hole_log()
+    old.save(tmp_path / "b")
+    with np.load(tmp_path / "b" / "runlog.npz") as z:
+        assert "pair_clearance" not in z.files
+    back = RunLog.load(tmp_path / "b")
+    assert back.pair_clearance.shape == (back.n_steps, 0)

@@ -36,3 +36,38 @@ def test_bad_arguments(robot, scene, tmp_path):
         render.VideoRecorder(model, tmp_path / "x.mp4", camera="nope")
     with pytest.raises(render.RenderError, match="does not exist"):
         render.VideoRecorder(model, tmp_path / "missing" / "x.mp4")
+
+
+def test_framed_view_overlay_inset_and_poster(robot, scene, tmp_path):
+    import imageio.v2 as imageio
+
+    from deburr.models.robot import Q_HOME
+    from deburr.sim.world import SensorNoise, World
+
+    world = World(robot, scene, noise=SensorNoise.none())
+    world.reset(Q_HOME)
+    hole = scene.holes[0].center
+    view = render.frame_view(np.zeros(3), hole[None])
+    assert np.allclose(view.lookat[:2], 0.5 * hole[:2])  # between the base and the hole
+    try:
+        rec = render.VideoRecorder(world.model, tmp_path / "clip.mp4", fps=25, width=320, height=176, view=view,
+                                   inset=render.View(tuple(hole), 0.15, view.azimuth, -35.0), poster_time=0.04,
+                                   title="test (simulated)")
+    except render.RenderError as exc:
+        pytest.skip(f"no off-screen GL backend here: {exc}")
+    plain = rec.render(world.data)
+    with rec:
+        for _ in range(100):  # 0.1 s -> 3 frames at 25 fps
+            world.step(world.data.qfrc_bias[:7].copy())
+            if rec.due(world.data.time):
+                rec.capture(world.data, text=("time\nphase", f"{world.data.time:.2f} s\ntrajectory"), inset_at=hole)
+    assert rec.frames == 3 and rec.poster_path == tmp_path / "clip.png"
+    frames = imageio.mimread(str(tmp_path / "clip.mp4"))
+    assert len(frames) == 3 and frames[0].shape == (176, 320, 3)
+    poster = imageio.imread(str(tmp_path / "clip.png"))
+    assert poster.shape == (176, 320, 3)
+    # the overlay (top left) and the inset (bottom right) change the picture there
+    assert np.abs(poster[:30, :80].astype(float) - plain[:30, :80]).mean() > 5
+    assert np.abs(poster[-60:, -100:].astype(float) - plain[-60:, -100:]).mean() > 5
+    # no black void behind the scene: the sky is drawn
+    assert (poster.sum(axis=2) < 30).mean() < 0.05

@@ -78,9 +78,10 @@ METRIC_COLUMNS: tuple[tuple[str, str, str], ...] = (
 SIMULATION_NOTE = (
     "Every number and figure in this report comes from a physics simulation (a MuJoCo model of a "
     "torque-controlled Panda with a force-torque sensor and a spherical tool), not from a real "
-    "robot. Columns marked <em>(paper)</em> quote the paper's reported values for comparison; "
-    "they were not measured here. Solve times are wall-clock times of this machine."
+    "robot. Solve times are wall-clock times of this machine."
 )
+PAPER_NOTE = (" Columns marked <em>(paper)</em> quote the paper's reported values for comparison; "
+              "they were not measured here.")
 
 
 @dataclasses.dataclass
@@ -536,7 +537,7 @@ def write_report(out_dir: str | Path, title: str,
     parts = [f"<h1>{html.escape(title)}</h1>"]
     if banner:
         parts.append(banner)
-    parts.append(f'<p class="sim">{SIMULATION_NOTE}</p>')
+    parts.append(f'<p class="sim">{SIMULATION_NOTE}{PAPER_NOTE if paper else ""}</p>')
     if description:
         parts.append(f"<p>{html.escape(description)}</p>")
     parts.append("<h2>What was simulated</h2>" + _describe(conditions))

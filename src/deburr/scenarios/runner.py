@@ -108,7 +108,7 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], settings
                         collision_model=cm)
     finally:
         if recorder is not None:
-            recorder.close()
+            recorder.close(progress=progress)
             rec.meta["video"] = {"file": recorder.path.name, "poster": recorder.poster_path.name,
                                  "frames": recorder.frames, "width": recorder.width, "height": recorder.height,
                                  "render_s": recorder.render_s}

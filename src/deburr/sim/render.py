@@ -226,11 +226,14 @@ class VideoRecorder:
         self._next_t = t0 + 1.0 / self.fps
         return True
 
-    def close(self) -> Path:
-        """Render and encode every kept frame, write the poster PNG; returns the MP4's path."""
+    def close(self, progress: bool = False) -> Path:
+        """Render and encode every kept frame (a progress bar with ``progress``), write the poster
+        PNG; returns the MP4's path."""
         if self._writer is None:
             return self.path
         import time
+
+        from tqdm import tqdm
 
         w0 = time.perf_counter()
         try:
@@ -239,7 +242,8 @@ class VideoRecorder:
                 k_poster = (int(np.argmin(np.abs(times - self.poster_time))) if self.poster_time is not None
                             else len(self._frames) // 2)
                 d = self._data
-                for k, f in enumerate(self._frames):
+                bar = tqdm(self._frames, desc="video", unit="frame", disable=not progress, mininterval=1.0)
+                for k, f in enumerate(bar):
                     d.qpos[:] = f.qpos
                     d.time = f.time
                     mujoco.mj_kinematics(self.model, d)
