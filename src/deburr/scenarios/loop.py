@@ -178,8 +178,12 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     recorder.count("torque_clips", int(lim.torque_clipped.sum()))
     recorder.count("torque_rate_violations", int(lim.torque_rate.sum()))
     recorder.count("velocity_violations", int(lim.velocity.sum()))
+    # a pass counts once the run reached its end (a run stopped during a pass did not complete it)
+    t_end = n_steps * dt_sim
     recorder.meta["passes_completed"] = [
-        len(passes_done[i]) == len(tasks[i].timing.tilts_deg) for i in range(len(tasks))
+        len(passes_done[i]) == len(tasks[i].timing.tilts_deg)
+        and t_end >= tasks[i].t0 + tasks[i].bounds[DEBURRING] + tasks[i].timing.deburring - 1e-9
+        for i in range(len(tasks))
     ]
     recorder.meta["clearance_cutoff_m"] = clearance_cutoff  # a clearance of this value means "at least this"
     recorder.meta["rate_limited_steps"] = limiter.limited_steps
