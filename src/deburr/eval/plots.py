@@ -100,12 +100,13 @@ def plot_xy_force(panels: Sequence[Panel], path: str | Path,
                   phases: Sequence[int] | None = (Phase.INSERTION, Phase.DEBURRING),
                   use_true_force: bool = False, half_width_m: float | None = None,
                   suptitle: str | None = None, plane: str = "xy",
-                  force_span: float = 10.0) -> Path | None:
+                  force_span: float | None = None) -> Path | None:
     """Force-coloured tip x-y trajectory, one panel each (the paper's Scenario 1 figure).
 
     Colour = normal force n^T lambda [N] (measured, or true with ``use_true_force``) on a diverging
-    scale centred on the force reference (reference +- ``force_span``; beyond it the end colours),
-    one scale for all panels; start and end of the path marked, each pass labelled with its tilt;
+    scale centred on the force reference (reference +- ``force_span`` [N], by default the smallest
+    of 2, 5, 10, 20 N holding 95 % of the samples; beyond it the end colours), one scale for all
+    panels, the path outlined so that a force on the reference (white) still shows; start and end of the path marked, each pass labelled with its tilt;
     hole centre marked; reference path of the deburring phase dashed; obstacle traces from
     ``meta["obstacle_segments_xy"]`` (list of [[x0, y0], [x1, y1]] [m]) drawn when they cross
     the view, otherwise their distance is written in the panel.
@@ -125,6 +126,11 @@ def plot_xy_force(panels: Sequence[Panel], path: str | Path,
     if not any(m.sum() >= 2 for m, _ in data):
         return None
     f_c = reference_force(panels[0][1], panels[0][2])
+    if force_span is None:  # the smallest of 2, 5, 10, 20 N that holds 95 % of the deviations
+        dev = np.concatenate([np.abs(par - f_c) for _, par in data])
+        dev = dev[np.isfinite(dev)]
+        q = float(np.percentile(dev, 95)) if dev.size else 10.0
+        force_span = next((v for v in (2.0, 5.0, 10.0) if q <= v), 20.0)
     norm = Normalize(vmin=f_c - force_span, vmax=f_c + force_span)
     cmap = "RdBu_r"
     fig, axes = _grid(len(panels), size=(4.6, 4.6))
@@ -143,7 +149,8 @@ def plot_xy_force(panels: Sequence[Panel], path: str | Path,
         t_m = log.t[m]
         if len(xy) >= 2:
             seg = np.stack([xy[:-1], xy[1:]], axis=1)  # (M-1, 2, 2)
-            lc = LineCollection(seg, cmap=cmap, norm=norm, linewidths=2.2)
+            ax.plot(xy[:, 0], xy[:, 1], color="0.35", lw=3.6, solid_capstyle="round", zorder=1)
+            lc = LineCollection(seg, cmap=cmap, norm=norm, linewidths=2.4, zorder=2)
             lc.set_array(0.5 * (par[:-1] + par[1:]))
             ax.add_collection(lc)
         ref_all = log.ee_ref if use_ee else log.p_ref
