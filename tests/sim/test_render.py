@@ -71,3 +71,22 @@ def test_framed_view_overlay_inset_and_poster(robot, scene, tmp_path):
     assert np.abs(poster[-60:, -100:].astype(float) - plain[-60:, -100:]).mean() > 5
     # no black void behind the scene: the sky is drawn
     assert (poster.sum(axis=2) < 30).mean() < 0.05
+
+
+@pytest.mark.parametrize("holes", [[[0.52, 0.0, 0.0]], [[0.64, 0.0, 0.09], [0.90, 0.24, 0.35], [0.86, -0.31, 0.22]]])
+def test_frame_view_keeps_base_arm_and_holes_in_the_picture(holes):
+    holes = np.array(holes)
+    v = render.frame_view(np.zeros(3), holes, fovy_deg=45.0, aspect=16 / 9)
+    az, el = np.deg2rad(v.azimuth), np.deg2rad(v.elevation)
+    fwd = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    right = np.cross(fwd, [0, 0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    eye = np.asarray(v.lookat) - v.distance * fwd
+    t = np.tan(np.deg2rad(45.0) / 2)
+    for p in [np.zeros(3), np.array([0, 0, 0.85]), *holes]:
+        d = p - eye
+        depth = d @ fwd
+        assert depth > 0
+        assert abs(d @ up / depth) < t and abs(d @ right / depth) < t * 16 / 9
+    assert render.screen_side(v, holes.mean(axis=0)) == "right"

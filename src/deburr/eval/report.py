@@ -498,7 +498,7 @@ def _video_html(out: Path, video: str | Path) -> str:
     pa = f' poster="{html.escape(poster.as_posix())}"' if (out / poster).exists() else ""
     parts.append(f'<video controls preload="metadata" width="960"{pa} src="{html.escape(v.as_posix())}"></video>')
     parts.append('<p class="note">Simulated world, rendered off-screen: time, phase and the measured normal '
-                 "force in the top-left corner; close-up of the active hole in the bottom-right.</p>")
+                 "force in the top-left corner; close-up of the active hole in a bottom corner.</p>")
     return "\n".join(parts)
 
 

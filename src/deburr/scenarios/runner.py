@@ -46,12 +46,15 @@ def obstacle_segments_xy(scene: Scene, around: np.ndarray, half_length: float = 
 
 
 def video_views(tasks: list[HoleTask]):
-    """The video's camera (robot base and every hole in view) and its close-up of the active hole."""
-    from deburr.sim.render import View, frame_view
+    """The video's camera (robot base and every hole in view), its close-up of the active hole and
+    the bottom corner for the close-up: the one away from the holes."""
+    from deburr.sim.render import View, frame_view, screen_side
 
-    view = frame_view(np.zeros(3), np.array([t.hole.center for t in tasks]))
+    holes = np.array([t.hole.center for t in tasks])
+    view = frame_view(np.zeros(3), holes)
     inset = View(tuple(float(x) for x in tasks[0].hole.center), 0.15, view.azimuth, -35.0)
-    return view, inset
+    corner = "left" if screen_side(view, holes.mean(axis=0)) == "right" else "right"
+    return view, inset, corner
 
 
 def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], settings: MPCSettings, out: Path,
@@ -94,12 +97,12 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], settings
     if video:
         from deburr.sim.render import RenderError, VideoRecorder
 
-        view, inset = video_views(tasks)
+        view, inset, corner = video_views(tasks)
         first = tasks[0]
         poster_t = first.t0 + first.bounds[DEBURRING] + 0.5 * first.timing.pass_duration  # mid first pass
         try:
             recorder = VideoRecorder(world.model, out / "run.mp4", fps=25, width=1280, height=720, view=view,
-                                     inset=inset, poster_time=min(poster_t, total),
+                                     inset=inset, inset_corner=corner, poster_time=min(poster_t, total),
                                      title=f"{meta.get('condition', label)} (simulated)")
         except RenderError as exc:
             print(f"deburr: no video ({exc})")

@@ -93,6 +93,14 @@ def frame_view(base: np.ndarray, targets: np.ndarray, fovy_deg: float = 45.0, as
     return View(tuple(float(x) for x in look), float(distance), float(heading + 135.0), float(elevation))
 
 
+def screen_side(view: View, point) -> str:
+    """"left" or "right": the half of the picture of ``view`` in which ``point`` (3,) appears."""
+    az, el = np.deg2rad(view.azimuth), np.deg2rad(view.elevation)
+    forward = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    return "right" if (np.asarray(point, float) - np.asarray(view.lookat)) @ right > 0 else "left"
+
+
 @dataclass
 class _Frame:
     time: float
@@ -107,13 +115,15 @@ class VideoRecorder:
     Call :meth:`capture` every physics step; a frame is due every 1/fps s of simulated time and
     only then is the state copied. ``view`` (a :class:`View`) gives a free camera; without it the
     model's camera ``camera`` is used. ``inset`` (a :class:`View`, its ``lookat`` replaced by the
-    point a frame names) adds a close-up in the bottom-right corner. :meth:`close` renders every
-    frame (anti-aliasing and shadows off: they cost 5-10x on a software renderer), encodes the MP4
-    and writes the frame nearest ``poster_time`` [s] (else the middle one) as ``<stem>.png``."""
+    point a frame names) adds a close-up in the bottom ``inset_corner`` ("right" or "left").
+    :meth:`close` renders every frame (anti-aliasing and shadows off: they cost 5-10x on a
+    software renderer), encodes the MP4 and writes the frame nearest ``poster_time`` [s] (else the
+    middle one) as ``<stem>.png``."""
 
     def __init__(self, model: mujoco.MjModel, path: str | Path, fps: int = 25, width: int = 1280,
                  height: int = 720, camera: str = "overview", view: View | None = None,
-                 inset: View | None = None, poster_time: float | None = None, title: str = ""):
+                 inset: View | None = None, poster_time: float | None = None, title: str = "",
+                 inset_corner: str = "right"):
         if fps <= 0 or width <= 0 or height <= 0:
             raise RenderError(f"VideoRecorder: fps, width and height must be positive, got {fps}, {width}, {height}")
         if width > model.vis.global_.offwidth or height > model.vis.global_.offheight:
@@ -157,8 +167,9 @@ class VideoRecorder:
         self._rect = mujoco.MjrRect(0, 0, self.width, self.height)
         iw, ih = self.width // 3, self.height // 3
         pad = max(4, self.width // 80)
-        self._inset_rect = mujoco.MjrRect(self.width - iw - pad, pad, iw, ih)
-        self._border = mujoco.MjrRect(self.width - iw - pad - 3, pad - 3, iw + 6, ih + 6)
+        x0 = self.width - iw - pad if inset_corner == "right" else pad
+        self._inset_rect = mujoco.MjrRect(x0, pad, iw, ih)
+        self._border = mujoco.MjrRect(x0 - 3, pad - 3, iw + 6, ih + 6)
         self._rgb = np.empty((self.height, self.width, 3), dtype=np.uint8)
         import imageio.v2 as imageio
 
