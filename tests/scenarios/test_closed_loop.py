@@ -52,3 +52,30 @@ def test_fallback_on_nan_measurement_and_recovery(timing, duration):
         assert np.max(np.abs(log.q[-1] - Q_HOME)) < 0.05
     else:  # plans were delayed by their measured solve time
         assert np.all(log.solve_ms[~log.fallback] > 0)
+
+
+def test_constrained_pair_distance_is_logged():
+    import pinocchio as pin
+
+    from deburr.models.robot import FOREARM
+
+    robot = build_robot()
+    scene = load_scene("scenario1")
+    task = plan_hole(robot, scene, 0, Q_HOME, TaskTiming())
+    world = World(robot, scene, noise=SensorNoise.none())
+    world.reset(Q_HOME)
+    cm = build_collision_model(robot, scene)
+    pairs = ((FOREARM, "wall"),)
+    settings = MPCSettings(solve_timing="ideal", collision_pairs=pairs)
+    mpc = ForceFeedbackMPC(robot, cm, settings, Q_HOME)
+    rec = RunLogRecorder()
+    run_closed_loop(world, mpc, [task], rec, duration=0.03, progress=False, collision_model=cm)
+    log = rec.finish()
+    assert log.pair_clearance.shape == (log.n_steps, 1) and np.all(np.isfinite(log.pair_clearance))
+    # the first sample is the pair's distance at the start configuration, in the MPC's model
+    data, gdata = robot.model.createData(), pin.GeometryData(cm.geom_model)
+    pin.updateGeometryPlacements(robot.model, data, cm.geom_model, gdata, Q_HOME)
+    d0 = pin.computeDistance(cm.geom_model, gdata, cm.pair_index(FOREARM, "wall")).min_distance
+    assert log.pair_clearance[0, 0] == pytest.approx(d0, abs=1e-9) and 0.02 < d0 < 0.5
+    assert log.meta["clearance_cutoff_m"] == 0.10
+    assert log.meta["passes_completed"] == [False]  # stopped long before the passes

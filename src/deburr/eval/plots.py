@@ -105,7 +105,7 @@ def plot_xy_force(panels: Sequence[Panel], path: str | Path,
 
     Colour = normal force n^T lambda [N] (measured, or true with ``use_true_force``) on a diverging
     scale centred on the force reference (reference +- ``force_span`` [N], by default the smallest
-    of 2, 5, 10, 20 N holding 95 % of the samples; beyond it the end colours), one scale for all
+    of 2, 5, 10, 20 N holding 3/4 of the samples; beyond it the end colours), one scale for all
     panels, the path outlined so that a force on the reference (white) still shows; start and end of the path marked, each pass labelled with its tilt;
     hole centre marked; reference path of the deburring phase dashed; obstacle traces from
     ``meta["obstacle_segments_xy"]`` (list of [[x0, y0], [x1, y1]] [m]) drawn when they cross
@@ -126,10 +126,10 @@ def plot_xy_force(panels: Sequence[Panel], path: str | Path,
     if not any(m.sum() >= 2 for m, _ in data):
         return None
     f_c = reference_force(panels[0][1], panels[0][2])
-    if force_span is None:  # the smallest of 2, 5, 10, 20 N that holds 95 % of the deviations
+    if force_span is None:  # the smallest of 2, 5, 10, 20 N that holds 3/4 of the deviations
         dev = np.concatenate([np.abs(par - f_c) for _, par in data])
         dev = dev[np.isfinite(dev)]
-        q = float(np.percentile(dev, 95)) if dev.size else 10.0
+        q = float(np.percentile(dev, 75)) if dev.size else 10.0
         force_span = next((v for v in (2.0, 5.0, 10.0) if q <= v), 20.0)
     norm = Normalize(vmin=f_c - force_span, vmax=f_c + force_span)
     cmap = "RdBu_r"
@@ -159,7 +159,7 @@ def plot_xy_force(panels: Sequence[Panel], path: str | Path,
             ax.plot(ref[:, 0], ref[:, 1], "k--", lw=0.8, label="reference (deburring)")
         ax.plot(c[0], c[1], "+", color="k", ms=12, mew=1.5, label="hole centre")
         if len(xy):
-            ax.plot(*xy[0], "o", color="tab:green", ms=7, mec="k", label="start (insertion)", zorder=5)
+            ax.plot(*xy[0], "o", mfc="none", mec="tab:green", mew=2.0, ms=9, label="start (insertion)", zorder=5)
             ax.plot(*xy[-1], "s", color="k", ms=6, label="end", zorder=5)
         pts = np.vstack([xy, ref, c[None, :2]]) if len(xy) or len(ref) else c[None, :2]
         scale = 1.0 if plane == "xy" else 1e3  # axis unit per metre
@@ -185,7 +185,7 @@ def plot_xy_force(panels: Sequence[Panel], path: str | Path,
                 dh = _segment_box_distance(s, c[:2], c[:2])
                 notes.append(f"wall {1e3 * dh:.0f} mm from the hole: outside this view")
         if notes:
-            ax.text(0.02, 0.02, "\n".join(notes), transform=ax.transAxes, fontsize=7, va="bottom",
+            ax.text(0.02, 0.98, "\n".join(notes), transform=ax.transAxes, fontsize=7, va="top",
                     color="tab:purple", bbox=dict(fc="white", ec="none", alpha=0.8))
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])

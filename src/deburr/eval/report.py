@@ -373,7 +373,8 @@ def standard_figures(units: Sequence[Unit], conditions, fig_dir: Path,
     wf = [u.metrics.get("force_manipulability") for u in units]
     rmse = [u.metrics.get("normal_force_rmse_N") for u in units]
     finite = [w is not None and r is not None and np.isfinite(w) and np.isfinite(r) for w, r in zip(wf, rmse)]
-    if sum(finite) >= 3:  # a correlation needs at least three holes
+    holes = {u.hole_name for u, ok in zip(units, finite) if ok}
+    if len(holes) >= 3:  # a correlation across holes needs three of them (Scenario 1 has one hole)
         ref = None
         if paper:
             es = [e for e in paper.get("entries", {}).values()
