@@ -58,7 +58,7 @@ def test_full_run_report_has_the_figures_of_its_data(tmp_path):
     assert "did not complete" not in page
     assert "<em>(paper)</em>" in page and "contact held" in page
     # the constrained pair: its margin and smallest distance in a table
-    row = re.search(r"<tr><td[^>]*>3D, wall</td><td[^>]*>link5 / wall</td>.*?</tr>", page).group(0)
+    row = re.search(r"<tr><td[^>]*>3D, wall</td><td[^>]*>link5 / wall</td><td[^>]*>yes</td>.*?</tr>", page).group(0)
     assert ">10.0<" in row and ">6.0<" in row
     # human headers, units; no raw counter keys as headers
     assert "torque_clips" not in page.split("Actuator limits")[1].split("</tr>")[0]
@@ -104,13 +104,17 @@ def test_several_conditions_get_the_overlay(tmp_path):
     conds = []
     for c in ("1d", "3d"):
         for wall in (False, True):
-            log = single_hole_log(contact=c, obstacle=wall, t_deburr=1.0, t_other=0.2, wall_pair=wall,
+            log = single_hole_log(contact=c, obstacle=wall, t_deburr=1.0, t_other=0.2, wall_pair=True,
                                   amp_err=3.0 if c == "1d" else 1.0)
+            if not wall:  # the pair watched where the wall would be, not constrained
+                log.meta["clearance_pairs"] = [["link5", "wall", False]]
             conds.append((f"{c.upper()}, {'wall' if wall else 'no wall'}", log, run_metrics(log)))
     page = write_report(tmp_path, "Scenario 1", conds, PAPER_SCENARIO1).read_text()
     caps = list(_figures(page))
     assert sum(c.startswith("The conditions compared") for c in caps) == 1
     assert len(caps) == 5
+    assert re.search(r"<tr><td[^>]*>1D, no wall</td><td[^>]*>link5 / wall</td><td[^>]*>no \(obstacle", page)
+    assert re.search(r"<tr><td[^>]*>1D, wall</td><td[^>]*>link5 / wall</td><td[^>]*>yes<", page)
 
 
 def test_provenance_footer_from_the_manifest(tmp_path):

@@ -79,3 +79,16 @@ def test_constrained_pair_distance_is_logged():
     assert log.pair_clearance[0, 0] == pytest.approx(d0, abs=1e-9) and 0.02 < d0 < 0.5
     assert log.meta["clearance_cutoff_m"] == 0.10
     assert log.meta["passes_completed"] == [False]  # stopped long before the passes
+
+
+def test_scenario1_without_wall_watches_where_the_wall_would_be(tmp_path):
+    from deburr.eval.runlog import RunLog
+    from deburr.scenarios.scenario1 import Condition, run_condition
+
+    d = run_condition(Condition("3d", False), tmp_path / "run", duration=0.03, video=False, progress=False,
+                      settings=MPCSettings(solve_timing="ideal"))
+    log = RunLog.load(d)
+    assert log.meta["collision_pairs"] == []
+    assert log.clearance_pairs == [("link5", "wall", False)]
+    assert np.all(np.isfinite(log.pair_clearance)) and log.pair_clearance.shape == (log.n_steps, 1)
+    assert log.meta["truncated"] is True and log.meta["duration_full_s"] > 10

@@ -331,17 +331,19 @@ def plot_conditions_overlay(panels: Sequence[Panel], path: str | Path,
 
 
 def plot_clearance(panels: Sequence[Panel], path: str | Path) -> Path | None:
-    """Clearance over time, one row per panel (a whole run: every hole's passes marked): the distance of each pair the MPC constrains (in
-    the controller's collision model, ``log.pair_clearance``) against the constraint margin
-    (``meta["collision_eps"]``), and the world's smallest robot-scene clearance (``log.clearance``,
-    capped at ``meta["clearance_cutoff_m"]``). Phases shaded. Returns None when no panel has a
-    finite clearance sample."""
+    """Clearance over time, one row per panel (a whole run: every hole's passes marked): the
+    distance of each logged robot-obstacle pair (``log.pair_clearance``, in the controller's
+    collision model; solid: constrained by the MPC, dashed: watched only, e.g. the forearm and a
+    wall that this condition leaves out) against the constraint margin (``meta["collision_eps"]``),
+    and the world's smallest robot-scene clearance (``log.clearance``, capped at
+    ``meta["clearance_cutoff_m"]``). Phases shaded. Returns None when no panel has a finite
+    clearance sample."""
     keep = [pn for pn in panels if pn[1].n_steps and (np.any(np.isfinite(pn[1].clearance))
                                                      or np.any(np.isfinite(pn[1].pair_clearance)))]
     if not keep:
         return None
-    fig, axes = plt.subplots(len(keep), 1, figsize=(10, 2.9 * len(keep)), squeeze=False)
-    fig.subplots_adjust(hspace=0.6)
+    fig, axes = plt.subplots(len(keep), 1, figsize=(10, 2.9 * len(keep)), squeeze=False, sharex=True)
+    fig.subplots_adjust(hspace=0.45)
     for ax, (title, log, hole) in zip(axes[:, 0], keep):
         t = log.t
         cap = float(log.meta.get("clearance_cutoff_m", 0.10))
@@ -354,15 +356,20 @@ def plot_clearance(panels: Sequence[Panel], path: str | Path) -> Path | None:
         if capped.any():
             ax.plot(t, np.where(capped, c, np.nan), color="0.3", lw=1.0, ls=":",
                     label=f"(at least {1e3 * cap:.0f} mm: not measured beyond)")
-        pairs = log.meta.get("collision_pairs", []) or []
         pc = log.pair_clearance
-        for k in range(pc.shape[1]):
-            name = " / ".join(pairs[k]) if k < len(pairs) else f"pair {k + 1}"
-            ax.plot(t, 1e3 * pc[:, k], lw=1.6, label=f"{name} (MPC's collision model)")
+        any_constrained = False
+        for k, (a, b, constrained) in enumerate(log.clearance_pairs):
+            name = f"{a} / {b}" if b else a
+            if constrained:
+                any_constrained = True
+                ax.plot(t, 1e3 * pc[:, k], lw=1.8, color="tab:blue", label=f"{name}: constrained (MPC's model)")
+            else:
+                ax.plot(t, 1e3 * pc[:, k], lw=1.6, ls="--", color="tab:purple",
+                        label=f"{name}: not in this condition, not constrained")
         eps = log.meta.get("collision_eps")
         if pc.shape[1] and eps is not None:
-            ax.axhline(1e3 * float(eps), color="tab:red", ls="--", lw=1.2,
-                       label=f"constraint margin {1e3 * float(eps):g} mm")
+            ax.axhline(1e3 * float(eps), color="tab:red", ls="--", lw=1.0,
+                       label=f"constraint margin {1e3 * float(eps):g} mm" + ("" if any_constrained else " (not active)"))
         ax.axhline(0.0, color="k", lw=0.8)
         ax.set_ylabel("distance [mm]")
         ax.set_title(title, fontsize=10, pad=14)

@@ -314,33 +314,34 @@ def _unit_window(u: Unit) -> np.ndarray:
 
 
 def constraint_table(units: Sequence[Unit]) -> str:
-    """Per unit and constrained pair: margin, smallest distance, time inside the margin and time
-    penetrating, from the logged pair distances (empty string when no unit has any)."""
+    """Per unit and logged robot-obstacle pair: constrained or not, margin, smallest distance,
+    time inside the margin and time penetrating (empty string when no unit has a pair)."""
     rows = []
     for u in units:
         pc = u.log.pair_clearance
         if pc.shape[1] == 0:
             continue
         w = _unit_window(u)
-        pairs = u.log.meta.get("collision_pairs", []) or []
         eps = u.log.meta.get("collision_eps")
         dt = u.log.dt
-        for k in range(pc.shape[1]):
+        for k, (a, b, constrained) in enumerate(u.log.clearance_pairs):
             d = pc[w, k]
             d = d[np.isfinite(d)]
-            name = " / ".join(pairs[k]) if k < len(pairs) else f"pair {k + 1}"
-            rows.append([html.escape(u.label), html.escape(name),
+            rows.append([html.escape(u.label), html.escape(f"{a} / {b}" if b else a),
+                         "yes" if constrained else "no (obstacle not in this condition)",
                          fmt(eps, "mm"), fmt(float(d.min()) if d.size else None, "mm"),
                          fmt(float((d < eps).sum() * dt) if d.size and eps is not None else None, "{:.2f}"),
                          fmt(float((d < 0).sum() * dt) if d.size else None, "{:.2f}")])
     if not rows:
         return ""
-    note = ("Signed distance of each robot-obstacle pair the MPC constrains, in the controller's own "
-            "collision model (capsules), at the simulated configuration, every 10 ms; the constraint "
-            "asks for at least the margin over the horizon. See the clearance figure.")
-    return html_table("Collision constraint (pairs the MPC constrains)",
-                      ["condition / hole", "pair", "margin [mm]", "min distance [mm]",
-                       "time inside the margin [s]", "time penetrating [s]"], rows, note=note)
+    note = ("Signed distance of robot-obstacle pairs in the controller's own collision model "
+            "(capsules, planes), at the simulated configuration, every 10 ms: the pairs the MPC "
+            "constrains (to at least the margin over its horizon) and, in a condition without the "
+            "obstacle, the same pair as a witness of where the obstacle would be (negative: the body "
+            "is beyond the obstacle's surface). See the clearance figure.")
+    return html_table("Robot-obstacle distance (pairs of the collision constraint)",
+                      ["condition / hole", "pair", "constrained", "margin [mm]", "min distance [mm]",
+                       "time inside the margin [s]", "time beyond the surface [s]"], rows, note=note)
 
 
 # ---- figures ------------------------------------------------------------------------------------
@@ -365,7 +366,8 @@ def standard_figures(units: Sequence[Unit], conditions, fig_dir: Path,
                      "cone (bottom), without and with the wall.",
                      plots.plot_conditions_overlay(panels, fig_dir / "conditions_overlay.png")))
     figs.append(("Clearance over time: the distance of each pair the MPC constrains (in its collision "
-                 "model) against the constraint margin, and the simulated world's smallest robot-scene "
+                 "model; dashed: the same pair where the condition has no such obstacle, unconstrained) "
+                 "against the constraint margin, and the simulated world's smallest robot-scene "
                  "clearance (tip excluded; dotted where it is 100 mm or more, not measured beyond).",
                  plots.plot_clearance([(n, log, 0) for n, log, _ in conditions], fig_dir / "clearance.png")))
     figs.append(("MPC solve-time histogram; dashed: control period.",

@@ -17,10 +17,11 @@ A log is two tables and two dictionaries:
 * ``meta``: anything JSON-serialisable (scenario, condition, contact, obstacle, holes, mu,
   mpc_rate_hz, passes_completed, ...).
 
-Optionally, per physics step, ``pair_clearance`` (N, P): the signed distance [m] of each pair the
-MPC constrains (``meta["collision_pairs"]``, P pairs, in that order) in the controller's own
-collision model, sampled every few steps and held in between (NaN before the first sample). A log
-without constrained pairs, or written before this column existed, has P = 0.
+Optionally, per physics step, ``pair_clearance`` (N, P): the signed distance [m] of P robot-obstacle
+pairs in the controller's collision model (capsules), sampled every few steps and held in between
+(NaN before the first sample): the pairs of ``meta["clearance_pairs"]`` (each ``[robot, obstacle,
+constrained]``), or, without that key, those the MPC constrains (``meta["collision_pairs"]``), in
+that order. A log without such pairs, or written before this column existed, has P = 0.
 
 On disk (:meth:`RunLog.save`): ``<dir>/runlog.npz`` holds the arrays, ``<dir>/meta.json`` holds
 ``{"meta": ..., "limit_counters": ...}``.
@@ -180,6 +181,17 @@ class RunLog:
         """Unit outward normal ``n`` of hole ``hole_index`` (3,)."""
         n = np.asarray(self.holes[hole_index]["axis"], dtype=float)
         return n / np.linalg.norm(n)
+
+    @property
+    def clearance_pairs(self) -> list[tuple[str, str, bool]]:
+        """(robot body, obstacle, constrained by the MPC) of each column of ``pair_clearance``."""
+        m = self.meta
+        if m.get("clearance_pairs"):
+            out = [(str(p[0]), str(p[1]), bool(p[2]) if len(p) > 2 else True) for p in m["clearance_pairs"]]
+        else:
+            out = [(str(p[0]), str(p[1]), True) for p in m.get("collision_pairs", []) or []]
+        out += [(f"pair {k + 1}", "", True) for k in range(len(out), self.pair_clearance.shape[1])]
+        return out[: self.pair_clearance.shape[1]]
 
     def hole_center(self, hole_index: int) -> np.ndarray:
         return np.asarray(self.holes[hole_index]["center"], dtype=float)

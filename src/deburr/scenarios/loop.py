@@ -14,9 +14,9 @@ Per physics step (1 ms):
    is counted, and the MPC retries at its next tick.
 
 Every ``clearance_every`` steps (10 ms) the loop also measures the world's smallest robot-scene
-clearance and, given the controller's collision model, the signed distance of each pair the MPC
-constrains (``settings.collision_pairs``) at the true configuration: the quantity the collision
-constraint keeps above its margin. Both are logged (held between samples).
+clearance and, given a collision model, the signed distance of each of ``clearance_pairs`` (by
+default the pairs the MPC constrains, ``settings.collision_pairs``) at the true configuration: the
+quantity the collision constraint keeps above its margin. Both are logged (held between samples).
 """
 
 from __future__ import annotations
@@ -86,7 +86,7 @@ def _active_task(tasks: list[HoleTask], t: float) -> tuple[int, HoleTask]:
 def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], recorder: RunLogRecorder,
                     duration: float | None = None, video=None, clearance_every: int = 10,
                     progress: bool = True, label: str = "closed loop", collision_model=None,
-                    clearance_cutoff: float = 0.10) -> LoopStats:
+                    clearance_cutoff: float = 0.10, clearance_pairs=None) -> LoopStats:
     settings = mpc.settings
     dt_sim = world.dt
     period_steps = max(1, int(round(settings.period / dt_sim)))
@@ -100,9 +100,10 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     next_solve = 0
     clearance = float("nan")
     pair_dist = None
-    if collision_model is not None and settings.collision_pairs:
-        pair_distances = PairDistances(world.robot.model, collision_model, settings.collision_pairs)
-        pair_dist = np.full(len(settings.collision_pairs), np.nan)
+    watched = tuple(settings.collision_pairs if clearance_pairs is None else clearance_pairs)
+    if collision_model is not None and watched:
+        pair_distances = PairDistances(world.robot.model, collision_model, watched)
+        pair_dist = np.full(len(watched), np.nan)
     tip_ok, slip_run = True, 0
     slipped = [False] * len(tasks)  # per hole: has the tip left this hole's seat
     seated_once = [False] * len(tasks)  # per hole: has the tip been seated in it

@@ -60,12 +60,19 @@ def video_views(tasks: list[HoleTask]):
 def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], settings: MPCSettings, out: Path,
                 meta: dict, q_start: np.ndarray, world_params: WorldParams | None = None, seed: int = 0,
                 disturbances: tuple[Disturbance, ...] = (), video: bool = True, progress: bool = True,
-                duration: float | None = None, label: str = "closed loop", world_scene: Scene | None = None) -> Path:
+                duration: float | None = None, label: str = "closed loop", world_scene: Scene | None = None,
+                watch_pairs: tuple = (), watch_scene: Scene | None = None) -> Path:
     """Run ``tasks`` from ``q_start`` and save the run log (and video) into ``out``.
 
     ``world_scene`` (default ``scene``) is the scene the simulated world is built from: a different
-    one models a workpiece placed with a pose error the controller does not know."""
+    one models a workpiece placed with a pose error the controller does not know. The run log holds
+    the distance of every pair the MPC constrains and of ``watch_pairs`` (robot capsule, solid of
+    ``watch_scene``, default ``scene``; e.g. the forearm and a wall that this run leaves out), in the
+    controller's collision model."""
     cm = build_collision_model(robot, scene)
+    constrained = [tuple(p) for p in settings.collision_pairs]
+    watched = constrained + [tuple(p) for p in watch_pairs if tuple(p) not in constrained]
+    watch_cm = cm if watch_scene is None else build_collision_model(robot, watch_scene)
     world = World(robot, world_scene or scene, world_params or WorldParams(), SensorNoise(), seed=seed,
                   disturbances=disturbances)
     world.reset(q_start)
@@ -84,6 +91,7 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], settings
         "disturbances": [{"body": d.body, "wrench": d.wrench.tolist(), "t_start": d.t_start, "t_end": d.t_end}
                          for d in disturbances],
         "collision_eps": settings.collision_eps,
+        "clearance_pairs": [[a, b, (a, b) in constrained] for a, b in watched],
     })
     full = float(tasks[-1].t0 + tasks[-1].duration)
     total = duration if duration is not None else full
@@ -108,7 +116,7 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], settings
             print(f"deburr: no video ({exc})")
     try:
         run_closed_loop(world, mpc, tasks, rec, duration=duration, video=recorder, progress=progress, label=label,
-                        collision_model=cm)
+                        collision_model=watch_cm, clearance_pairs=watched)
     finally:
         if recorder is not None:
             recorder.close(progress=progress)

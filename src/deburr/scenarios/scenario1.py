@@ -79,6 +79,7 @@ def run_condition(cond: Condition, out: Path, scene: Scene | str = "scenario1", 
     has_wall = any(o.tag == WALL_TAG for o in scene.obstacles)
     if cond.obstacle and not has_wall:
         raise ConfigError(f"scene '{scene.name}' has no obstacle tagged '{WALL_TAG}' for --obstacle")
+    full_scene = scene
     if not cond.obstacle:
         scene = scene.without_tag(WALL_TAG)
     timing = timing or TaskTiming()
@@ -88,8 +89,11 @@ def run_condition(cond: Condition, out: Path, scene: Scene | str = "scenario1", 
     settings = replace(settings or MPCSettings(), contact=cond.contact, collision_pairs=pairs)
     meta = {"scenario": 1, "condition": cond.name, "obstacle": cond.obstacle, "repetition": repetition,
             "reference": "baseline joint interpolation to an IK solution"}
+    # without the wall, its distance to the forearm is still logged (where the wall would stand)
+    watch = tuple((FOREARM, o.name) for o in full_scene.obstacles if o.tag == WALL_TAG) if not cond.obstacle else ()
     return run_episode(robot, scene, [task], settings, out, meta, q_start, world_params=world_params,
-                       seed=repetition, video=video, progress=progress, duration=duration, label=cond.name)
+                       seed=repetition, video=video, progress=progress, duration=duration, label=cond.name,
+                       watch_pairs=watch, watch_scene=full_scene if watch else None)
 
 
 def write_scenario1_report(out: Path, runs: dict[str, Path], video: Path | None = None) -> dict:
