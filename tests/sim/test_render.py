@@ -90,3 +90,18 @@ def test_frame_view_keeps_base_arm_and_holes_in_the_picture(holes):
         assert depth > 0
         assert abs(d @ up / depth) < t and abs(d @ right / depth) < t * 16 / 9
     assert render.screen_side(v, holes.mean(axis=0)) == "right"
+
+
+def test_abort_writes_nothing(robot, scene, tmp_path):
+    from deburr.models.mujoco_world import build_mujoco
+
+    model = build_mujoco(robot, scene)
+    try:
+        rec = render.VideoRecorder(model, tmp_path / "x.mp4", width=160, height=96)
+    except render.RenderError as exc:
+        pytest.skip(f"no off-screen GL backend here: {exc}")
+    import mujoco
+
+    rec.capture(mujoco.MjData(model), force=True)
+    rec.abort()
+    assert not (tmp_path / "x.mp4").exists() and not (tmp_path / "x.png").exists()

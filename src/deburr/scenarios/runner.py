@@ -117,12 +117,19 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], settings
     try:
         run_closed_loop(world, mpc, tasks, rec, duration=duration, video=recorder, progress=progress, label=label,
                         collision_model=watch_cm, clearance_pairs=watched)
-    finally:
-        if recorder is not None:
+    except BaseException:
+        if recorder is not None:  # no half a minute of rendering after a failure or a Ctrl-C
+            recorder.abort()
+        raise
+    if recorder is not None:
+        frames = recorder.frames
+        try:
             recorder.close(progress=progress)
             rec.meta["video"] = {"file": recorder.path.name, "poster": recorder.poster_path.name,
-                                 "frames": recorder.frames, "width": recorder.width, "height": recorder.height,
+                                 "frames": frames, "width": recorder.width, "height": recorder.height,
                                  "render_s": recorder.render_s}
+        except Exception as exc:  # the run log matters more than its video
+            print(f"deburr: video not written ({type(exc).__name__}: {exc})")
     log = rec.finish()
     # force manipulability at each hole's deburring pose (mid-deburring configuration of the run)
     for i, t in enumerate(tasks):

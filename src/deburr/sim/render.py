@@ -271,6 +271,14 @@ class VideoRecorder:
             self.render_s = time.perf_counter() - w0
         return self.path
 
+    def abort(self) -> None:
+        """Drop the kept frames and release the writer and the GL context (no video is rendered)."""
+        self._frames.clear()
+        try:
+            self.close()
+        finally:
+            self.path.unlink(missing_ok=True)
+
     def __enter__(self) -> "VideoRecorder":
         return self
 
