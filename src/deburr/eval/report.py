@@ -243,7 +243,8 @@ def metrics_table(units: Sequence[Unit], paper: dict | None) -> str:
             "(&ge; 100: farther). &ndash;: not defined (no deburring sample).")
     if paper:
         note += " Paper values: " + html.escape(paper.get("source", "the paper")) + "."
-    return html_table("Metrics (simulation beside the paper)", headers, rows, paper_cols, note)
+    title = "Metrics (simulation beside the paper)" if paper_keys or has_note else "Metrics (simulation)"
+    return html_table(title, headers, rows, paper_cols, note)
 
 
 def summary_table(conditions: Sequence[tuple[str, RunLog, dict]], paper: dict | None) -> str:
