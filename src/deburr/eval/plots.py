@@ -380,16 +380,22 @@ def plot_clearance(panels: Sequence[Panel], path: str | Path) -> Path | None:
 
 def plot_solve_times(runs: Sequence[tuple[str, RunLog]], path: str | Path) -> Path | None:
     """Histogram of MPC solve wall times [ms] per run, with the control period 1/mpc_rate_hz.
-    None when no run has a solve."""
+    The axis ends at 1.2 x the 99.5th percentile (at least 2 periods); the solves beyond it are
+    counted in the legend. None when no run has a solve."""
     if not any(log.n_solves for _, log in runs):
         return None
     fig, ax = plt.subplots(figsize=(7, 3.5))
-    all_ms = np.concatenate([log.solve_ms for _, log in runs]) if runs else np.zeros(0)
-    bins = np.linspace(0.0, max(1.0, float(all_ms.max()) if all_ms.size else 1.0), 60)
+    all_ms = np.concatenate([log.solve_ms for _, log in runs])
+    rates = [float(log.meta["mpc_rate_hz"]) for _, log in runs if log.meta.get("mpc_rate_hz")]
+    top = max(1.0, 1.2 * float(np.percentile(all_ms, 99.5)), *(2000.0 / r for r in rates))
+    top = min(top, max(1.0, float(all_ms.max())))
+    bins = np.linspace(0.0, top, 60)
     periods = set()
     for name, log in runs:
         if log.n_solves:
-            ax.hist(log.solve_ms, bins=bins, histtype="step", lw=1.4, label=name)
+            beyond = int((log.solve_ms > top).sum())
+            extra = f" ({beyond} beyond {top:.0f} ms, max {log.solve_ms.max():.0f} ms)" if beyond else ""
+            ax.hist(np.minimum(log.solve_ms, top), bins=bins, histtype="step", lw=1.4, label=name + extra)
         rate = log.meta.get("mpc_rate_hz")
         if rate:
             periods.add(1000.0 / float(rate))
