@@ -90,6 +90,8 @@ def test_truncated_run_says_so_and_hides_the_paper(tmp_path):
     assert "&ge; 50" in page and ">50.0<" not in page  # a cap is a bound, not a measurement
     caps = list(_figures(page))
     assert not any(c.startswith("Path of the end effector") for c in caps)  # no insertion/deburring data
+    assert not any(c.startswith("Normal and tangential force") for c in caps)  # zero before contact
+    assert any(c.startswith("Clearance over time") for c in caps)
     assert not any(c.startswith("Force manipulability") for c in caps)
 
 

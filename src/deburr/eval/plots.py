@@ -240,8 +240,10 @@ def plot_force_timeseries(panels: Sequence[Panel], path: str | Path,
                           suptitle: str | None = None) -> Path | None:
     """Normal force (measured and true), |tangential| force, the cone bound mu*lambda_par and
     f_ref over the hole's steps, phases shaded and each pass marked, first slip marked; one row
-    per panel. Returns None when no panel has a step of its hole."""
-    panels = [pn for pn in panels if np.any(pn[1].hole_index == pn[2])]
+    per panel. Returns None when no panel reached the contact phases (insertion onwards) of its
+    hole: before them the forces are zero."""
+    contact = (Phase.INSERTION, Phase.DEBURRING, Phase.RETRACT)
+    panels = [pn for pn in panels if np.any((pn[1].hole_index == pn[2]) & np.isin(pn[1].phase, contact))]
     if not panels:
         return None
     n = len(panels)
