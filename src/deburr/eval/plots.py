@@ -166,13 +166,17 @@ def plot_xy_force(panels: Sequence[Panel], path: str | Path,
         hw = (half_width_m * scale if half_width_m else
               max(0.005 * scale, 1.15 * float(np.max(np.abs(pts - c[:2])))))
         lo, hi = c[:2] - hw, c[:2] + hw
-        # each pass labelled where the path is a quarter of the way through it
-        for t0, t1, lab in pass_windows(log, hole):
+        # each pass labelled on its own stretch of the path (a quarter, three quarters, ... through it)
+        for j, (t0, t1, lab) in enumerate(pass_windows(log, hole)):
             k = np.flatnonzero((t_m >= t0) & (t_m < t1))
             if k.size < 10:
                 continue
-            p_lab = xy[k[k.size // 4]]
-            ax.annotate(lab, p_lab, xytext=(p_lab + 0.12 * (p_lab - c[:2])), fontsize=8, ha="center",
+            p_lab = xy[k[min(k.size - 1, int(((0.25 + 0.5 * j) % 1.0) * k.size))]]
+            w = hi - lo
+            at = np.clip(p_lab + 0.12 * (p_lab - c[:2]), lo + [0.2 * w[0], 0.06 * w[1]],
+                         hi - [0.2 * w[0], 0.06 * w[1]])  # the label stays inside the view
+            ax.annotate(lab, p_lab, xytext=at, fontsize=8, ha="center", va="center",
+                        arrowprops=dict(arrowstyle="-", color="0.3", lw=0.8, shrinkA=0, shrinkB=2),
                         bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="0.6", alpha=0.85), zorder=6)
         notes = []
         for s in (log.meta.get("obstacle_segments_xy", []) or []) if plane == "xy" else []:
