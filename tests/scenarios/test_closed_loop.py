@@ -95,3 +95,44 @@ def test_a_plan_reaches_the_motors_after_its_measured_step_time(timing):
     assert applied.size and applied[0] == expected, (applied[:3], expected, log.solve_ms[:2])
     # a step longer than the 5 ms period is a counted deadline miss only with measured timing
     assert bool(log.deadline_miss[0]) == (timing == "measured")
+
+
+def test_constrained_pair_distance_is_logged():
+    import pinocchio as pin
+
+    from deburr.models.robot import FOREARM
+
+    robot = build_robot()
+    scene = load_scene("scenario1")
+    task = plan_hole(robot, scene, 0, Q_HOME, TaskTiming())
+    world = World(robot, scene, noise=SensorNoise.none())
+    world.reset(Q_HOME)
+    cm = build_collision_model(robot, scene)
+    pairs = ((FOREARM, "wall"),)
+    settings = MPCSettings(solve_timing="ideal", collision_pairs=pairs)
+    mpc = ForceFeedbackMPC(robot, cm, settings, Q_HOME)
+    rec = RunLogRecorder()
+    run_closed_loop(world, mpc, [task], rec, duration=0.03, progress=False, collision_model=cm)
+    log = rec.finish()
+    assert log.pair_clearance.shape == (log.n_steps, 1) and np.all(np.isfinite(log.pair_clearance))
+    # the first sample is the pair's distance at the start configuration, in the MPC's model
+    data, gdata = robot.model.createData(), pin.GeometryData(cm.geom_model)
+    pin.updateGeometryPlacements(robot.model, data, cm.geom_model, gdata, Q_HOME)
+    d0 = pin.computeDistance(cm.geom_model, gdata, cm.pair_index(FOREARM, "wall")).min_distance
+    assert log.pair_clearance[0, 0] == pytest.approx(d0, abs=1e-9) and 0.02 < d0 < 0.5
+    assert log.meta["clearance_cutoff_m"] == 0.10
+    assert log.meta["passes_completed"] == [False]  # stopped long before the passes
+
+
+def test_scenario1_without_wall_watches_where_the_wall_would_be(tmp_path):
+    from deburr.eval.runlog import RunLog
+    from deburr.scenarios.config import RunConfig
+    from deburr.scenarios.scenario1 import Condition, run_condition
+
+    d = run_condition(Condition("3d", False), tmp_path / "run", RunConfig.preset("scenario1", solve_timing="ideal"),
+                      duration=0.03, video=False, progress=False)
+    log = RunLog.load(d)
+    assert log.meta["collision_pairs"] == []
+    assert log.clearance_pairs == [("link5", "wall", False)]
+    assert np.all(np.isfinite(log.pair_clearance)) and log.pair_clearance.shape == (log.n_steps, 1)
+    assert log.meta["truncated"] is True and log.meta["duration_full_s"] > 10

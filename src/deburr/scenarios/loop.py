@@ -12,6 +12,11 @@ Per physics step (1 ms) (besides the seat, checked every step by :class:`~deburr
    libfranka's limit; the steps it acted on are counted); a failed, non-finite or out-of-limit
    solve never reaches the motors: the safe hold (gravity compensation + damping) takes over,
    is counted, and the MPC retries at its next tick.
+
+Every ``clearance_every`` steps (10 ms) the loop also measures the world's smallest robot-scene
+clearance and, given a collision model, the signed distance of each of ``clearance_pairs`` (by
+default the pairs the MPC constrains, ``settings.collision_pairs``) at the true configuration: the
+quantity the collision constraint keeps above its margin. Both are logged (held between samples).
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 from tqdm import tqdm
 
 from deburr.control.interp import RateLimiter, SafeHold, TorquePlan
@@ -36,6 +42,21 @@ from deburr.task.timeline import DEBURRING, INSERTION, HoleTask
 SEAT_SETTLE_S = 0.5  # [s] after the insertion starts, the tip must be in its seat
 
 
+class PairDistances:
+    """Signed distances [m] of the given (robot capsule, scene solid) pairs of a collision model."""
+
+    def __init__(self, robot_model, collision_model, pairs) -> None:
+        self.model = robot_model
+        self.gm = collision_model.geom_model
+        self.data = robot_model.createData()
+        self.gdata = pin.GeometryData(self.gm)
+        self.index = [collision_model.pair_index(a, b) for a, b in pairs]
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        pin.updateGeometryPlacements(self.model, self.data, self.gm, self.gdata, q)
+        return np.array([pin.computeDistance(self.gm, self.gdata, k).min_distance for k in self.index])
+
+
 @dataclass
 class LoopStats:
     wall_s: float
@@ -44,6 +65,16 @@ class LoopStats:
     @property
     def realtime_factor(self) -> float:
         return self.wall_s / self.sim_s if self.sim_s > 0 else float("nan")
+
+
+def _overlay(t: float, ref, task: HoleTask, f_normal: float) -> tuple[str, str]:
+    """The video's text overlay: (labels, values), one line each."""
+    phase = ref.phase.name.lower().replace("_", " ")
+    k = task.pass_index(t) if ref.phase == DEBURRING else -1
+    if 0 <= k < len(task.timing.tilts_deg):
+        phase += f", pass {k + 1} ({task.timing.tilts_deg[k]:g} deg)"
+    values = f"{t:5.2f} s\n{phase}\n{f_normal:5.1f} N (ref {ref.f_ref:.0f} N)"
+    return "time\nphase\nnormal force", values
 
 
 def _active_task(tasks: list[HoleTask], t: float) -> tuple[int, HoleTask]:
@@ -55,7 +86,8 @@ def _active_task(tasks: list[HoleTask], t: float) -> tuple[int, HoleTask]:
 
 def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], recorder: RunLogRecorder,
                     duration: float | None = None, video=None, clearance_every: int = 10,
-                    progress: bool = True, label: str = "closed loop") -> LoopStats:
+                    progress: bool = True, label: str = "closed loop", collision_model=None,
+                    clearance_cutoff: float = 0.10, clearance_pairs=None) -> LoopStats:
     settings = mpc.settings
     dt_sim = world.dt
     period_steps = max(1, int(round(settings.period / dt_sim)))
@@ -68,6 +100,11 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     pending: tuple[int, TorquePlan | None] | None = None  # (step at which it applies, plan)
     next_solve = 0
     clearance, clearance_pair = float("nan"), ("", "")
+    pair_dist = None
+    watched = tuple(settings.collision_pairs if clearance_pairs is None else clearance_pairs)
+    if collision_model is not None and watched:
+        pair_distances = PairDistances(world.robot.model, collision_model, watched)
+        pair_dist = np.full(len(watched), np.nan)
     # per hole: the slip / pass-completion rule, fed every physics step
     seat = [SeatMonitor(dt_sim, len(t.timing.tilts_deg)) for t in tasks]
     collided: list[dict] = [{} for _ in tasks]  # per hole: (robot geom, other geom) -> deepest penetration [m]
@@ -109,9 +146,11 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
         # -- record (state of this step, before it advances) ----------------------------------
         ref = task.at(t)
         if step % clearance_every == 0:
-            clearance, *clearance_pair = world.min_clearance()
+            clearance, *clearance_pair = world.min_clearance(clearance_cutoff)
             if clearance < min_clear[hi][0]:
                 min_clear[hi] = (clearance, *clearance_pair)
+            if pair_dist is not None:
+                pair_dist = pair_distances(world.data.qpos[:7])
         # the seat, every physics step (the contact list of this step and the tip centre: cheap)
         hc = world.hole_contact(task.hole)
         tip_ok = hc.in_hole
@@ -126,10 +165,10 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
             t, meas.q, meas.v, tau, world.tip_center(), world.true_tip_force(), lam, ref.p_ref, ref.f_ref,
             ref.phase, hi, clearance, bool(hits), tip_ok,
             seat[hi].slipped, ee_pos=world.data.site_xpos[ft_site], ee_ref=ref.p_ref - lever * ref.R_ref[:, 2],
-            q_ref=ref.q_ref,
+            q_ref=ref.q_ref, pair_clearance=pair_dist,
         )
-        if video is not None:
-            video.capture(world.data)
+        if video is not None and video.due(world.data.time):
+            video.capture(world.data, text=_overlay(t, ref, task, float(task.n @ lam)), inset_at=task.hole.center)
         world.step(tau)
         if step % 100 == 0:
             bar.update(100 if step else 1)
@@ -140,7 +179,13 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     recorder.count("torque_clips", int(lim.torque_clipped.sum()))
     recorder.count("torque_rate_violations", int(lim.torque_rate.sum()))
     recorder.count("velocity_violations", int(lim.velocity.sum()))
-    recorder.meta["passes_completed"] = [m.all_passes_complete for m in seat]
+    # a pass counts once the run reached its end (a run stopped during a pass did not complete it)
+    t_end = n_steps * dt_sim
+    recorder.meta["passes_completed"] = [
+        m.all_passes_complete and t_end >= task.t0 + task.bounds[DEBURRING] + task.timing.deburring - 1e-9
+        for m, task in zip(seat, tasks)
+    ]
+    recorder.meta["clearance_cutoff_m"] = clearance_cutoff  # a clearance of this value means "at least this"
     recorder.meta["seated_fraction"] = [m.seated_fraction for m in seat]
     recorder.meta["slip_episodes_s"] = [[(a * dt_sim, n * dt_sim) for a, n in m.episodes] for m in seat]
     recorder.meta["collision_bodies"] = [

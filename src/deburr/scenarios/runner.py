@@ -46,19 +46,37 @@ def obstacle_segments_xy(scene: Scene, around: np.ndarray, half_length: float = 
     return segs
 
 
+def video_views(tasks: list[HoleTask]):
+    """The video's camera (robot base and every hole in view), its close-up of the active hole and
+    the bottom corner for the close-up: the one away from the holes."""
+    from deburr.sim.render import View, frame_view, screen_side
+
+    holes = np.array([t.hole.center for t in tasks])
+    view = frame_view(np.zeros(3), holes)
+    inset = View(tuple(float(x) for x in tasks[0].hole.center), 0.15, view.azimuth, -35.0)
+    corner = "left" if screen_side(view, holes.mean(axis=0)) == "right" else "right"
+    return view, inset, corner
+
+
 def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: RunConfig, out: Path,
                 meta: dict, q_start: np.ndarray, disturbances: tuple[Disturbance, ...] = (), video: bool = True,
                 progress: bool = True, duration: float | None = None, label: str = "closed loop",
-                world_scene: Scene | None = None) -> Path:
+                world_scene: Scene | None = None, watch_pairs: tuple = (), watch_scene: Scene | None = None) -> Path:
     """Run ``tasks`` from ``q_start`` under ``config`` and save the run log, ``manifest.json`` (and video) into
     ``out``.
 
     ``world_scene`` (default ``scene``) is the scene the simulated world is built from: a different
-    one models a workpiece placed with a pose error the controller does not know."""
+    one models a workpiece placed with a pose error the controller does not know. The run log holds
+    the distance of every pair the MPC constrains and of ``watch_pairs`` (robot capsule, solid of
+    ``watch_scene``, default ``scene``; e.g. the forearm and a wall that this run leaves out), in the
+    controller's collision model."""
     started = utc_now()
     settings = config.mpc
     # the whole-body constraint also keeps the tip off the plates of the holes it is not working on
     cm = build_collision_model(robot, scene, tip_plates=settings.collision == "wholebody")
+    constrained = [tuple(p) for p in settings.collision_pairs]
+    watched = constrained + [tuple(p) for p in watch_pairs if tuple(p) not in constrained]
+    watch_cm = cm if watch_scene is None else build_collision_model(robot, watch_scene)
     world = World(robot, world_scene or scene, config.world, config.sensor, seed=config.seed,
                   disturbances=disturbances)
     world.reset(q_start)
@@ -78,24 +96,47 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: 
         "obstacle_segments_xy": obstacle_segments_xy(scene, tasks[0].hole.center),
         "disturbances": [{"body": d.body, "wrench": d.wrench.tolist(), "t_start": d.t_start, "t_end": d.t_end}
                          for d in disturbances],
+        "collision_eps": settings.collision_eps,
+        "clearance_pairs": [[a, b, (a, b) in constrained] for a, b in watched],
     })
-    total = duration if duration is not None else tasks[-1].t0 + tasks[-1].duration
-    rec = RunLogRecorder(capacity_steps=int(round(total / world.dt)) + 10, capacity_solves=int(total * settings.rate_hz) + 10,
+    full = float(tasks[-1].t0 + tasks[-1].duration)
+    total = duration if duration is not None else full
+    # a run asked to stop before the task's end says so (the report marks it and hides the paper's numbers)
+    meta.update({"duration_full_s": full, "duration_requested_s": float(total),
+                 "truncated": bool(total < full - 1e-9)})
+    rec = RunLogRecorder(capacity_steps=int(round(total / world.dt)) + 10,
+                         capacity_solves=int(total * settings.rate_hz) + 10,
                          meta=meta)
     out.mkdir(parents=True, exist_ok=True)
     recorder = None
     if video:
         from deburr.sim.render import RenderError, VideoRecorder
 
+        view, inset, corner = video_views(tasks)
+        first = tasks[0]
+        poster_t = first.t0 + first.bounds[DEBURRING] + 0.5 * first.timing.pass_duration  # mid first pass
         try:
-            recorder = VideoRecorder(world.model, out / "run.mp4", fps=25, width=640, height=360)
+            recorder = VideoRecorder(world.model, out / "run.mp4", fps=25, width=1280, height=720, view=view,
+                                     inset=inset, inset_corner=corner, poster_time=min(poster_t, total),
+                                     title=f"{meta.get('condition', label)} (simulated)")
         except RenderError as exc:
             print(f"deburr: no video ({exc})")
     try:
-        run_closed_loop(world, mpc, tasks, rec, duration=duration, video=recorder, progress=progress, label=label)
-    finally:
-        if recorder is not None:
-            recorder.close()
+        run_closed_loop(world, mpc, tasks, rec, duration=duration, video=recorder, progress=progress, label=label,
+                        collision_model=watch_cm, clearance_pairs=watched)
+    except BaseException:
+        if recorder is not None:  # no half a minute of rendering after a failure or a Ctrl-C
+            recorder.abort()
+        raise
+    if recorder is not None:
+        frames = recorder.frames
+        try:
+            recorder.close(progress=progress)
+            rec.meta["video"] = {"file": recorder.path.name, "poster": recorder.poster_path.name,
+                                 "frames": frames, "width": recorder.width, "height": recorder.height,
+                                 "render_s": recorder.render_s}
+        except Exception as exc:  # the run log matters more than its video
+            print(f"deburr: video not written ({type(exc).__name__}: {exc})")
     log = rec.finish()
     # force manipulability at each hole's deburring pose (mid-deburring configuration of the run)
     for i, t in enumerate(tasks):
