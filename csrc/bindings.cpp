@@ -30,6 +30,22 @@ std::shared_ptr<SoftContactActionModel> make_model(std::shared_ptr<SoftContactDy
                                                       terminal, to_ints(cost_kinds), to_ints(constraint_kinds), col);
 }
 
+std::shared_ptr<SoftContactActionModel> make_model_dims(std::shared_ptr<SoftContactDynamics> dyn, double dt,
+                                                        bool terminal, const bp::object& cost_kinds,
+                                                        const bp::object& constraint_kinds,
+                                                        const bp::object& collision,
+                                                        const bp::object& constraint_dims) {
+  std::shared_ptr<CollisionSet> col;
+  if (!collision.is_none()) col = bp::extract<std::shared_ptr<CollisionSet>>(collision);
+  return std::allocate_shared<SoftContactActionModel>(Eigen::aligned_allocator<SoftContactActionModel>(), dyn, dt,
+                                                      terminal, to_ints(cost_kinds), to_ints(constraint_kinds), col,
+                                                      to_ints(constraint_dims));
+}
+
+void set_constraint_matrix(SoftContactActionModel& self, std::size_t i, const Eigen::MatrixXd& A) {
+  self.set_constraint_matrix(i, A);
+}
+
 void calc3(SoftContactActionModel& self, const std::shared_ptr<ActionDataAbstract>& data, const Eigen::VectorXd& x,
            const Eigen::VectorXd& u) {
   self.calc(data, x, u);
@@ -99,6 +115,7 @@ BOOST_PYTHON_MODULE(_native) {
   bp::scope().attr("CON_TORQUE") = static_cast<int>(CON_TORQUE);
   bp::scope().attr("CON_JOINT") = static_cast<int>(CON_JOINT);
   bp::scope().attr("CON_COLLISION") = static_cast<int>(CON_COLLISION);
+  bp::scope().attr("CON_FRICTION_CONE") = static_cast<int>(CON_FRICTION_CONE);
 
   bp::class_<SoftContactDynamics, std::shared_ptr<SoftContactDynamics>, boost::noncopyable>(
       "SoftContactDynamics", "Soft-contact dynamics description shared by the nodes (parameters set from Python).",
@@ -128,6 +145,11 @@ BOOST_PYTHON_MODULE(_native) {
       .def("__init__", bp::make_constructor(&make_model, bp::default_call_policies(),
                                             bp::args("dynamics", "dt", "terminal", "cost_kinds", "constraint_kinds",
                                                      "collision")))
+      .def("__init__", bp::make_constructor(&make_model_dims, bp::default_call_policies(),
+                                            bp::args("dynamics", "dt", "terminal", "cost_kinds", "constraint_kinds",
+                                                     "collision", "constraint_dims")))
+      .def("set_constraint_matrix", &set_constraint_matrix, bp::args("self", "i", "A"),
+           "Rows A (ng, m) of friction-cone constraint i: g = A lambda.")
       .def("calc", &calc3, bp::args("self", "data", "x", "u"))
       .def("calc", &calc2, bp::args("self", "data", "x"))
       .def("calcDiff", &calcDiff3, bp::args("self", "data", "x", "u"))

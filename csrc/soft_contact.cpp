@@ -140,6 +140,13 @@ SoftContactActionModel::SoftContactActionModel(std::shared_ptr<SoftContactDynami
                                                const std::vector<int>& cost_kinds,
                                                const std::vector<int>& constraint_kinds,
                                                std::shared_ptr<CollisionSet> collision)
+    : SoftContactActionModel(dyn, dt, terminal, cost_kinds, constraint_kinds, collision, std::vector<int>()) {}
+
+SoftContactActionModel::SoftContactActionModel(std::shared_ptr<SoftContactDynamics> dyn, double dt, bool terminal,
+                                               const std::vector<int>& cost_kinds,
+                                               const std::vector<int>& constraint_kinds,
+                                               std::shared_ptr<CollisionSet> collision,
+                                               const std::vector<int>& constraint_dims)
     : Base(std::make_shared<crocoddyl::StateVectorTpl<double>>(dyn->nx), dyn->nv, 0, 0, 0, 0, 0),
       dyn_(dyn),
       dt_(dt),
@@ -163,7 +170,11 @@ SoftContactActionModel::SoftContactActionModel(std::shared_ptr<SoftContactDynami
     costs_.push_back(c);
     nr += c.nr;
   }
-  for (int kind : constraint_kinds) {
+  if (!constraint_dims.empty() && constraint_dims.size() != constraint_kinds.size())
+    throw std::invalid_argument("constraint_dims must be empty or have one entry per constraint");
+  for (std::size_t ci = 0; ci < constraint_kinds.size(); ++ci) {
+    const int kind = constraint_kinds[ci];
+    const int dim = constraint_dims.empty() ? 0 : constraint_dims[ci];
     ConstraintTerm c;
     c.kind = kind;
     switch (kind) {
@@ -180,6 +191,12 @@ SoftContactActionModel::SoftContactActionModel(std::shared_ptr<SoftContactDynami
           throw std::invalid_argument("collision constraint needs a collision set with at least one pair");
         c.ng = static_cast<int>(collision->pairs.size());
         c.uses_control = false;
+        break;
+      case CON_FRICTION_CONE:
+        if (dyn->m != 3) throw std::invalid_argument("the friction-cone constraint needs the 3D contact model");
+        c.ng = dim > 0 ? dim : 8;
+        c.uses_control = false;
+        c.A = MatrixXd::Zero(c.ng, dyn->m);
         break;
       default:
         throw std::invalid_argument("unknown constraint kind " + std::to_string(kind));
@@ -259,6 +276,15 @@ void SoftContactActionModel::set_bounds(const VectorXd& lb, const VectorXd& ub) 
     throw std::invalid_argument("constraint bounds must have ng entries");
   g_lb_ = lb;
   g_ub_ = ub;
+}
+
+void SoftContactActionModel::set_constraint_matrix(std::size_t i, const MatrixXd& A) {
+  if (i >= constraints_.size()) throw std::invalid_argument("constraint index out of range");
+  ConstraintTerm& c = constraints_[i];
+  if (c.kind != CON_FRICTION_CONE) throw std::invalid_argument("constraint " + std::to_string(i) + " takes no matrix");
+  if (A.rows() != c.ng || A.cols() != dyn_->m)
+    throw std::invalid_argument("friction-cone matrix must be (ng, m)");
+  c.A = A;
 }
 
 // ---------------------------------------------------------------------------------------------------
@@ -442,6 +468,9 @@ void SoftContactActionModel::eval(SoftContactActionData* d, bool terminal) {
         }
         break;
       }
+      case CON_FRICTION_CONE:
+        d->g.segment(k, c.ng).noalias() = c.A * d->lam;
+        break;
     }
     k += c.ng;
   }
@@ -536,6 +565,9 @@ void SoftContactActionModel::eval_diff(SoftContactActionData* d, bool terminal) 
           const Matrix3x Jp = d->Jj.topRows<3>() - skew(d->witness_p[j]) * d->Jj.bottomRows<3>();
           d->Gx.block(k + static_cast<int>(j), 0, 1, nq) = -(d->witness_n[j].transpose() * Jp);
         }
+        break;
+      case CON_FRICTION_CONE:
+        d->Gx.block(k, nq + nv, c.ng, m) = c.A;
         break;
     }
     k += c.ng;

@@ -40,7 +40,8 @@ enum CostKind {
 enum ConstraintKind {
   CON_TORQUE = 0,     // tau
   CON_JOINT = 1,      // q
-  CON_COLLISION = 2   // signed distances d_ij(q)
+  CON_COLLISION = 2,  // signed distances d_ij(q)
+  CON_FRICTION_CONE = 3  // linearised friction pyramid A lambda on the predicted force (3D model)
 };
 
 // The continuous soft-contact dynamics' fixed description and its parameters (shared by all nodes).
@@ -94,6 +95,7 @@ struct ConstraintTerm {
   int kind;
   int ng;
   bool uses_control;
+  MatrixXd A;  // CON_FRICTION_CONE: (ng, m) rows, g = A lambda
 };
 
 class SoftContactActionModel;
@@ -133,6 +135,11 @@ class SoftContactActionModel : public crocoddyl::ActionModelAbstractTpl<double> 
   SoftContactActionModel(std::shared_ptr<SoftContactDynamics> dyn, double dt, bool terminal,
                          const std::vector<int>& cost_kinds, const std::vector<int>& constraint_kinds,
                          std::shared_ptr<CollisionSet> collision);
+  // constraint_dims[i] > 0 sets the row count of constraint i where its kind does not fix it (the friction cone:
+  // one row per pyramid face; default 8)
+  SoftContactActionModel(std::shared_ptr<SoftContactDynamics> dyn, double dt, bool terminal,
+                         const std::vector<int>& cost_kinds, const std::vector<int>& constraint_kinds,
+                         std::shared_ptr<CollisionSet> collision, const std::vector<int>& constraint_dims);
 
   void calc(const std::shared_ptr<ActionDataAbstract>& data, const Eigen::Ref<const VectorXd>& x,
             const Eigen::Ref<const VectorXd>& u) override;
@@ -150,12 +157,15 @@ class SoftContactActionModel : public crocoddyl::ActionModelAbstractTpl<double> 
   // normal force (n (3), f_ref), tangential force n (3), state x_ref (nx), control: empty
   void set_cost_params(std::size_t i, const VectorXd& weight, const VectorXd& ref);
   void set_bounds(const VectorXd& lb, const VectorXd& ub);
+  // rows A (ng, m) of friction-cone constraint i (index among the constraints)
+  void set_constraint_matrix(std::size_t i, const MatrixXd& A);
 
   const std::shared_ptr<SoftContactDynamics>& get_dynamics() const { return dyn_; }
   double get_dt() const { return dt_; }
   bool get_terminal() const { return terminal_; }
   const std::vector<CostTerm>& get_costs() const { return costs_; }
   const std::shared_ptr<CollisionSet>& get_collision() const { return collision_; }
+  const std::vector<ConstraintTerm>& get_constraints() const { return constraints_; }
 
  private:
   void kinematics(SoftContactActionData* d, const Eigen::Ref<const VectorXd>& x);

@@ -43,6 +43,8 @@ def shifted_warm_start(t: float, t_prev: float, xs_prev: np.ndarray, us_prev: np
 # A plan asking for more than this multiple of a joint's torque limit is garbage and never reaches the
 # motors (fallback); below it, an unconverged iterate is saturated at the limits (counted).
 TORQUE_REJECT_RATIO = 1.5
+# [N] a predicted force farther than this outside the friction cone of mu_c counts as a violated plan
+CONE_TOL_N = 1e-3
 
 
 @dataclass
@@ -59,6 +61,8 @@ class MPCSettings:
     collision_eps: float = 0.01  # [m]
     solve_timing: str = "measured"  # "measured": a plan reaches the motors after its solve time; "ideal": at once
     solve_budget: float = 0.6  # [-] share of the MPC period the solver may use (it stops there); 0: no budget
+    friction_cone: bool = False  # friction pyramid on the predicted force (3D model only)
+    friction_cone_mu: float = 0.48  # [-] mu_c: the world's friction 0.6 times a safety factor 0.8
 
     def __post_init__(self) -> None:
         if self.contact not in ("1d", "3d"):
@@ -67,6 +71,8 @@ class MPCSettings:
             raise ConfigError(f"solve_timing must be 'measured' or 'ideal', got {self.solve_timing!r}")
         if not (self.rate_hz > 0 and self.horizon_s > 0 and self.n_nodes >= 1):
             raise ConfigError("MPC rate_hz, horizon_s and n_nodes must be positive")
+        if self.friction_cone and self.contact != "3d":
+            raise ConfigError("the friction cone needs the 3D contact model (contact='3d')")
 
     @property
     def dt(self) -> float:
@@ -97,6 +103,7 @@ class ForceFeedbackMPC:
             collision_pairs=tuple(s.collision_pairs), collision_eps=s.collision_eps,
             max_sqp_iters=s.max_sqp_iters, max_qp_iters=s.max_qp_iters,
             max_solve_time=s.solve_budget * s.period if s.solve_budget > 0 else float("inf"),
+            friction_cone=s.friction_cone, friction_cone_mu=s.friction_cone_mu,
         )
         x0 = np.concatenate([q0, np.zeros(7), np.zeros(self.m)])
         self.ocp = build_ocp(robot, collision_model, cfg, x0)
@@ -104,6 +111,10 @@ class ForceFeedbackMPC:
         self._last: tuple[float, SolveResult] | None = None
         self._weights_key: tuple | None = None
         self.clipped_plans = 0  # plans saturated at the torque limits  # (prev_phase, phase, blend) per node of the weights in place
+        # friction cone: in-contact plans whose predicted force (nodes 1..N) leaves the round cone of mu_c by more
+        # than CONE_TOL_N, and the largest |lambda_perp| - mu_c lambda_par seen [N]
+        self.cone_violations = 0
+        self.cone_margin_max = float("-inf")
         self.n = np.array([0.0, 0.0, 1.0])
 
     # ------------------------------------------------------------------------------------------
@@ -178,6 +189,10 @@ class ForceFeedbackMPC:
             self._last = None
             return StepOutput(None, res, f"torque plan at {excess:.2f} x the limits", refs)
         self._last = (t, res)
+        if self.ocp.cone_constraints and refs[0].in_contact:
+            margin = self.ocp.predicted_cone_margin(res.xs)
+            self.cone_margin_max = max(self.cone_margin_max, margin)
+            self.cone_violations += int(margin > CONE_TOL_N)
         # an iterate stopped by the time budget may overshoot the torque bounds a little: saturate it
         self.clipped_plans += int(excess > 1.0)
         return StepOutput(TorquePlan(t, self.settings.dt, np.clip(res.us, -lim, lim)), res, "", refs)

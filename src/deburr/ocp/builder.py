@@ -18,7 +18,8 @@ from deburr.contact.action import SoftContactActionModel
 from deburr.contact.soft import ContactParams, SoftContactDynamics
 from deburr.models.errors import ConfigError
 from deburr.models.robot import RobotModel
-from deburr.ocp.constraints import CollisionConstraint, JointLimitConstraint, TorqueLimitConstraint
+from deburr.ocp.constraints import (CollisionConstraint, FrictionConeConstraint, JointLimitConstraint,
+                                    TorqueLimitConstraint)
 from deburr.ocp.phases import DEBURRING_WEIGHTS, PhaseWeights
 from deburr.ocp.residuals import (
     GravityControlResidual,
@@ -53,6 +54,10 @@ class OCPConfig:
     eps_rel: float = 0.0  # QP relative tolerance
     max_solve_time: float = float("inf")  # [s] wall-time budget of one solve (the solver stops when reached)
     backend: str = "native"  # "native": C++ action models (deburr.native) | "python": the Python reference
+    # friction pyramid on the predicted force (3D model), nodes 1..N while the contact model is on
+    friction_cone: bool = False
+    friction_cone_mu: float = 0.48  # [-] mu_c: the world's 0.6 times a safety factor 0.8
+    friction_cone_faces: int = 8
 
     def __post_init__(self) -> None:
         if self.contact not in ("1d", "3d"):
@@ -73,6 +78,11 @@ class OCPConfig:
                 raise ConfigError(f"OCPConfig.{name} must be a number >= 0, got {v!r}")
         if self.backend not in ("native", "python"):
             raise ConfigError(f"OCPConfig.backend must be 'native' or 'python', got {self.backend!r}")
+        if self.friction_cone and self.contact != "3d":
+            raise ConfigError("OCPConfig.friction_cone needs contact='3d' (the 1D force has no tangential part)")
+        if not (isinstance(self.friction_cone_mu, (int, float)) and np.isfinite(self.friction_cone_mu)
+                and self.friction_cone_mu > 0):
+            raise ConfigError(f"OCPConfig.friction_cone_mu must be > 0, got {self.friction_cone_mu!r}")
         if not isinstance(self.weights, PhaseWeights):
             raise ConfigError("OCPConfig.weights must be a PhaseWeights")
         self.collision_pairs = tuple(tuple(p) for p in self.collision_pairs)
@@ -164,6 +174,7 @@ class OCP:
         if config.collision_pairs and collision_model is None:
             raise ConfigError("OCPConfig.collision_pairs is set but no collision model was given")
         self.nodes: list[NodeTerms] = []
+        self.cone_constraints: list[tuple[int, FrictionConeConstraint]] = []  # (node, constraint)
         running = []
         for k in range(self.N + 1):
             terminal = k == self.N
@@ -176,6 +187,12 @@ class OCP:
                 cons.append(JointLimitConstraint(dyn, robot.q_lower, robot.q_upper, config.joint_limit_margin))
             if config.collision_pairs:
                 cons.append(CollisionConstraint(dyn, collision_model, config.collision_pairs, config.collision_eps))
+            if config.friction_cone and k >= 1:
+                # not on node 0: its force is the measured one, which the solver cannot change
+                cone = FrictionConeConstraint(dyn, config.friction_cone_mu, config.friction_cone_faces,
+                                              active=dyn.contact_active)
+                cons.append(cone)
+                self.cone_constraints.append((k, cone))
             model = SoftContactActionModel(dyn, config.dt, terms.costs(), cons, terminal=terminal)
             self.nodes.append(terms)
             if terminal:
@@ -262,7 +279,31 @@ class OCP:
             x = self._per_node(x_ref, "x_ref", (self.nx,))
             for terms, xk in zip(self.nodes, x):
                 terms.state.x_ref = xk.copy()
+        self._sync_cone()
         self._sync_native()
+
+    def _sync_cone(self) -> None:
+        """Friction-cone rows on while the contact model is on, off (upper bound +BIG) in free motion."""
+        active = bool(self.dyn.contact_active)
+        models = self.models()
+        for k, con in self.cone_constraints:
+            if con.active != active:
+                con.set_active(active)
+                models[k].refresh_bounds()
+                if self.native_models is not None:
+                    self._native.push_params(models[k], self.native_models[k])
+
+    def predicted_cone_margin(self, xs: np.ndarray | None = None) -> float:
+        """max over nodes 1..N of |lambda_perp| - mu_c lambda_par [N] of the predicted forces (``xs``, default the
+        last solve): <= 0 when every predicted force is inside the round cone of mu_c; nan without a cone."""
+        if not self.cone_constraints:
+            return float("nan")
+        xs = self.last.xs if xs is None else np.asarray(xs)
+        lam = xs[1:, self.nx - self.m:]
+        n = self.dyn.n
+        par = lam @ n
+        perp = np.linalg.norm(lam - par[:, None] * n[None, :], axis=1)
+        return float(np.max(perp - self.config.friction_cone_mu * par))
 
     def _sync_native(self) -> None:
         """Copy the Python terms' weights, references and bounds, and the dynamics' parameters, into the native
@@ -301,6 +342,7 @@ class OCP:
             raise ConfigError(f"warm start needs {self.N + 1} states and {self.N} controls, "
                               f"got {len(xs_init)} and {len(us_init)}")
         xs_init[0] = x0.copy()
+        self._sync_cone()
         if self.native_models is not None:
             self._native.push_dynamics(self.dyn, self.dyn.native)  # also catches parameters written directly on self.dyn
         iters = max_sqp_iters or self.config.max_sqp_iters

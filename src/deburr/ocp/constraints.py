@@ -145,3 +145,85 @@ class CollisionConstraint:
             Jp = Jj[:3] - skew(p_robot) @ Jj[3:]  # world linear Jacobian of the robot witness point
             G[k, : self.dyn.nq] = -n_out @ Jp
         return G, None
+
+
+def tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors (t1, t2) with (t1, t2, n) a right-handed orthonormal frame (deterministic in n)."""
+    n = np.asarray(n, dtype=float).reshape(3)
+    n = n / np.linalg.norm(n)
+    e = np.zeros(3)
+    e[int(np.argmin(np.abs(n)))] = 1.0
+    t1 = e - n * (n @ e)
+    t1 /= np.linalg.norm(t1)
+    return t1, np.cross(n, t1)
+
+
+def friction_pyramid(n: np.ndarray, mu: float, faces: int = 8) -> np.ndarray:
+    """Rows A (faces, 3) of the inner linearised friction pyramid ``A f <= 0`` around the axis ``n``.
+
+    Row i is ``d_i^T - mu cos(pi / F) n^T`` with d_i = cos(2 pi i / F) t1 + sin(2 pi i / F) t2 the
+    face directions in the plane orthogonal to n. The polygon ``d_i^T f_perp <= mu cos(pi/F) f_par``
+    is inscribed in the circle of radius ``mu f_par`` (its vertices lie on the circle): every force
+    inside the pyramid is inside the round cone ``|f_perp| <= mu f_par`` (inner approximation; in
+    the worst direction it allows ``mu cos(pi/F)``, 0.924 mu with 8 faces). Opposite faces sum to
+    ``-2 mu cos(pi/F) f_par <= 0``, so the pyramid also holds ``f_par >= 0``.
+    """
+    t1, t2 = tangent_basis(n)
+    n = np.asarray(n, dtype=float).reshape(3)
+    n = n / np.linalg.norm(n)
+    ang = 2.0 * np.pi * np.arange(faces) / faces
+    d = np.cos(ang)[:, None] * t1[None, :] + np.sin(ang)[:, None] * t2[None, :]
+    return d - mu * np.cos(np.pi / faces) * n[None, :]
+
+
+class FrictionConeConstraint:
+    """The predicted contact force of the 3D model inside a friction pyramid about the hole axis.
+
+    Rows ``g = A(n) lambda <= 0`` (:func:`friction_pyramid`, inner approximation of
+    ``|lambda_perp| <= mu_c lambda_par``), n the dynamics' current contact direction. While the
+    contact model is off (free motion) the rows are switched off (:meth:`set_active`: upper bound
+    +BIG): the force state is then held at zero, where the pyramid would be active at its apex.
+    """
+
+    name = "friction_cone"
+    uses_control = False
+
+    def __init__(self, dyn: SoftContactDynamics, mu: float, faces: int = 8, active: bool = True):
+        if dyn.m != 3:
+            raise ConfigError("the friction-cone constraint needs the 3D contact model (the 1D force has no "
+                              "tangential part)")
+        if not (isinstance(mu, (int, float)) and np.isfinite(mu) and mu > 0):
+            raise ConfigError(f"friction-cone mu must be a number > 0, got {mu!r}")
+        if not (isinstance(faces, int) and faces >= 4 and faces % 2 == 0):
+            raise ConfigError(f"friction-cone faces must be an even integer >= 4, got {faces!r}")
+        self.dyn = dyn
+        self.mu = float(mu)  # [-] mu_c of the constraint (the world's mu times a safety factor)
+        self.faces = int(faces)
+        self.ng = self.faces
+        self.lb = np.full(self.ng, -BIG)
+        self.ub = np.zeros(self.ng)
+        self.active = True
+        self.set_active(active)
+        self._n_key = None
+        self._A = None
+
+    def set_active(self, active: bool) -> None:
+        self.active = bool(active)
+        self.ub[:] = 0.0 if self.active else BIG
+
+    @property
+    def A(self) -> np.ndarray:
+        """(faces, 3) rows about the dynamics' current normal."""
+        key = tuple(np.asarray(self.dyn.n, dtype=float))
+        if key != self._n_key:
+            self._A = friction_pyramid(self.dyn.n, self.mu, self.faces)
+            self._n_key = key
+        return self._A
+
+    def calc(self, ctx):
+        return self.A @ ctx.lam
+
+    def calc_diff(self, ctx):
+        G = np.zeros((self.ng, self.dyn.nx))
+        G[:, self.dyn.nq + self.dyn.nv:] = self.A
+        return G, None

@@ -11,7 +11,8 @@ import numpy as np
 
 from deburr.native import (CollisionSet, LinkedDynamics, NativeDynamics, SoftContactActionModel, _native,
                            native_dynamics, push_dynamics)
-from deburr.ocp.constraints import CollisionConstraint, JointLimitConstraint, TorqueLimitConstraint
+from deburr.ocp.constraints import (CollisionConstraint, FrictionConeConstraint, JointLimitConstraint,
+                                    TorqueLimitConstraint)
 from deburr.ocp.residuals import (
     GravityControlResidual,
     NormalForceResidual,
@@ -35,6 +36,7 @@ _CONSTRAINT_KINDS = {
     TorqueLimitConstraint: _native.CON_TORQUE,
     JointLimitConstraint: _native.CON_JOINT,
     CollisionConstraint: _native.CON_COLLISION,
+    FrictionConeConstraint: _native.CON_FRICTION_CONE,
 }
 
 
@@ -72,7 +74,13 @@ def native_twin(model, ndyn: NativeDynamics | None = None, collision_cache: dict
                 raise TypeError("the native model takes at most one collision constraint per node")
             collision = _collision_set(con, cache)
         con_kinds.append(kind)
-    nmodel = SoftContactActionModel(ndyn, float(model.dt), bool(model.terminal), cost_kinds, con_kinds, collision)
+    if any(isinstance(c, FrictionConeConstraint) for c in model.constraints):
+        # the cone's row count is its number of pyramid faces (0: the kind fixes it)
+        dims = [c.ng if isinstance(c, FrictionConeConstraint) else 0 for c in model.constraints]
+        nmodel = SoftContactActionModel(ndyn, float(model.dt), bool(model.terminal), cost_kinds, con_kinds, collision,
+                                        dims)
+    else:
+        nmodel = SoftContactActionModel(ndyn, float(model.dt), bool(model.terminal), cost_kinds, con_kinds, collision)
     push_params(model, nmodel)
     return nmodel
 
@@ -95,6 +103,9 @@ def push_params(model, nmodel) -> None:
     """Copy the current weights, references and constraint bounds of Python ``model`` into C++ ``nmodel``."""
     for i, term in enumerate(model.costs):
         nmodel.set_cost_params(i, np.asarray(term.weight, dtype=float), _cost_ref(term))
+    for i, con in enumerate(model.constraints):
+        if isinstance(con, FrictionConeConstraint):
+            nmodel.set_constraint_matrix(i, np.asarray(con.A, dtype=float))
     if model.constraints:
         lb = np.concatenate([np.asarray(c.lb, dtype=float) for c in model.constraints])
         ub = np.concatenate([np.asarray(c.ub, dtype=float) for c in model.constraints])

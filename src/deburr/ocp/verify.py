@@ -19,7 +19,8 @@ from deburr.contact.soft import ContactParams, SoftContactDynamics
 from deburr.models.geometry import build_collision_model
 from deburr.models.robot import Q_HOME, build_robot
 from deburr.models.scene import parse_scene
-from deburr.ocp.constraints import CollisionConstraint, JointLimitConstraint, TorqueLimitConstraint
+from deburr.ocp.constraints import (CollisionConstraint, FrictionConeConstraint, JointLimitConstraint,
+                                    TorqueLimitConstraint, friction_pyramid)
 from deburr.ocp.residuals import (
     GravityControlResidual,
     NormalForceResidual,
@@ -79,6 +80,23 @@ def _ctx(dyn, term, x, u):
     return ctx
 
 
+def pyramid_excess(rng, n_dirs: int = 20, n_forces: int = 2000, mu: float = 0.48, faces: int = 8) -> float:
+    """Largest |f_perp| / f_par - mu over random forces inside the pyramid ``A f <= 0`` (random axes): <= 0 for an
+    inner approximation (its vertices lie on the round cone)."""
+    worst = -np.inf
+    for _ in range(n_dirs):
+        n = rng.normal(size=3)
+        n /= np.linalg.norm(n)
+        A = friction_pyramid(n, mu, faces)
+        f = rng.normal(size=(n_forces, 3)) * [1.0, 1.0, 1.0] + 2.0 * n  # around the axis
+        inside = np.all(f @ A.T <= 0.0, axis=1)
+        par = f[inside] @ n
+        perp = np.linalg.norm(f[inside] - par[:, None] * n[None, :], axis=1)
+        if inside.any():
+            worst = max(worst, float(np.max(perp / par - mu)))
+    return max(worst, 0.0)
+
+
 def derivative_checks(seed: int = 0) -> list[dict]:
     rng = np.random.default_rng(seed)
     robot = build_robot()
@@ -125,6 +143,18 @@ def derivative_checks(seed: int = 0) -> list[dict]:
         worst = max(worst, float(np.abs(Gx - num).max()))
         done += 1
     rows.append(_row("collision distance gradient (plane, box, capsule)", worst, 1e-5))
+    # friction cone: Jacobian of the pyramid rows, and the pyramid inside the round cone (inner approximation)
+    dyn = _dyn(model, "3d", 0.0)
+    con = FrictionConeConstraint(dyn, 0.48, faces=8)
+    worst = 0.0
+    for _ in range(N_SAMPLES):
+        x, u = _sample(rng, 3)
+        ctx = _ctx(dyn, con, x, u)
+        Gx, _ = con.calc_diff(ctx)
+        num = central_jacobian(lambda xx: con.calc(_ctx(dyn, con, xx, u)), x)
+        worst = max(worst, float(np.abs(Gx - num).max()))
+    rows.append(_row("friction cone rows A lambda (8-face pyramid)", worst, 1e-6))
+    rows.append(_row("friction pyramid inside the round cone (max excess [-])", pyramid_excess(rng), 1e-12))
     # full action models
     for kind in ("1d", "3d"):
         for kappa in (0.0, 5.0):
@@ -133,6 +163,8 @@ def derivative_checks(seed: int = 0) -> list[dict]:
                 terms = [t for t in _residuals(dyn, rng) if not (terminal and t.uses_control)]
                 cons = [JointLimitConstraint(dyn, robot.q_lower, robot.q_upper),
                         CollisionConstraint(dyn, cm, CHECK_PAIRS[:2])]
+                if kind == "3d":
+                    cons.append(FrictionConeConstraint(dyn, 0.48))
                 if not terminal:
                     cons.insert(0, TorqueLimitConstraint(dyn, robot.torque_limit))
                 am = SoftContactActionModel(dyn, 0.02, terms, cons, terminal=terminal)
