@@ -4,7 +4,9 @@ clearance, MPC timing, actuator limits.
 Sign convention (see :mod:`deburr.eval.runlog`): ``lambda`` is the force of the environment on the
 robot, world frame; with the hole axis ``n`` the normal force is ``lambda_par = n @ lambda``
 (positive when pressing) and the tangential force is ``lambda_perp = (I - n n^T) lambda``. The
-friction-cone condition is ``|lambda_perp| <= mu * lambda_par``.
+friction-cone condition is ``|lambda_perp| <= mu * lambda_par``, mu the world's friction coefficient
+recorded in the run meta (``meta["mu"]``). The force metrics come twice: on the measured force (F/T
+sensor, filtered, what the controller sees) and on the simulator's true contact force (``*_true``).
 
 Every value returned is a plain ``float``/``int``/``bool`` (or a dict of them); an undefined value
 (no deburring sample, no clearance computed) is ``nan`` and is written as ``null`` in JSON.
@@ -21,6 +23,8 @@ HOLE_METRIC_KEYS = (
     "normal_force_rmse_true_N",
     "tangential_to_normal_max",
     "friction_cone_violation_s",
+    "tangential_to_normal_max_true",
+    "friction_cone_violation_true_s",
     "slip",
     "collision",
     "min_clearance_m",
@@ -34,7 +38,7 @@ SOLVE_PERCENTILE_KEYS = ("p50", "p90", "p99", "max")
 # extra keys by scenario
 SCENARIO_EXTRA_KEYS = {2: ("force_manipulability",), 3: ("time_to_reach_s",)}
 
-MU_DEFAULT = 0.6  # friction coefficient of the paper [-]
+MU_DEFAULT = 0.6  # friction coefficient of the paper [-], used only when the run meta records none
 MIN_NORMAL_FOR_RATIO_N = 1.0  # [N] tangential/normal ratio only where lambda_par exceeds this
 
 
@@ -153,11 +157,15 @@ def hole_metrics(log: RunLog, hole_index: int, include_unassigned: bool = False)
     deb = in_hole & (log.phase == Phase.DEBURRING)
 
     par, tan = normal_tangential(log.force_meas[deb], n)
-    par_true, _ = normal_tangential(log.force_true[deb], n)
+    par_true, tan_true = normal_tangential(log.force_true[deb], n)
     f_ref = log.f_ref[deb]
     pressing = par > MIN_NORMAL_FOR_RATIO_N
     ratio_max = float(np.max(tan[pressing] / par[pressing])) if pressing.any() else float("nan")
+    pressing_true = par_true > MIN_NORMAL_FOR_RATIO_N
+    ratio_max_true = (float(np.max(tan_true[pressing_true] / par_true[pressing_true])) if pressing_true.any()
+                      else float("nan"))
     cone_violation = tan > mu * par
+    cone_violation_true = tan_true > mu * par_true
     dt = log.dt
 
     clearance = log.clearance[window]
@@ -173,6 +181,8 @@ def hole_metrics(log: RunLog, hole_index: int, include_unassigned: bool = False)
         "normal_force_rmse_true_N": _rms(par_true - f_ref),
         "tangential_to_normal_max": ratio_max,
         "friction_cone_violation_s": float(cone_violation.sum() * dt) if deb.any() else 0.0,
+        "tangential_to_normal_max_true": ratio_max_true,
+        "friction_cone_violation_true_s": float(cone_violation_true.sum() * dt) if deb.any() else 0.0,
         "slip": slip,
         "collision": collision,
         "min_clearance_m": float(np.min(clearance[finite])) if finite.any() else float("nan"),
@@ -182,6 +192,8 @@ def hole_metrics(log: RunLog, hole_index: int, include_unassigned: bool = False)
         "fallbacks": int(log.fallback[smask].sum()),
         "limit_violations": limit_violations(log, window),
     }
+    if "plan_cone_violations" in log.meta:  # a controller with the friction cone: its plans outside mu_c
+        out["plan_cone_violations"] = int(log.meta["plan_cone_violations"])
     scenario = log.meta.get("scenario")
     hole = log.holes[hole_index]
     if scenario == 2 or "force_manipulability" in hole:
