@@ -46,13 +46,16 @@ def _num(x, spec: str = ".2f") -> str:
 
 def _print_summary(metrics: dict) -> None:
     rows = metrics.items() if "normal_force_rmse_N" not in metrics else [("run", metrics)]
-    print(f"{'condition':<24} {'RMSE [N]':>9} {'|Ft|/Fn max':>11} {'cone viol [s]':>13} {'slip':>5} "
+    print(f"{'condition':<24} {'RMSE [N]':>9} {'true':>6} {'|Ft|/Fn max':>11} {'true':>6} {'cone viol [s]':>13} "
+          f"{'true':>6} {'slip':>5} "
           f"{'collision':>9} {'clear [mm]':>10} {'success':>7} {'step p50/p99 [ms]':>19} {'misses':>6} {'fallb':>5}")
     for name, m in rows:
         t = m["mpc_solve_ms"]
         clear = None if m["min_clearance_m"] is None else 1e3 * m["min_clearance_m"]
-        print(f"{str(name):<24} {_num(m['normal_force_rmse_N']):>9} {_num(m['tangential_to_normal_max']):>11} "
-              f"{_num(m['friction_cone_violation_s']):>13} {str(m['slip']):>5} {str(m['collision']):>9} "
+        print(f"{str(name):<24} {_num(m['normal_force_rmse_N']):>9} {_num(m.get('normal_force_rmse_true_N')):>6} "
+              f"{_num(m['tangential_to_normal_max']):>11} {_num(m.get('tangential_to_normal_max_true')):>6} "
+              f"{_num(m['friction_cone_violation_s']):>13} {_num(m.get('friction_cone_violation_true_s')):>6} "
+              f"{str(m['slip']):>5} {str(m['collision']):>9} "
               f"{_num(clear, '.1f'):>10} {str(m['success']):>7} {_num(t['p50'], '.1f'):>9}/{_num(t['p99'], '.1f'):<9} "
               f"{m['deadline_misses']:>6} {m['fallbacks']:>5}")
 
@@ -90,9 +93,30 @@ def _cmd_scenario(args) -> int:
         _print_holes(metrics)
     else:
         from deburr.control.mpc import MPCSettings
-        from deburr.scenarios.scenario1 import ALL_CONDITIONS, Condition, run_condition, write_scenario1_report
+        from deburr.scenarios.scenario1 import (ALL_CONDITIONS, Condition, comparison_conditions, run_condition,
+                                                write_scenario1_report)
 
-        conds = ALL_CONDITIONS if args.all else [Condition(args.contact, args.obstacle)]
+        cone = args.friction_cone
+        if cone and (args.contact != "3d" or args.controller != "ffmpc") and not args.all:
+            raise ConfigError("--friction-cone needs --contact 3d and the ffmpc controller")
+        if args.controllers is not None:
+            if not args.all:
+                raise ConfigError("--controllers goes with --all (use --controller for one run)")
+            names = [c.strip() for c in args.controllers.split(",") if c.strip()]
+            bad = [c for c in names if c not in ("ffmpc", "classical")]
+            if bad or not names:
+                raise ConfigError(f"--controllers: a comma list of ffmpc, classical, got {args.controllers!r}")
+            walls = (True,) if args.wall_only else (False, True)
+            conds = comparison_conditions(tuple(names), walls)
+        elif args.all:
+            conds = [replace(c, friction_cone=cone and c.contact == "3d") for c in ALL_CONDITIONS]
+        else:
+            conds = [Condition(args.contact, args.obstacle, controller=args.controller, friction_cone=cone)]
+        options = {}
+        if args.assumed_stiffness is not None:
+            options["assumed_stiffness"] = args.assumed_stiffness
+        if args.position_scale is not None:
+            options["position_scale"] = args.position_scale
         settings = MPCSettings(solve_timing=args.solve_timing)
         runs, video_file = {}, None
         for cond in conds:
@@ -100,7 +124,8 @@ def _cmd_scenario(args) -> int:
                 name = cond.name if args.repetitions == 1 else f"{cond.name} (rep {rep + 1})"
                 d = out / cond.slug / f"rep{rep + 1}"
                 run_condition(cond, d, scene=args.scene or "scenario1", repetition=rep, settings=settings,
-                              video=video and rep == 0, duration=args.duration)
+                              video=video and rep == 0, duration=args.duration,
+                              controller_options=options if cond.controller == "classical" else None)
                 runs[name] = d
                 if (d / "run.mp4").exists() and (video_file is None or (cond.obstacle and cond.contact == "3d")):
                     video_file = d / "run.mp4"
@@ -148,6 +173,19 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--obstacle", dest="obstacle", action="store_true", default=True, help="with the wall (default)")
     g.add_argument("--no-obstacle", dest="obstacle", action="store_false", help="without the wall")
     p.add_argument("--all", action="store_true", help="run the four conditions (1D/3D x no wall/wall)")
+    p.add_argument("--controller", choices=["ffmpc", "classical"], default="ffmpc",
+                   help="scenario 1: the force-feedback MPC (default) or the classical rigid pose-tracking MPC")
+    p.add_argument("--controllers", default=None, metavar="LIST",
+                   help="scenario 1 with --all: comma list of ffmpc,classical; per wall setting the rows 1D, 3D, "
+                        "3D + friction cone (ffmpc) and classical")
+    p.add_argument("--wall-only", action="store_true", help="scenario 1 with --controllers: only the wall condition")
+    p.add_argument("--friction-cone", dest="friction_cone", action="store_true", default=False,
+                   help="scenario 1, 3D ffmpc: the friction pyramid (mu_c = 0.8 x 0.6) on the predicted force")
+    p.add_argument("--no-friction-cone", dest="friction_cone", action="store_false", help="without it (default)")
+    p.add_argument("--assumed-stiffness", type=float, default=None,
+                   help="classical: the contact stiffness K [N/m] it assumes (reference offset f_ref / K; default 3000)")
+    p.add_argument("--position-scale", type=float, default=None,
+                   help="classical: factor on the phases' position weights (default 1)")
     p.add_argument("--repetitions", type=int, default=1)
     p.add_argument("--scene", default=None,
                    help="shipped scene name or YAML file (scenario 1: first hole; default scenario1 / workpiece)")

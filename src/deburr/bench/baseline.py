@@ -1,12 +1,13 @@
 """The timing baseline: the same horizon built from Crocoddyl's own rigid models, solved by the same CSQP.
 
-Per node: ``DifferentialActionModelFreeFwdDynamics`` (``StateMultibody``, full actuation, no force state)
-integrated by ``IntegratedActionModelEuler``; costs ``0.5 w ||r||^2`` on the tool-tip translation
-(``ResidualModelFrameTranslation``), its rotation (``ResidualModelFrameRotation``, log3(R_ref^T R)), the state
-(``ResidualModelState``) and the gravity-compensated control (``ResidualModelControlGrav``), with the weights of
-the deburring phase; torque limits as a ``ConstraintModelResidual`` on the control of the running nodes only
-(CSQP segfaults with a constrained terminal control). No joint-limit and no collision constraint: the
-soft-contact OCP carries both (the collision pair only in the "collision" configurations).
+The problem is :class:`deburr.control.classical.RigidTrackingOCP` (the classical controller's): per node
+``DifferentialActionModelFreeFwdDynamics`` (``StateMultibody``, full actuation, no force state) integrated by
+``IntegratedActionModelEuler``; costs ``0.5 w ||r||^2`` on the tool-tip translation (``ResidualModelFrameTranslation``),
+its rotation (``ResidualModelFrameRotation``, log3(R_ref^T R)), the state (``ResidualModelState``) and the
+gravity-compensated control (``ResidualModelControlGrav``), with the weights of the deburring phase; torque limits as a
+``ConstraintModelResidual`` on the control of the running nodes only (CSQP segfaults with a constrained terminal
+control). Here without its joint-limit and collision constraints: the soft-contact OCP carries both (the collision
+pair only in the "collision" configurations).
 
 :class:`RigidBaselineMPC` updates the references per node and shifts the warm start by the time elapsed
 since its last solve exactly as :class:`deburr.control.mpc.ForceFeedbackMPC` does.
@@ -16,10 +17,9 @@ from __future__ import annotations
 
 import time
 
-import crocoddyl
-import mim_solvers
 import numpy as np
 
+from deburr.control.classical import RigidTrackingOCP
 from deburr.control.mpc import shifted_warm_start
 from deburr.models.robot import Q_HOME, RobotModel
 from deburr.ocp.phases import DEBURRING_WEIGHTS, PhaseWeights
@@ -31,56 +31,14 @@ class RigidBaselineMPC:
                  weights: PhaseWeights = DEBURRING_WEIGHTS, q0: np.ndarray | None = None):
         self.robot = robot
         self.N, self.dt, self.max_sqp_iters = int(n_nodes), float(dt), int(max_sqp_iters)
-        model = robot.model
-        self.state = crocoddyl.StateMultibody(model)
-        nu = self.state.nv
-        actuation = crocoddyl.ActuationModelFull(self.state)
-        fid = robot.tip_frame
-        lim = robot.torque_limit
-        x0 = np.concatenate([Q_HOME if q0 is None else np.asarray(q0, float), np.zeros(model.nv)])
-        self._pos, self._rot, self._state = [], [], []
-        running = []
-        w = weights
-        for k in range(self.N + 1):
-            terminal = k == self.N
-            costs = crocoddyl.CostModelSum(self.state, nu)
-            pos = crocoddyl.ResidualModelFrameTranslation(self.state, fid, np.zeros(3), nu)
-            rot = crocoddyl.ResidualModelFrameRotation(self.state, fid, np.eye(3), nu)
-            xres = crocoddyl.ResidualModelState(self.state, x0.copy(), nu)
-            s = w.state_terminal_scale if terminal else 1.0
-            wx = np.concatenate([np.full(model.nv, s * w.state_q), np.full(model.nv, s * w.state_v)])
-            wp = w.position_terminal if terminal else w.position
-            wr = w.orientation_terminal if terminal else w.orientation
-            costs.addCost("position", crocoddyl.CostModelResidual(
-                self.state, crocoddyl.ActivationModelWeightedQuad(np.full(3, wp)), pos), 1.0)
-            costs.addCost("orientation", crocoddyl.CostModelResidual(
-                self.state, crocoddyl.ActivationModelWeightedQuad(np.full(3, wr)), rot), 1.0)
-            costs.addCost("state", crocoddyl.CostModelResidual(
-                self.state, crocoddyl.ActivationModelWeightedQuad(wx), xres), 1.0)
-            if terminal:
-                dam = crocoddyl.DifferentialActionModelFreeFwdDynamics(self.state, actuation, costs)
-                self.terminal_model = crocoddyl.IntegratedActionModelEuler(dam, 0.0)
-            else:
-                costs.addCost("control", crocoddyl.CostModelResidual(
-                    self.state, crocoddyl.ActivationModelWeightedQuad(np.full(nu, w.control)),
-                    crocoddyl.ResidualModelControlGrav(self.state, nu)), 1.0)
-                cons = crocoddyl.ConstraintModelManager(self.state, nu)
-                cons.addConstraint("torque", crocoddyl.ConstraintModelResidual(
-                    self.state, crocoddyl.ResidualModelControl(self.state, nu), -lim, lim))
-                dam = crocoddyl.DifferentialActionModelFreeFwdDynamics(self.state, actuation, costs, cons)
-                running.append(crocoddyl.IntegratedActionModelEuler(dam, self.dt))
-            self._pos.append(pos)
-            self._rot.append(rot)
-            self._state.append(xres)
-        self.running_models = running
-        self.problem = crocoddyl.ShootingProblem(x0, running, self.terminal_model)
-        self.solver = mim_solvers.SolverCSQP(self.problem)
-        self.solver.max_qp_iters = int(max_qp_iters)
-        self.solver.termination_tolerance = float(termination_tolerance)
-        self.solver.eps_abs = float(eps_abs)
-        self.solver.eps_rel = float(eps_rel)
-        self.solver.with_callbacks = False
-        self._data = model.createData()
+        q0 = Q_HOME if q0 is None else np.asarray(q0, float)
+        self.ocp = RigidTrackingOCP(robot, self.N, self.dt, q0, weights)
+        self.ocp.configure_solver(max_qp_iters, termination_tolerance, eps_abs, eps_rel)
+        self.state = self.ocp.state
+        self.running_models = self.ocp.running_models
+        self.terminal_model = self.ocp.terminal_model
+        self.problem = self.ocp.problem
+        self.solver = self.ocp.solver
         self._last: tuple[float, np.ndarray, np.ndarray] | None = None
         self.nx = self.state.nx
 
@@ -90,19 +48,14 @@ class RigidBaselineMPC:
 
     def set_references(self, t: float, task) -> None:
         """Per-node references of the task at t + k dt (tip position, tool rotation, joint reference)."""
-        for k in range(self.N + 1):
-            r = task.at(t + k * self.dt)
-            self._pos[k].reference = r.p_ref
-            self._rot[k].reference = r.R_ref
-            self._state[k].reference = np.concatenate([r.q_ref, r.v_ref])
+        refs = [task.at(t + k * self.dt) for k in range(self.N + 1)]
+        self.ocp.set_references(np.array([r.p_ref for r in refs]), np.array([r.R_ref for r in refs]),
+                                np.array([np.concatenate([r.q_ref, r.v_ref]) for r in refs]))
 
     def warm_start(self, t: float, x0: np.ndarray):
         """The last solution shifted by the nodes elapsed since it (linear interpolation), or gravity holds."""
         if self._last is None:
-            import pinocchio as pin
-
-            g = pin.computeGeneralizedGravity(self.robot.model, self._data, x0[: self.robot.model.nq])
-            return [x0.copy() for _ in range(self.N + 1)], [g.copy() for _ in range(self.N)]
+            return self.ocp.gravity_guess(x0)
         t_prev, xs_prev, us_prev = self._last
         return shifted_warm_start(t, t_prev, xs_prev, us_prev, self.dt, x0)
 

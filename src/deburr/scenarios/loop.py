@@ -144,6 +144,10 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     ]
     recorder.meta["rate_limited_steps"] = limiter.limited_steps
     recorder.meta["clipped_plans"] = mpc.clipped_plans
+    if getattr(mpc, "settings", None) is not None and getattr(mpc.settings, "friction_cone", False):
+        recorder.meta["friction_cone_mu_c"] = mpc.settings.friction_cone_mu
+        recorder.meta["plan_cone_violations"] = int(mpc.cone_violations)
+        recorder.meta["plan_cone_margin_max_N"] = float(mpc.cone_margin_max)
     recorder.meta["wall_time_s"] = wall
     recorder.meta["realtime_factor"] = wall / duration
     return LoopStats(wall, duration)

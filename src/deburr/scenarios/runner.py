@@ -13,7 +13,8 @@ import numpy as np
 import pinocchio as pin
 
 from deburr.scenarios.loop import run_closed_loop
-from deburr.control.mpc import ForceFeedbackMPC, MPCSettings
+from deburr.control.classical import make_controller
+from deburr.control.mpc import MPCSettings
 from deburr.eval.metrics import force_manipulability
 from deburr.eval.runlog import RunLogRecorder
 from deburr.models.geometry import build_collision_model
@@ -48,22 +49,29 @@ def obstacle_segments_xy(scene: Scene, around: np.ndarray, half_length: float = 
 def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], settings: MPCSettings, out: Path,
                 meta: dict, q_start: np.ndarray, world_params: WorldParams | None = None, seed: int = 0,
                 disturbances: tuple[Disturbance, ...] = (), video: bool = True, progress: bool = True,
-                duration: float | None = None, label: str = "closed loop", world_scene: Scene | None = None) -> Path:
+                duration: float | None = None, label: str = "closed loop", world_scene: Scene | None = None,
+                controller: str = "ffmpc", controller_options: dict | None = None) -> Path:
     """Run ``tasks`` from ``q_start`` and save the run log (and video) into ``out``.
 
     ``world_scene`` (default ``scene``) is the scene the simulated world is built from: a different
-    one models a workpiece placed with a pose error the controller does not know."""
+    one models a workpiece placed with a pose error the controller does not know. ``controller`` names the
+    controller (:func:`deburr.control.classical.make_controller`: "ffmpc", the force-feedback MPC, or
+    "classical", the rigid pose-tracking baseline, with ``controller_options``)."""
     cm = build_collision_model(robot, scene)
-    world = World(robot, world_scene or scene, world_params or WorldParams(), SensorNoise(), seed=seed,
+    world_params = world_params or WorldParams()
+    world = World(robot, world_scene or scene, world_params, SensorNoise(), seed=seed,
                   disturbances=disturbances)
     world.reset(q_start)
-    mpc = ForceFeedbackMPC(robot, cm, settings, q_start)
+    options = dict(controller_options or {})
+    mpc = make_controller(controller, robot, cm, settings, q_start, **options)
     meta = dict(meta)
     meta.update({
         "mpc_rate_hz": settings.rate_hz, "horizon_s": settings.horizon_s, "n_nodes": settings.n_nodes,
         "max_sqp_iters": settings.max_sqp_iters, "max_qp_iters": settings.max_qp_iters,
-        "solve_timing": settings.solve_timing, "contact": settings.contact,
-        "collision_pairs": [list(p) for p in settings.collision_pairs], "mu": 0.6, "scene": scene.name,
+        "solve_timing": settings.solve_timing, "contact": settings.contact if controller == "ffmpc" else "rigid",
+        "controller": controller, "controller_options": options, "friction_cone": bool(settings.friction_cone),
+        "collision_pairs": [list(p) for p in settings.collision_pairs], "scene": scene.name,
+        "mu": float(world_params.friction),  # the friction the world was built with (metrics judge the cone by it)
         "holes": [{"name": t.hole.name, "center": t.hole.center.tolist(), "axis": t.hole.axis.tolist()}
                   for t in tasks],
         "phase_bounds_s": [(t.bounds + t.t0).tolist() for t in tasks],

@@ -30,17 +30,37 @@ WALL_TAG = "wall"
 class Condition:
     contact: str  # "1d" | "3d"
     obstacle: bool
+    controller: str = "ffmpc"  # "ffmpc" | "classical" (deburr.control.classical)
+    friction_cone: bool = False  # ffmpc, 3D: the friction pyramid on the predicted force
 
     @property
     def name(self) -> str:
-        return f"{self.contact.upper()} {'with wall' if self.obstacle else 'no wall'}"
+        wall = "with wall" if self.obstacle else "no wall"
+        if self.controller == "classical":
+            return f"classical {wall}"
+        return f"{self.contact.upper()} {wall}{' + cone' if self.friction_cone else ''}"
 
     @property
     def slug(self) -> str:
-        return f"{self.contact}_{'wall' if self.obstacle else 'nowall'}"
+        wall = "wall" if self.obstacle else "nowall"
+        if self.controller == "classical":
+            return f"classical_{wall}"
+        return f"{self.contact}_{wall}{'_cone' if self.friction_cone else ''}"
 
 
 ALL_CONDITIONS = [Condition("1d", False), Condition("1d", True), Condition("3d", False), Condition("3d", True)]
+
+
+def comparison_conditions(controllers=("ffmpc", "classical"), walls=(False, True)) -> list[Condition]:
+    """Per wall setting: the force-feedback MPC with the 1D model, the 3D model, the 3D model with the friction cone
+    (when "ffmpc" is listed), and the classical rigid MPC (when "classical" is)."""
+    out = []
+    for wall in walls:
+        if "ffmpc" in controllers:
+            out += [Condition("1d", wall), Condition("3d", wall), Condition("3d", wall, friction_cone=True)]
+        if "classical" in controllers:
+            out.append(Condition("3d", wall, controller="classical"))
+    return out
 
 
 def approach_path(q_start: np.ndarray, q_goal: np.ndarray, duration: float, n: int = 32):
@@ -72,7 +92,7 @@ def plan_hole(robot: RobotModel, scene: Scene, hole_index: int, q_start: np.ndar
 def run_condition(cond: Condition, out: Path, scene: Scene | str = "scenario1", repetition: int = 0,
                   timing: TaskTiming | None = None, settings: MPCSettings | None = None,
                   world_params: WorldParams | None = None, video: bool = True, progress: bool = True,
-                  duration: float | None = None) -> Path:
+                  duration: float | None = None, controller_options: dict | None = None) -> Path:
     """Run one condition into ``out`` (run log, meta, video); returns the run directory."""
     robot = build_robot()
     scene = load_scene(scene) if isinstance(scene, str) else scene
@@ -85,11 +105,15 @@ def run_condition(cond: Condition, out: Path, scene: Scene | str = "scenario1", 
     q_start = scene.start_q if scene.start_q is not None else Q_HOME
     task = plan_hole(robot, scene, 0, q_start, timing)
     pairs = tuple((FOREARM, o.name) for o in scene.obstacles if o.tag == WALL_TAG) if cond.obstacle else ()
-    settings = replace(settings or MPCSettings(), contact=cond.contact, collision_pairs=pairs)
+    cone = cond.friction_cone and cond.controller == "ffmpc"
+    if cone and cond.contact != "3d":
+        raise ConfigError("the friction cone needs the 3D contact model")
+    settings = replace(settings or MPCSettings(), contact=cond.contact, collision_pairs=pairs, friction_cone=cone)
     meta = {"scenario": 1, "condition": cond.name, "obstacle": cond.obstacle, "repetition": repetition,
             "reference": "baseline joint interpolation to an IK solution"}
     return run_episode(robot, scene, [task], settings, out, meta, q_start, world_params=world_params,
-                       seed=repetition, video=video, progress=progress, duration=duration, label=cond.name)
+                       seed=repetition, video=video, progress=progress, duration=duration, label=cond.name,
+                       controller=cond.controller, controller_options=controller_options)
 
 
 def write_scenario1_report(out: Path, runs: dict[str, Path], video: Path | None = None) -> dict:
