@@ -118,13 +118,23 @@ def _cmd_scenario(args) -> int:
         if args.position_scale is not None:
             options["position_scale"] = args.position_scale
         settings = MPCSettings(solve_timing=args.solve_timing)
+        world_params = None
+        if args.friction is not None:
+            if not (args.friction > 0 and args.friction < 10):
+                raise ConfigError(f"--friction must be a friction coefficient in (0, 10), got {args.friction!r}")
+            from deburr.control.mpc import CONE_SAFETY_FACTOR
+            from deburr.models.mujoco_world import WorldParams
+
+            # the world's tip friction; the controller's cone is told the same coefficient (times its safety factor)
+            world_params = WorldParams(friction=args.friction)
+            settings = replace(settings, friction_cone_mu=CONE_SAFETY_FACTOR * args.friction)
         runs, video_file = {}, None
         for cond in conds:
             for rep in range(args.repetitions):
                 name = cond.name if args.repetitions == 1 else f"{cond.name} (rep {rep + 1})"
                 d = out / cond.slug / f"rep{rep + 1}"
                 run_condition(cond, d, scene=args.scene or "scenario1", repetition=rep, settings=settings,
-                              video=video and rep == 0, duration=args.duration,
+                              video=video and rep == 0, duration=args.duration, world_params=world_params,
                               controller_options=options if cond.controller == "classical" else None)
                 runs[name] = d
                 if (d / "run.mp4").exists() and (video_file is None or (cond.obstacle and cond.contact == "3d")):
@@ -182,8 +192,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--friction-cone", dest="friction_cone", action="store_true", default=False,
                    help="scenario 1, 3D ffmpc: the friction pyramid (mu_c = 0.8 x 0.6) on the predicted force")
     p.add_argument("--no-friction-cone", dest="friction_cone", action="store_false", help="without it (default)")
+    p.add_argument("--friction", type=float, default=None, metavar="MU",
+                   help="scenario 1: the world's tip friction coefficient (default 0.6); the friction cone then uses "
+                        "mu_c = 0.8 MU")
     p.add_argument("--assumed-stiffness", type=float, default=None,
-                   help="classical: the contact stiffness K [N/m] it assumes (reference offset f_ref / K; default 3000)")
+                   help="classical: the contact stiffness K [N/m] it assumes (reference offset f_ref / K; default 1200, "
+                        "tuned in Scenario 1)")
     p.add_argument("--position-scale", type=float, default=None,
                    help="classical: factor on the phases' position weights (default 1)")
     p.add_argument("--repetitions", type=int, default=1)

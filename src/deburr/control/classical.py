@@ -193,12 +193,19 @@ class RigidTrackingOCP:
                            time_ms=ms)
 
 
+# The K [N/m] of the reference offset f_ref / K, from a sweep in Scenario 1 (3D world, wall, ideal solve timing):
+# with the phases' position weights the rigid MPC presses about 12 N per cm of offset, so K = 3000 N/m (the soft
+# model's) gave 12 N instead of 30 N; K = 1000, 1200 and 1500 (with position weights x 1.5), 2400 and 3600 (x 3), 600
+# (x 0.5) were tried and K = 1200 N/m with the phases' own position weights gave the smallest force error.
+CLASSICAL_STIFFNESS = 1200.0
+
+
 class ClassicalMPC:
     """Rigid-model pose-tracking MPC with the force produced by the reference offset ``f_ref / K``.
 
     The same interface as :class:`~deburr.control.mpc.ForceFeedbackMPC` (``compute``, ``settings``,
     ``clipped_plans``), so the closed loop and the episode runner run it unchanged. ``assumed_stiffness`` [N/m]
-    (default ``settings.stiffness``) is the K of the offset; ``position_scale`` scales the position weights of the
+    (default :data:`CLASSICAL_STIFFNESS`, the tuned one) is the K of the offset; ``position_scale`` scales the position weights of the
     phases (the two knobs of the tuning sweep)."""
 
     def __init__(self, robot: RobotModel, collision_model, settings: MPCSettings, q0: np.ndarray,
@@ -207,7 +214,7 @@ class ClassicalMPC:
         self.robot = robot
         self.settings = settings
         s = settings
-        self.K = float(assumed_stiffness if assumed_stiffness is not None else s.stiffness)  # [N/m]
+        self.K = float(assumed_stiffness if assumed_stiffness is not None else CLASSICAL_STIFFNESS)  # [N/m]
         if not (np.isfinite(self.K) and self.K > 0):
             raise ConfigError(f"assumed stiffness must be > 0 [N/m], got {assumed_stiffness!r}")
         if not (np.isfinite(position_scale) and position_scale > 0):

@@ -45,6 +45,8 @@ def shifted_warm_start(t: float, t_prev: float, xs_prev: np.ndarray, us_prev: np
 TORQUE_REJECT_RATIO = 1.5
 # [N] a predicted force farther than this outside the friction cone of mu_c counts as a violated plan
 CONE_TOL_N = 1e-3
+# mu_c of the friction cone = this factor times the friction coefficient the controller is told (the paper's 0.6)
+CONE_SAFETY_FACTOR = 0.8
 
 
 @dataclass
@@ -62,7 +64,7 @@ class MPCSettings:
     solve_timing: str = "measured"  # "measured": a plan reaches the motors after its solve time; "ideal": at once
     solve_budget: float = 0.6  # [-] share of the MPC period the solver may use (it stops there); 0: no budget
     friction_cone: bool = False  # friction pyramid on the predicted force (3D model only)
-    friction_cone_mu: float = 0.48  # [-] mu_c: the world's friction 0.6 times a safety factor 0.8
+    friction_cone_mu: float = CONE_SAFETY_FACTOR * 0.6  # [-] mu_c: the friction 0.6 times the safety factor 0.8
 
     def __post_init__(self) -> None:
         if self.contact not in ("1d", "3d"):
