@@ -9,11 +9,10 @@ from deburr.contact.finite_diff import action_errors, central_jacobian, rotated_
 from deburr.contact.soft import ContactParams, SoftContactDynamics
 from deburr.models.errors import ConfigError
 from deburr.models.robot import Q_HOME, build_robot
-from deburr.ocp.builder import OCPConfig, build_ocp
+from deburr.ocp.builder import OCPConfig
 from deburr.ocp.constraints import (FrictionConeConstraint, JointLimitConstraint, TorqueLimitConstraint,
                                     friction_pyramid, tangent_basis)
-from deburr.ocp.phases import DEBURRING_WEIGHTS
-from deburr.ocp.residuals import NormalForceResidual, StateResidual, TangentialForceResidual
+from deburr.ocp.residuals import NormalForceResidual, StateResidual
 from deburr.ocp.verify import pyramid_excess
 
 MU_C = 0.48
