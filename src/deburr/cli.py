@@ -80,7 +80,8 @@ def _cmd_scenario(args) -> int:
 
         base = SCENARIO2_SETTINGS if args.mpc == "paper" else MPCSettings(contact="3d")
         metrics = run_scenario2(out, dataset=args.dataset, scene=args.scene or "workpiece",
-                                settings=replace(base, solve_timing=args.solve_timing), video=video,
+                                settings=replace(base, solve_timing=args.solve_timing,
+                                                 friction_cone=args.friction_cone), video=video,
                                 duration=args.duration)
         _print_holes(metrics)
     elif args.number == 3:
@@ -88,7 +89,8 @@ def _cmd_scenario(args) -> int:
 
         metrics = run_scenario3(out, use_prior=not args.no_prior, compare=args.compare, ckpt=args.ckpt,
                                 scene=args.scene or "workpiece",
-                                settings=replace(SCENARIO3_SETTINGS, solve_timing=args.solve_timing), video=video,
+                                settings=replace(SCENARIO3_SETTINGS, solve_timing=args.solve_timing,
+                                                 friction_cone=args.friction_cone), video=video,
                                 duration=args.duration)
         _print_holes(metrics)
     else:
@@ -156,6 +158,8 @@ def _cmd_run(args) -> int:
     print("deburr run: Scenario 1, 3D contact model, with the wall (collision constraint forearm-wall), "
           f"simulated; results in {args.out}/")
     args.number, args.all, args.contact, args.obstacle, args.repetitions = 1, False, "3d", True, 1
+    args.controller, args.controllers, args.wall_only = "ffmpc", None, False
+    args.assumed_stiffness = args.position_scale = args.friction = None
     args.scene = "scenario1"
     return _cmd_scenario(args)
 
@@ -171,6 +175,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="measured: a torque plan reaches the motors after its measured solve time "
                             "(default); ideal: at once (for development, said so in the report)")
         p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+        p.add_argument("--friction-cone", dest="friction_cone", action="store_true", default=False,
+                       help="3D force-feedback MPC: the friction pyramid (mu_c = 0.8 x 0.6) on the predicted force")
+        p.add_argument("--no-friction-cone", dest="friction_cone", action="store_false", help="without it (default)")
 
     p = sub.add_parser("run", help="the main job: Scenario 1, 3D contact, with the wall")
     closed_loop_flags(p)
@@ -189,9 +196,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario 1 with --all: comma list of ffmpc,classical; per wall setting the rows 1D, 3D, "
                         "3D + friction cone (ffmpc) and classical")
     p.add_argument("--wall-only", action="store_true", help="scenario 1 with --controllers: only the wall condition")
-    p.add_argument("--friction-cone", dest="friction_cone", action="store_true", default=False,
-                   help="scenario 1, 3D ffmpc: the friction pyramid (mu_c = 0.8 x 0.6) on the predicted force")
-    p.add_argument("--no-friction-cone", dest="friction_cone", action="store_false", help="without it (default)")
     p.add_argument("--friction", type=float, default=None, metavar="MU",
                    help="scenario 1: the world's tip friction coefficient (default 0.6); the friction cone then uses "
                         "mu_c = 0.8 MU")

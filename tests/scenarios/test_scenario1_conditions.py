@@ -25,3 +25,9 @@ def test_comparison_rows():
 def test_bad_flags_exit_2(argv, tmp_path, capsys):
     assert main(argv + ["--out", str(tmp_path), "--no-video"]) == 2
     assert "error" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("extra", [[], ["--friction-cone"]])
+def test_run_command_with_and_without_the_cone(extra, tmp_path):
+    assert main(["run", "--duration", "0.02", "--no-video", "--solve-timing", "ideal", "--out", str(tmp_path)]
+                + extra) == 0
