@@ -119,6 +119,8 @@ def _cmd_scenario(args) -> int:
             options["assumed_stiffness"] = args.assumed_stiffness
         if args.position_scale is not None:
             options["position_scale"] = args.position_scale
+        if args.running_scale is not None:
+            options["running_scale"] = args.running_scale
         settings = MPCSettings(solve_timing=args.solve_timing)
         world_params = None
         if args.friction is not None:
@@ -159,7 +161,7 @@ def _cmd_run(args) -> int:
           f"simulated; results in {args.out}/")
     args.number, args.all, args.contact, args.obstacle, args.repetitions = 1, False, "3d", True, 1
     args.controller, args.controllers, args.wall_only = "ffmpc", None, False
-    args.assumed_stiffness = args.position_scale = args.friction = None
+    args.assumed_stiffness = args.position_scale = args.running_scale = args.friction = None
     args.scene = "scenario1"
     return _cmd_scenario(args)
 
@@ -204,6 +206,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "tuned in Scenario 1)")
     p.add_argument("--position-scale", type=float, default=None,
                    help="classical: factor on the phases' position weights (default 1)")
+    p.add_argument("--running-scale", type=float, default=None,
+                   help="classical: factor on the running nodes' weights (default 1 / dt: the soft-contact OCP's "
+                        "objective; 1: Crocoddyl's dt-weighted running costs)")
     p.add_argument("--repetitions", type=int, default=1)
     p.add_argument("--scene", default=None,
                    help="shipped scene name or YAML file (scenario 1: first hole; default scenario1 / workpiece)")

@@ -103,3 +103,24 @@ def test_episode_runner_runs_the_classical_controller(tmp_path):
     assert log.meta["controller"] == "classical" and log.meta["contact"] == "rigid"
     assert log.n_solves >= 5 and not np.any(log.fallback)
     assert np.all(np.isfinite(log.tau))
+
+
+def test_weights_reach_the_costs_and_running_scale(setup):
+    """0.5 w ||r||^2 per term, Crocoddyl's dt on the running nodes, times running_scale."""
+    from dataclasses import replace
+
+    from deburr.control.classical import RigidTrackingOCP
+    from deburr.ocp.phases import DEBURRING_WEIGHTS
+
+    robot = setup[0]
+    w = replace(DEBURRING_WEIGHTS, orientation=0.0, state_v=0.0, control=0.0)
+    x = np.concatenate([Q_HOME, np.zeros(7)])
+    e = robot.tip_pose(Q_HOME).translation - np.array([0.5, 0.0, 0.3])
+    for scale in (1.0, 50.0):
+        ocp = RigidTrackingOCP(robot, 3, 0.02, Q_HOME, w, running_scale=scale)
+        ocp.set_references(np.tile([0.5, 0.0, 0.3], (4, 1)), np.tile(robot.tip_pose(Q_HOME).rotation, (4, 1, 1)),
+                           np.tile(x, (4, 1)))
+        model = ocp.running_models[0]
+        data = model.createData()
+        model.calc(data, x, np.zeros(7))
+        assert data.cost == pytest.approx(0.02 * scale * 0.5 * w.position * e @ e, rel=1e-9)

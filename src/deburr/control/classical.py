@@ -73,11 +73,14 @@ class RigidTrackingOCP:
 
     def __init__(self, robot: RobotModel, n_nodes: int, dt: float, q0: np.ndarray, weights: PhaseWeights,
                  torque_limits: bool = True, joint_limits: bool = False, joint_limit_margin: float = 0.02,
-                 collision_model=None, collision_pairs=(), collision_eps: float = 0.01):
+                 collision_model=None, collision_pairs=(), collision_eps: float = 0.01, running_scale: float = 1.0):
         if collision_pairs and collision_model is None:
             raise ConfigError("collision pairs given without a collision model")
         self.robot = robot
         self.N, self.dt = int(n_nodes), float(dt)
+        # Crocoddyl's Euler model weighs a running node's cost by dt (the terminal's not): running_scale multiplies the
+        # running weights (1 / dt gives the soft-contact OCP's sum of 0.5 w r^2 over every node)
+        self.running_scale = float(running_scale)
         model = robot.model
         self.state = crocoddyl.StateMultibody(model)
         nu = self.state.nv
@@ -155,15 +158,16 @@ class RigidTrackingOCP:
         nq = self.robot.model.nq
         for k, (costs, w) in enumerate(zip(self._costs, node_weights)):
             terminal = k == self.N
-            items = costs.costs.todict() if hasattr(costs.costs, "todict") else costs.costs
+            items = costs.costs
             s = w.state_terminal_scale if terminal else 1.0
-            items["position"].cost.activation.weights = np.full(3, w.position_terminal if terminal else w.position)
+            r = 1.0 if terminal else self.running_scale
+            items["position"].cost.activation.weights = np.full(3, w.position_terminal if terminal else r * w.position)
             items["orientation"].cost.activation.weights = np.full(
-                3, w.orientation_terminal if terminal else w.orientation)
-            items["state"].cost.activation.weights = np.concatenate(
+                3, w.orientation_terminal if terminal else r * w.orientation)
+            items["state"].cost.activation.weights = r * np.concatenate(
                 [np.full(nq, s * w.state_q), np.full(self.nx - nq, s * w.state_v)])
             if not terminal:
-                items["control"].cost.activation.weights = np.full(self.nu, w.control)
+                items["control"].cost.activation.weights = np.full(self.nu, r * w.control)
 
     def set_references(self, p_ref: np.ndarray, R_ref: np.ndarray, x_ref: np.ndarray) -> None:
         """Per node: tip position p_ref (N+1, 3) [m], rotation R_ref (N+1, 3, 3), state x_ref (N+1, 14)."""
@@ -193,10 +197,12 @@ class RigidTrackingOCP:
                            time_ms=ms)
 
 
-# The K [N/m] of the reference offset f_ref / K, from a sweep in Scenario 1 (3D world, wall, ideal solve timing):
-# with the phases' position weights the rigid MPC presses about 12 N per cm of offset, so K = 3000 N/m (the soft
-# model's) gave 12 N instead of 30 N; K = 1000, 1200 and 1500 (with position weights x 1.5), 2400 and 3600 (x 3), 600
-# (x 0.5) were tried and K = 1200 N/m with the phases' own position weights gave the smallest force error.
+# The K [N/m] of the reference offset f_ref / K, from a sweep in Scenario 1 (3D world, wall, ideal solve timing, one run
+# each). With Crocoddyl's dt-weighted running costs (running_scale 1) the rigid MPC pressed 8 to 17 N per cm of offset
+# and slipped out of the seat near the end of the 15 deg pass in every setting tried (K = 3000, 1000, 1200 N/m; 1500
+# with position weights x 1.5; 2400, 3600 with x 3; 600 with x 0.5; best RMSE 8.9 N). With the soft-contact OCP's
+# objective (running_scale 1 / dt): K = 3000, 1500, 1200, 1000 N/m gave RMSE 16.6, 5.6, 4.3, 9.1 N, and only 1200 kept
+# the tip seated through both passes.
 CLASSICAL_STIFFNESS = 1200.0
 
 
@@ -205,12 +211,13 @@ class ClassicalMPC:
 
     The same interface as :class:`~deburr.control.mpc.ForceFeedbackMPC` (``compute``, ``settings``,
     ``clipped_plans``), so the closed loop and the episode runner run it unchanged. ``assumed_stiffness`` [N/m]
-    (default :data:`CLASSICAL_STIFFNESS`, the tuned one) is the K of the offset; ``position_scale`` scales the position weights of the
-    phases (the two knobs of the tuning sweep)."""
+    (default :data:`CLASSICAL_STIFFNESS`, the tuned one) is the K of the offset; ``position_scale`` scales the
+    position weights of the phases; ``running_scale`` (default 1 / dt: the soft-contact OCP's objective) the weights
+    of the running nodes against the terminal one (the knobs of the tuning sweep)."""
 
     def __init__(self, robot: RobotModel, collision_model, settings: MPCSettings, q0: np.ndarray,
                  assumed_stiffness: float | None = None, position_scale: float = 1.0,
-                 phase_weights: dict | None = None):
+                 phase_weights: dict | None = None, running_scale: float | None = None):
         self.robot = robot
         self.settings = settings
         s = settings
@@ -220,11 +227,17 @@ class ClassicalMPC:
         if not (np.isfinite(position_scale) and position_scale > 0):
             raise ConfigError(f"position_scale must be > 0, got {position_scale!r}")
         self.position_scale = float(position_scale)
+        if running_scale is not None and not (np.isfinite(running_scale) and running_scale > 0):
+            raise ConfigError(f"running_scale must be > 0, got {running_scale!r}")
+        # Default: the objective of the soft-contact OCP, whose nodes each add 0.5 w r^2 (no dt), so that "the same
+        # phase weights" means the same trade-offs; Crocoddyl's Euler model would weigh the running nodes by dt.
+        self.running_scale = float(1.0 / s.dt if running_scale is None else running_scale)
         self.phase_weights = dict(phase_weights or PHASE_WEIGHTS)
         self.N = s.n_nodes
         self.ocp = RigidTrackingOCP(robot, s.n_nodes, s.dt, q0, self._w(self.phase_weights[min(self.phase_weights)]),
                                     joint_limits=True, collision_model=collision_model,
-                                    collision_pairs=tuple(s.collision_pairs), collision_eps=s.collision_eps)
+                                    collision_pairs=tuple(s.collision_pairs), collision_eps=s.collision_eps,
+                                    running_scale=self.running_scale)
         self.ocp.configure_solver(s.max_qp_iters,
                                   max_solve_time=s.solve_budget * s.period if s.solve_budget > 0 else float("inf"))
         self._last: tuple[float, SolveResult] | None = None
