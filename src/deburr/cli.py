@@ -47,13 +47,16 @@ def _num(x, spec: str = ".2f") -> str:
 def _print_summary(metrics: dict) -> None:
     rows = [(k, v) for k, v in metrics.items() if isinstance(v, dict)] if "normal_force_rmse_N" not in metrics \
         else [("run", metrics)]
-    print(f"{'condition':<24} {'RMSE [N]':>9} {'|Ft|/Fn max':>11} {'cone viol [s]':>13} {'slip':>5} "
+    print(f"{'condition':<24} {'RMSE [N]':>9} {'true':>6} {'|Ft|/Fn max':>11} {'true':>6} {'cone viol [s]':>13} "
+          f"{'true':>6} {'slip':>5} "
           f"{'collision':>9} {'clear [mm]':>10} {'success':>7} {'step p50/p99 [ms]':>19} {'misses':>6} {'fallb':>5}")
     for name, m in rows:
         t = m["mpc_solve_ms"]
         clear = None if m["min_clearance_m"] is None else 1e3 * m["min_clearance_m"]
-        print(f"{str(name):<24} {_num(m['normal_force_rmse_N']):>9} {_num(m['tangential_to_normal_max']):>11} "
-              f"{_num(m['friction_cone_violation_s']):>13} {str(m['slip']):>5} {str(m['collision']):>9} "
+        print(f"{str(name):<24} {_num(m['normal_force_rmse_N']):>9} {_num(m.get('normal_force_rmse_true_N')):>6} "
+              f"{_num(m['tangential_to_normal_max']):>11} {_num(m.get('tangential_to_normal_max_true')):>6} "
+              f"{_num(m['friction_cone_violation_s']):>13} {_num(m.get('friction_cone_violation_true_s')):>6} "
+              f"{str(m['slip']):>5} {str(m['collision']):>9} "
               f"{_num(clear, '.1f'):>10} {str(m['success']):>7} {_num(t['p50'], '.1f'):>9}/{_num(t['p99'], '.1f'):<9} "
               f"{m['deadline_misses']:>6} {m['fallbacks']:>5}")
 
@@ -82,12 +85,23 @@ def _run_config(args, preset: str, scene, collision: str = "paper"):
         cfg = replace(cfg, mpc=replace(cfg.mpc, solve_timing=args.solve_timing))
     if args.collision is not None:
         cfg = replace(cfg, mpc=replace(cfg.mpc, collision=args.collision))
+    if getattr(args, "friction_cone", False):
+        cfg = replace(cfg, mpc=replace(cfg.mpc, friction_cone=True))
+    if getattr(args, "friction", None) is not None:
+        if not (args.friction > 0 and args.friction < 10):
+            raise ConfigError(f"--friction must be a friction coefficient in (0, 10), got {args.friction!r}")
+        from deburr.control.mpc import CONE_SAFETY_FACTOR
+
+        # the world's tip friction; the controller's cone is told the same coefficient (times its safety factor)
+        cfg = replace(cfg, world=replace(cfg.world, friction=args.friction),
+                      mpc=replace(cfg.mpc, friction_cone_mu=CONE_SAFETY_FACTOR * args.friction))
     if args.seed is not None:
         cfg = cfg.with_overrides({"seed": args.seed}, "--seed")
     return cfg
 
 
 def _cmd_scenario(args) -> int:
+    from dataclasses import replace
     from pathlib import Path
 
     from deburr.models.scene import load_scene
@@ -123,18 +137,42 @@ def _cmd_scenario(args) -> int:
                                 scene=scene, config=config, video=video, duration=args.duration)
         _print_holes(metrics)
     else:
-        from deburr.scenarios.scenario1 import ALL_CONDITIONS, Condition, run_condition, write_scenario1_report
+        from deburr.scenarios.scenario1 import (ALL_CONDITIONS, Condition, comparison_conditions, run_condition,
+                                                write_scenario1_report)
 
         scene = load_scene(args.scene or "scenario1")
         config = _run_config(args, "scenario1", scene)
-        conds = ALL_CONDITIONS if args.all else [Condition(args.contact, args.obstacle)]
+        cone = args.friction_cone
+        if cone and (args.contact != "3d" or args.controller != "ffmpc") and not args.all:
+            raise ConfigError("--friction-cone needs --contact 3d and the ffmpc controller")
+        if args.controllers is not None:
+            if not args.all:
+                raise ConfigError("--controllers goes with --all (use --controller for one run)")
+            names = [c.strip() for c in args.controllers.split(",") if c.strip()]
+            bad = [c for c in names if c not in ("ffmpc", "classical")]
+            if bad or not names:
+                raise ConfigError(f"--controllers: a comma list of ffmpc, classical, got {args.controllers!r}")
+            walls = (True,) if args.wall_only else (False, True)
+            conds = comparison_conditions(tuple(names), walls)
+        elif args.all:
+            conds = [replace(c, friction_cone=cone and c.contact == "3d") for c in ALL_CONDITIONS]
+        else:
+            conds = [Condition(args.contact, args.obstacle, controller=args.controller, friction_cone=cone)]
+        options = {}
+        if args.assumed_stiffness is not None:
+            options["assumed_stiffness"] = args.assumed_stiffness
+        if args.position_scale is not None:
+            options["position_scale"] = args.position_scale
+        if args.running_scale is not None:
+            options["running_scale"] = args.running_scale
         runs, video_file = {}, None
         for cond in conds:
             for rep in range(args.repetitions):
                 name = cond.name if args.repetitions == 1 else f"{cond.name} (rep {rep + 1})"
                 d = out / cond.slug / f"rep{rep + 1}"
                 run_condition(cond, d, config=config, scene=scene, repetition=rep, video=video and rep == 0,
-                              duration=args.duration)
+                              duration=args.duration,
+                              controller_options=options if cond.controller == "classical" else None)
                 runs[name] = d
                 if (d / "run.mp4").exists() and (video_file is None or (cond.obstacle and cond.contact == "3d")):
                     video_file = d / "run.mp4"
@@ -156,6 +194,8 @@ def _cmd_run(args) -> int:
     print("deburr run: Scenario 1, 3D contact model, with the wall (collision constraint forearm-wall), "
           f"simulated; results in {args.out}/")
     args.number, args.all, args.contact, args.obstacle, args.repetitions = 1, False, "3d", True, 1
+    args.controller, args.controllers, args.wall_only = "ffmpc", None, False
+    args.assumed_stiffness = args.position_scale = args.running_scale = args.friction = None
     args.scene = "scenario1"
     return _cmd_scenario(args)
 
@@ -176,6 +216,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--seed", type=int, default=None, help="seed of the world's noise and disturbances "
                                                                "(default 0; repetition r uses seed + r)")
         p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+        p.add_argument("--friction-cone", dest="friction_cone", action="store_true", default=False,
+                       help="3D force-feedback MPC: the friction pyramid (mu_c = 0.8 x 0.6) on the predicted force")
+        p.add_argument("--no-friction-cone", dest="friction_cone", action="store_false", help="without it (default)")
 
     p = sub.add_parser("run", help="the main job: Scenario 1, 3D contact, with the wall")
     closed_loop_flags(p)
@@ -188,6 +231,23 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--obstacle", dest="obstacle", action="store_true", default=True, help="with the wall (default)")
     g.add_argument("--no-obstacle", dest="obstacle", action="store_false", help="without the wall")
     p.add_argument("--all", action="store_true", help="run the four conditions (1D/3D x no wall/wall)")
+    p.add_argument("--controller", choices=["ffmpc", "classical"], default="ffmpc",
+                   help="scenario 1: the force-feedback MPC (default) or the classical rigid pose-tracking MPC")
+    p.add_argument("--controllers", default=None, metavar="LIST",
+                   help="scenario 1 with --all: comma list of ffmpc,classical; per wall setting the rows 1D, 3D, "
+                        "3D + friction cone (ffmpc) and classical")
+    p.add_argument("--wall-only", action="store_true", help="scenario 1 with --controllers: only the wall condition")
+    p.add_argument("--friction", type=float, default=None, metavar="MU",
+                   help="scenario 1: the world's tip friction coefficient (default 0.6); the friction cone then uses "
+                        "mu_c = 0.8 MU")
+    p.add_argument("--assumed-stiffness", type=float, default=None,
+                   help="classical: the contact stiffness K [N/m] it assumes (reference offset f_ref / K; default 1200, "
+                        "tuned in Scenario 1)")
+    p.add_argument("--position-scale", type=float, default=None,
+                   help="classical: factor on the phases' position weights (default 1)")
+    p.add_argument("--running-scale", type=float, default=None,
+                   help="classical: factor on the running nodes' weights (default 1 / dt: the soft-contact OCP's "
+                        "objective; 1: Crocoddyl's dt-weighted running costs)")
     p.add_argument("--repetitions", type=int, default=1)
     p.add_argument("--scene", default=None,
                    help="shipped scene name or YAML file (scenario 1: first hole; default scenario1 / workpiece)")

@@ -13,7 +13,7 @@ import numpy as np
 import pinocchio as pin
 
 from deburr.scenarios.loop import run_closed_loop
-from deburr.control.mpc import ForceFeedbackMPC
+from deburr.control.classical import make_controller
 from deburr.eval.metrics import force_manipulability
 from deburr.eval.runlog import RunLogRecorder
 from deburr.models.geometry import build_collision_model
@@ -61,7 +61,8 @@ def video_views(tasks: list[HoleTask]):
 def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: RunConfig, out: Path,
                 meta: dict, q_start: np.ndarray, disturbances: tuple[Disturbance, ...] = (), video: bool = True,
                 progress: bool = True, duration: float | None = None, label: str = "closed loop",
-                world_scene: Scene | None = None, watch_pairs: tuple = (), watch_scene: Scene | None = None) -> Path:
+                world_scene: Scene | None = None, watch_pairs: tuple = (), watch_scene: Scene | None = None,
+                controller: str = "ffmpc", controller_options: dict | None = None) -> Path:
     """Run ``tasks`` from ``q_start`` under ``config`` and save the run log, ``manifest.json`` (and video) into
     ``out``.
 
@@ -69,7 +70,9 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: 
     one models a workpiece placed with a pose error the controller does not know. The run log holds
     the distance of every pair the MPC constrains and of ``watch_pairs`` (robot capsule, solid of
     ``watch_scene``, default ``scene``; e.g. the forearm and a wall that this run leaves out), in the
-    controller's collision model."""
+    controller's collision model. ``controller`` names the controller
+    (:func:`deburr.control.classical.make_controller`: "ffmpc", the force-feedback MPC, or "classical", the rigid
+    pose-tracking baseline, with ``controller_options``)."""
     started = utc_now()
     settings = config.mpc
     # the whole-body constraint also keeps the tip off the plates of the holes it is not working on
@@ -80,15 +83,18 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: 
     world = World(robot, world_scene or scene, config.world, config.sensor, seed=config.seed,
                   disturbances=disturbances)
     world.reset(q_start)
-    mpc = ForceFeedbackMPC(robot, cm, settings, q_start)
+    options = dict(controller_options or {})
+    mpc = make_controller(controller, robot, cm, settings, q_start, **options)
     meta = dict(meta)
     meta.update({
         "mpc_rate_hz": settings.rate_hz, "horizon_s": settings.horizon_s, "n_nodes": settings.n_nodes,
         "max_sqp_iters": settings.max_sqp_iters, "max_qp_iters": settings.max_qp_iters,
-        "solve_timing": settings.solve_timing, "contact": settings.contact,
+        "solve_timing": settings.solve_timing, "contact": settings.contact if controller == "ffmpc" else "rigid",
+        "controller": controller, "controller_options": options, "friction_cone": bool(settings.friction_cone),
         "collision_pairs": [list(p) for p in settings.collision_pairs], "collision": settings.collision,
         "collision_slots": settings.collision_slots if settings.collision == "wholebody" else 0,
-        "mu": config.world.friction, "scene": scene.name, "seed": config.seed,
+        "mu": config.world.friction,  # the friction the world was built with (metrics judge the cone by it)
+        "scene": scene.name, "seed": config.seed,
         "holes": [{"name": t.hole.name, "center": t.hole.center.tolist(), "axis": t.hole.axis.tolist()}
                   for t in tasks],
         "phase_bounds_s": [(t.bounds + t.t0).tolist() for t in tasks],
@@ -145,5 +151,6 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: 
             q = log.q[min(k, len(log.t) - 1)]
             log.meta["holes"][i]["force_manipulability"] = force_manipulability(tip_jacobian(robot, q))
     log.save(out)
-    write_manifest(out, config, started, extra={"label": label, "duration_s": total})
+    write_manifest(out, config, started, extra={"label": label, "duration_s": total, "controller": controller,
+                                               "controller_options": options})
     return out
