@@ -96,6 +96,7 @@ BOOST_PYTHON_MODULE(_native) {
   bp::scope().attr("COST_TANGENTIAL_FORCE") = static_cast<int>(COST_TANGENTIAL_FORCE);
   bp::scope().attr("COST_STATE") = static_cast<int>(COST_STATE);
   bp::scope().attr("COST_GRAVITY_CONTROL") = static_cast<int>(COST_GRAVITY_CONTROL);
+  bp::scope().attr("COST_FORCE_RATE") = static_cast<int>(COST_FORCE_RATE);
   bp::scope().attr("CON_TORQUE") = static_cast<int>(CON_TORQUE);
   bp::scope().attr("CON_JOINT") = static_cast<int>(CON_JOINT);
   bp::scope().attr("CON_COLLISION") = static_cast<int>(CON_COLLISION);

@@ -37,6 +37,8 @@ int cost_nr(int kind, const SoftContactDynamics& dyn) {
       return dyn.nx;
     case COST_GRAVITY_CONTROL:
       return dyn.nv;
+    case COST_FORCE_RATE:
+      return dyn.m;
   }
   throw std::invalid_argument("unknown cost kind " + std::to_string(kind));
 }
@@ -151,7 +153,7 @@ SoftContactActionModel::SoftContactActionModel(std::shared_ptr<SoftContactDynami
     CostTerm c;
     c.kind = kind;
     c.nr = cost_nr(kind, *dyn);
-    c.uses_control = kind == COST_GRAVITY_CONTROL;
+    c.uses_control = kind == COST_GRAVITY_CONTROL || kind == COST_FORCE_RATE;  // lambda_dot depends on tau
     if (kind == COST_TANGENTIAL_FORCE && dyn->m != 3)
       throw std::invalid_argument("the tangential force residual needs the 3D contact model");
     c.weight = VectorXd::Zero(c.nr);
@@ -250,6 +252,7 @@ void SoftContactActionModel::set_cost_params(std::size_t i, const VectorXd& weig
       c.x_ref = ref;
       break;
     case COST_GRAVITY_CONTROL:
+    case COST_FORCE_RATE:
       break;
   }
 }
@@ -402,6 +405,9 @@ void SoftContactActionModel::eval(SoftContactActionData* d, bool terminal) {
         r = d->tau - (g - d->J.topRows<3>().transpose() * d->f);
         break;
       }
+      case COST_FORCE_RATE:
+        r = d->lamdot;
+        break;
     }
     d->r_valid[i] = true;
     cost += 0.5 * c.weight.cwiseProduct(r).dot(r);
@@ -512,6 +518,17 @@ void SoftContactActionModel::eval_diff(SoftContactActionData* d, bool terminal) 
         d->Lu += wr;
         d->Luu.diagonal() += c.weight;
         d->Lxu.noalias() += WRx.transpose();
+        break;
+      }
+      case COST_FORCE_RATE: {
+        // Rx = dld_dx, Ru = dld_du (filled by dynamics_diff)
+        const MatrixXd WRx = c.weight.asDiagonal() * d->dld_dx;
+        const MatrixXd WRu = c.weight.asDiagonal() * d->dld_du;
+        d->Lx.noalias() += d->dld_dx.transpose() * wr;
+        d->Lxx.noalias() += d->dld_dx.transpose() * WRx;
+        d->Lu.noalias() += d->dld_du.transpose() * wr;
+        d->Luu.noalias() += d->dld_du.transpose() * WRu;
+        d->Lxu.noalias() += d->dld_dx.transpose() * WRu;
         break;
       }
     }

@@ -34,7 +34,8 @@ enum CostKind {
   COST_NORMAL_FORCE = 2,      // n^T f - f_ref [N]
   COST_TANGENTIAL_FORCE = 3,  // (I - n n^T) f [N]
   COST_STATE = 4,             // x - x_ref
-  COST_GRAVITY_CONTROL = 5    // u - (g(q) - J^T f) [N m]
+  COST_GRAVITY_CONTROL = 5,   // u - (g(q) - J^T f) [N m]
+  COST_FORCE_RATE = 6         // lambda_dot [N/s] (the model's force derivative; running nodes only)
 };
 
 // Constraint kinds (deburr.ocp.constraints)
@@ -148,7 +149,7 @@ class SoftContactActionModel : public crocoddyl::ActionModelAbstractTpl<double> 
   void print(std::ostream& os) const override;
 
   // weight (nr) and reference of cost term i: position p_ref (3), orientation R_ref (9, row-major),
-  // normal force (n (3), f_ref), tangential force n (3), state x_ref (nx), control: empty
+  // normal force (n (3), f_ref), tangential force n (3), state x_ref (nx), control and force rate: empty
   void set_cost_params(std::size_t i, const VectorXd& weight, const VectorXd& ref);
   void set_bounds(const VectorXd& lb, const VectorXd& ub);
 

@@ -16,6 +16,7 @@ from deburr.ocp.builder import OCPConfig, build_ocp  # noqa: E402
 from deburr.ocp.constraints import CollisionConstraint, JointLimitConstraint, TorqueLimitConstraint  # noqa: E402
 from deburr.ocp.phases import INSERTION_WEIGHTS  # noqa: E402
 from deburr.ocp.residuals import (  # noqa: E402
+    ForceRateResidual,
     GravityControlResidual,
     NormalForceResidual,
     OrientationResidual,
@@ -51,6 +52,7 @@ def make_model(robot, cm, dyn, rng, terminal):
         terms.append(TangentialForceResidual(dyn, rng.uniform(0.5, 2.0, 3)))
     if not terminal:
         terms.append(GravityControlResidual(dyn, rng.uniform(0.1, 1.0, 7)))
+        terms.append(ForceRateResidual(dyn, rng.uniform(1e-4, 1e-3, dyn.m)))
     cons = [JointLimitConstraint(dyn, robot.q_lower, robot.q_upper),
             CollisionConstraint(dyn, cm, PAIRS, eps=0.01)]
     if not terminal:

@@ -13,6 +13,7 @@ from deburr.models.robot import Q_HOME
 from deburr.models.scene import parse_scene
 from deburr.ocp.constraints import CollisionConstraint, JointLimitConstraint, TorqueLimitConstraint
 from deburr.ocp.residuals import (
+    ForceRateResidual,
     GravityControlResidual,
     NormalForceResidual,
     OrientationResidual,
@@ -76,6 +77,39 @@ def test_residual_jacobians(robot, kind):
                 assert Ru is None
 
 
+@pytest.mark.parametrize("kind", ["1d", "3d"])
+@pytest.mark.parametrize("kappa", [0.0, 2.0])
+def test_force_rate_residual_is_lambda_dot_with_its_jacobians(robot, kind, kappa):
+    rng = np.random.default_rng(13)
+    model = rotated_frame_model(robot.model, "tool_tip")
+    dyn = SoftContactDynamics(model, ContactParams(kind=kind, kappa=kappa, normal=(0.0, 0.6, 0.8), frame="rotated_tip"),
+                              anchor=np.array([0.5, 0.0, 0.3]))
+    term = ForceRateResidual(dyn, 1e-3)
+    assert term.uses_control and term.nr == dyn.m
+
+    def lam_dot(xx, uu):
+        ctx = dyn.create_context()
+        dyn.calc(ctx, xx, uu)
+        return term.calc(ctx)
+
+    for _ in range(3):
+        x, u = sample(rng, dyn.m)
+        ctx = dyn.create_context()
+        dyn.calc(ctx, x, u)
+        dyn.calc_diff(ctx)
+        np.testing.assert_array_equal(term.calc(ctx), ctx.lamdot)
+        Rx, Ru = term.calc_diff(ctx)
+        # entries up to ~1e5 (K J, B J M^-1): the tolerance of the dynamics' own check
+        assert np.abs(Rx - central_jacobian(lambda xx: lam_dot(xx, u), x)).max() < 1e-4
+        assert np.abs(Ru - central_jacobian(lambda uu: lam_dot(x, uu), u)).max() < 1e-4
+    # in free space (contact inactive, kappa = 0) the force does not move: the term is zero
+    if kappa == 0.0:
+        dyn.set_contact_active(False)
+        ctx = dyn.create_context()
+        dyn.calc(ctx, x, u)
+        np.testing.assert_array_equal(term.calc(ctx), np.zeros(dyn.m))
+
+
 def test_control_reference_is_gravity_minus_contact_torque(robot):
     dyn = make_dyn(robot, "3d", frame="tool_tip")
     x = np.concatenate([Q_HOME, np.zeros(7), [1.0, -2.0, 30.0]])
@@ -117,7 +151,8 @@ def test_full_action_models_with_all_terms(robot, cm):
     for kind in ("1d", "3d"):
         dyn = make_dyn(robot, kind)
         for terminal in (False, True):
-            terms = [t for t in residuals(dyn, rng) if not (terminal and t.uses_control)]
+            terms = [t for t in residuals(dyn, rng) + [ForceRateResidual(dyn, 1e-3)]
+                     if not (terminal and t.uses_control)]
             cons = [JointLimitConstraint(dyn, robot.q_lower, robot.q_upper),
                     CollisionConstraint(dyn, cm, [("link5", "wall"), ("link4", "rib")])]
             if not terminal:

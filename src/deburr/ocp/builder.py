@@ -21,6 +21,7 @@ from deburr.models.robot import RobotModel
 from deburr.ocp.constraints import CollisionConstraint, JointLimitConstraint, TorqueLimitConstraint
 from deburr.ocp.phases import DEBURRING_WEIGHTS, PhaseWeights
 from deburr.ocp.residuals import (
+    ForceRateResidual,
     GravityControlResidual,
     NormalForceResidual,
     OrientationResidual,
@@ -120,11 +121,12 @@ class NodeTerms:
         self.tangential_force = TangentialForceResidual(dyn) if dyn.m == 3 else None
         self.state = StateResidual(dyn)
         self.control = None if terminal else GravityControlResidual(dyn)
+        self.force_rate = None if terminal else ForceRateResidual(dyn)  # lambda_dot needs the dynamics: running only
         self.terminal = terminal
 
     def costs(self) -> list:
         return [t for t in (self.position, self.orientation, self.normal_force, self.tangential_force,
-                            self.state, self.control) if t is not None]
+                            self.state, self.control, self.force_rate) if t is not None]
 
     def apply(self, w: PhaseWeights) -> None:
         if self.terminal:
@@ -143,6 +145,7 @@ class NodeTerms:
                 self.tangential_force.set_weight(w.tangential_force)
             self.state.set_block_weights(w.state_q, w.state_v, w.state_lambda)
             self.control.set_weight(w.control)
+            self.force_rate.set_weight(w.force_rate)
 
 
 class OCP:

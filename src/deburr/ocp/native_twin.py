@@ -13,6 +13,7 @@ from deburr.native import (CollisionSet, LinkedDynamics, NativeDynamics, SoftCon
                            native_dynamics, push_dynamics)
 from deburr.ocp.constraints import CollisionConstraint, JointLimitConstraint, TorqueLimitConstraint
 from deburr.ocp.residuals import (
+    ForceRateResidual,
     GravityControlResidual,
     NormalForceResidual,
     OrientationResidual,
@@ -30,6 +31,7 @@ _COST_KINDS = {
     TangentialForceResidual: _native.COST_TANGENTIAL_FORCE,
     StateResidual: _native.COST_STATE,
     GravityControlResidual: _native.COST_GRAVITY_CONTROL,
+    ForceRateResidual: _native.COST_FORCE_RATE,
 }
 _CONSTRAINT_KINDS = {
     TorqueLimitConstraint: _native.CON_TORQUE,

@@ -69,6 +69,10 @@ class PhaseWeights:
     # state_lambda): the terminal node weighs the state like this long a stretch of running cost
     state_terminal_scale: float = 0.02
     control: float = 5e-3  # [1/((N m)^2 s)] u - tau_ref(q, lambda), tau_ref = g(q) - J^T f
+    # [s/N^2] lambda_dot, the model's force rate (running nodes only: it depends on the torque); with
+    # the force weight w_f it sets the time scale sqrt(force_rate / w_f) below which the plan does not
+    # change the force
+    force_rate: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):

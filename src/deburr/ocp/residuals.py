@@ -113,6 +113,25 @@ class TangentialForceResidual(Residual):
         return Rx, None
 
 
+class ForceRateResidual(Residual):
+    """lambda_dot [N/s]: the force derivative of the soft-contact model (m entries), its Jacobians
+    ``dld_dx``, ``dld_du`` those of the dynamics. It depends on the torque through the tip acceleration
+    (lambda_dot = S^T (-K J v - B p_dd) - kappa (...)), so it is a control term: it weighs how fast the
+    plan makes the force change, and so sets the speed of the force loop the OCP plans. Running nodes only."""
+
+    name = "force_rate"
+    uses_control = True
+
+    def __init__(self, dyn, weight=0.0):
+        super().__init__(dyn, dyn.m, weight)
+
+    def calc(self, ctx):
+        return np.array(ctx.lamdot, dtype=float).reshape(self.nr)
+
+    def calc_diff(self, ctx):
+        return np.array(ctx.dld_dx), np.array(ctx.dld_du)
+
+
 class StateResidual(Residual):
     """x - x_ref, weights (w_q [1/rad^2], w_v [s^2/rad^2], w_lambda [1/N^2]) per block."""
 

@@ -21,6 +21,7 @@ from deburr.models.robot import Q_HOME, build_robot
 from deburr.models.scene import parse_scene
 from deburr.ocp.constraints import CollisionConstraint, JointLimitConstraint, TorqueLimitConstraint
 from deburr.ocp.residuals import (
+    ForceRateResidual,
     GravityControlResidual,
     NormalForceResidual,
     OrientationResidual,
@@ -65,7 +66,8 @@ def _residuals(dyn, rng):
     out = [TipPositionResidual(dyn, 1.0, rng.normal(0, 0.3, 3)),
            OrientationResidual(dyn, 1.0, pin.rpy.rpyToMatrix(*rng.normal(0, 1, 3))),
            NormalForceResidual(dyn, 1.0, f_ref=30.0), StateResidual(dyn, 1.0, rng.normal(0, 1, dyn.nx)),
-           GravityControlResidual(dyn, 1.0)]
+           GravityControlResidual(dyn, 1.0),
+           ForceRateResidual(dyn, 1e-3)]  # lambda_dot is O(1e4) N/s at these samples: a weight of its scale
     if dyn.m == 3:
         out.append(TangentialForceResidual(dyn, 1.0))
     return out
@@ -76,6 +78,8 @@ def _ctx(dyn, term, x, u):
     if hasattr(term, "prepare_context"):
         term.prepare_context(ctx)
     dyn.calc(ctx, x, u)
+    if isinstance(term, ForceRateResidual):  # its Jacobians are the dynamics' own
+        dyn.calc_diff(ctx)
     return ctx
 
 
@@ -110,7 +114,8 @@ def derivative_checks(seed: int = 0) -> list[dict]:
                     err = max(err, np.abs(Ru - num_u).max())
                 worst[term.name] = max(worst.get(term.name, 0.0), float(err))
         for name, err in worst.items():
-            rows.append(_row(f"residual {name} {kind}", err, 1e-6))
+            # the force rate's Jacobians are the dynamics' own (entries up to ~1e5): the dynamics' tolerance
+            rows.append(_row(f"residual {name} {kind}", err, 1e-4 if name == "force_rate" else 1e-6))
     # collision constraint, away from contact
     dyn = _dyn(model, "3d", 0.0)
     con = CollisionConstraint(dyn, cm, CHECK_PAIRS, eps=0.01)
