@@ -92,34 +92,55 @@ _TUNED_DT = 0.02
 # Trajectory following tracks a moving joint reference (the prior or the baseline path), so its
 # state weight is a tracking weight, not the posture regularisation (0.02 per 20 ms node) of the
 # published polishing OCP: with that the closed loop lagged the reference by more than 20 cm over 2 s
-# (measured in Scenario 1); 10 / 0.5 per 20 ms node (500 / 25 per second) follow it to within a few mm.
+# (measured in Scenario 1); 10 per 20 ms node (500 per second) on q follows it.
+# Velocity weight and terminal scale: with the 30 ms horizon of Scenario 2 a q error can only be
+# corrected by a velocity error held over the horizon, which state_v penalises, and the terminal
+# weight (state_terminal_scale x the rates) stands for the cost-to-go beyond the horizon. With 25
+# [s/rad^2] and a terminal scale of 0.02 s the MPC's feedback about the reference was a damper: first
+# torque against a 0.01 rad / 0.01 rad/s offset at Q_HOME, Kp 0-45 N m/rad and Kd 41-63 N m s/rad on
+# joints 1-4 (Kp/Kd < 1 /s), and the approach of hole 1 lagged by p99 0.16-0.17 rad. With 5 [s/rad^2]
+# (velocity errors weighed like a 0.1 s lag, sqrt(5 / 500)) and a terminal scale of 0.3 s (the terminal
+# node weighs the state like Scenario 1's whole horizon): Kp 300-500, Kd 34-53 on joints 1-4, and the
+# approach p99 0.013 rad (Scenario 2, hole 1, ideal timing); Scenario 1 (300 ms) follows too (p99 0.15
+# rad instead of 0.34) with an unchanged force RMSE.
 TRAJECTORY_WEIGHTS = PhaseWeights(
-    state_q=10.0 / _TUNED_DT, state_v=0.5 / _TUNED_DT, state_lambda=0.0, control=1e-4 / _TUNED_DT,
+    state_q=10.0 / _TUNED_DT, state_v=5.0, state_lambda=0.0, state_terminal_scale=0.3, control=1e-4 / _TUNED_DT,
 )
 PRE_CONTACT_WEIGHTS = PhaseWeights(
     position=65.0 / _TUNED_DT, position_terminal=100.0, orientation=20.0 / _TUNED_DT, orientation_terminal=20.0,
     state_q=0.002 / _TUNED_DT, state_v=0.02 / _TUNED_DT, control=1e-4 / _TUNED_DT,
 )
-# Force weights: the published values (0.01 / 0.05 normal, 0.05 or 0.1 tangential) times
-# _FORCE_SCALE. With the soft-contact model the OCP can change lambda through the tip acceleration
-# (lambda_dot = -K J v - B J a), so the force loop it plans is as fast as the force weight against the
-# control regularisation allows (a time constant of a few ms with the published ratio 0.01 / 1e-4).
-# Its first torque then pushes the real, stiff seat directly, and the measured force comes back
-# through the 10 Hz Butterworth 20-30 ms later: with 2 ms nodes that loop oscillated and diverged
-# (Scenario 2, first pass; with 20 ms nodes the node grid itself capped the loop's speed). 100x less
-# force weight (10x lower loop gain) was stable at 2 ms nodes through insertion and both passes.
-_FORCE_SCALE = 0.01
+# Force weights: the published values (0.01 / 0.05 normal, 0.1 or 0.05 tangential per 20 ms node).
+# With the soft-contact model the OCP changes lambda through the tip acceleration (lambda_dot = -K J v
+# - B J a), so without a force-rate cost the force loop it plans is as fast as the force weight against
+# the control weight allows: from a 10 N error, 2900 N/s at the first 2 ms node (time constant 3.5 ms;
+# 20.6 ms at 20 ms nodes, where the node grid caps it). Its first torque pushes the real, stiff seat
+# and the measured force comes back through the 10 Hz Butterworth 20-30 ms later: at 2 ms nodes that
+# loop oscillated and diverged (Scenario 2, first pass). The force-rate cost sets the loop's speed
+# instead (see _FORCE_RATE).
+#
+# _FORCE_RATE [s/N^2]: weight of 0.5 |lambda_dot|^2 per second (running nodes, contact phases only).
+# The published 6e-7 per 20 ms node is the rate 6e-7 / 0.02 s = 3e-5 s/N^2 (the time scale
+# sqrt(3e-5 / 0.5) = 7.7 ms against the normal-force rate 0.5). Planned first-node force rate from
+# a 10 N error (10 N / rate = time constant), 2 ms nodes / 20 ms nodes: 3e-5: 9.1 / 23 ms; 3e-4:
+# 23 / 37 ms; 1e-3: 37 / 56 ms; 3e-3: 70 / 88 ms. Closed loop (ideal solve timing, full force
+# weights, normal-force RMSE): Scenario 1, 3D, wall: 0: 0.96 N, 3e-5: 1.03, 3e-4: 1.61, 1e-3: 2.34 (a
+# slower loop follows the force worse where nothing destabilises it); Scenario 2, hole 1: 3e-5: 1.73
+# N, 1e-3: 1.68, both stable through insertion and both passes (the 100x smaller force weights without
+# a force-rate cost: 3.83 N). Any of these stabilised the 2 ms loop; the published value costs
+# Scenario 1 least.
+_FORCE_RATE = 6e-7 / _TUNED_DT  # the published value: 3e-5 s/N^2
 INSERTION_WEIGHTS = PhaseWeights(
     position=30.0 / _TUNED_DT, position_terminal=30.0, orientation=20.0 / _TUNED_DT, orientation_terminal=20.0,
-    normal_force=_FORCE_SCALE * 0.01 / _TUNED_DT, normal_force_terminal=_FORCE_SCALE * 0.05,
-    tangential_force=_FORCE_SCALE * 0.1 / _TUNED_DT, tangential_force_terminal=_FORCE_SCALE * 0.1,
-    state_q=0.0, state_v=0.02 / _TUNED_DT, control=1e-4 / _TUNED_DT,
+    normal_force=0.01 / _TUNED_DT, normal_force_terminal=0.05,
+    tangential_force=0.1 / _TUNED_DT, tangential_force_terminal=0.1,
+    state_q=0.0, state_v=0.02 / _TUNED_DT, control=1e-4 / _TUNED_DT, force_rate=_FORCE_RATE,
 )
 DEBURRING_WEIGHTS = PhaseWeights(
     position=65.0 / _TUNED_DT, position_terminal=100.0, orientation=20.0 / _TUNED_DT, orientation_terminal=20.0,
-    normal_force=_FORCE_SCALE * 0.01 / _TUNED_DT, normal_force_terminal=_FORCE_SCALE * 0.05,
-    tangential_force=_FORCE_SCALE * 0.05 / _TUNED_DT, tangential_force_terminal=_FORCE_SCALE * 0.05,
-    state_q=0.0, state_v=0.02 / _TUNED_DT, control=1e-4 / _TUNED_DT,
+    normal_force=0.01 / _TUNED_DT, normal_force_terminal=0.05,
+    tangential_force=0.05 / _TUNED_DT, tangential_force_terminal=0.05,
+    state_q=0.0, state_v=0.02 / _TUNED_DT, control=1e-4 / _TUNED_DT, force_rate=_FORCE_RATE,
 )
 
 # The weights of each phase (the retract reuses the insertion weights: the force ramping down).
