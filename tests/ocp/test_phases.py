@@ -59,9 +59,9 @@ def test_published_starting_values():
     assert DEBURRING_WEIGHTS.tangential_force * node == pytest.approx(0.05)
     assert INSERTION_WEIGHTS.tangential_force * node == pytest.approx(0.1)
     # force rate: at least the published 6e-7 per 20 ms node (the rate 3e-5 s/N^2), in every contact phase
-    assert phases._FORCE_RATE >= 6e-7 / node
+    assert phases.FORCE_RATE >= 6e-7 / node
     for ph in (Phase.INSERTION, Phase.DEBURRING, Phase.RETRACT):
-        assert PHASE_WEIGHTS[ph].force_rate == phases._FORCE_RATE
+        assert PHASE_WEIGHTS[ph].force_rate == phases.FORCE_RATE
     for ph in (Phase.TRAJECTORY, Phase.PRE_CONTACT):
         assert PHASE_WEIGHTS[ph].force_rate == 0.0
     assert DEBURRING_WEIGHTS.position * node == pytest.approx(65.0) and DEBURRING_WEIGHTS.position_terminal == 100.0

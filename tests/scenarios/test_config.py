@@ -32,6 +32,44 @@ def test_presets_are_the_papers_controllers():
     assert s1.stiffness == s2.stiffness == MPCSettings().stiffness  # one default, not one per preset
 
 
+def test_force_rate_of_each_preset_reaches_the_contact_nodes(robot):
+    """Scenario 1 keeps the published force-rate weight; Scenario 2's 2 ms nodes get a larger one (see config.py);
+    the controller puts it on the contact phases' nodes only, blended like the other phase weights."""
+    from dataclasses import replace
+
+    from deburr.control.mpc import ForceFeedbackMPC
+    from deburr.ocp.phases import FORCE_RATE, Phase
+    from deburr.scenarios.config import SCENARIO2_FORCE_RATE
+    from deburr.task.timeline import TaskRef
+
+    assert MPC_PRESETS["scenario1"].force_rate == FORCE_RATE == pytest.approx(6e-7 / 0.02)
+    assert MPC_PRESETS["scenario2"].force_rate == SCENARIO2_FORCE_RATE > FORCE_RATE
+    with pytest.raises(ConfigError, match="force_rate"):
+        MPCSettings(force_rate=-1.0)
+    # node k: (previous phase, phase, blend)
+    phases = [(Phase.TRAJECTORY, Phase.TRAJECTORY, 1.0), (Phase.PRE_CONTACT, Phase.INSERTION, 0.5),
+              (Phase.INSERTION, Phase.DEBURRING, 1.0), (Phase.DEBURRING, Phase.RETRACT, 1.0)]
+    tip = robot.tip_pose(Q_HOME)
+
+    class Task:
+        n = np.array([0.0, 0.0, 1.0])
+
+        def __init__(self, dt):
+            self.dt = dt
+
+        def at(self, t):
+            prev, ph, b = phases[min(int(round(t / self.dt)), 3)]
+            return TaskRef(ph, prev, b, tip.translation, tip.rotation, 0.0, Q_HOME, np.zeros(7), False)
+
+    for name in ("scenario1", "scenario2"):
+        s = replace(MPC_PRESETS[name], n_nodes=3, horizon_s=3 * MPC_PRESETS[name].dt)
+        mpc = ForceFeedbackMPC(robot, None, s, Q_HOME)
+        mpc._set_references(0.0, Q_HOME, np.zeros(7), np.zeros(3), Task(s.dt))
+        got = [mpc.ocp.nodes[k].force_rate.weight[0] for k in range(3)]
+        assert got == pytest.approx([0.0, 0.5 * s.force_rate, s.force_rate]), name  # smoothstep(0.5) = 0.5
+        assert mpc.ocp.nodes[3].force_rate is None  # terminal node: no lambda_dot
+
+
 def test_overrides_change_only_what_they_name():
     base = RunConfig.preset("scenario2")
     cfg = base.with_overrides({"world": {"contact_stiffness": 5.0e4, "joint_damping": [0.1] * 7},

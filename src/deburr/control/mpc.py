@@ -9,7 +9,7 @@ It knows nothing about the simulator, so the same object can be wrapped for a re
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -18,6 +18,7 @@ from deburr.control.interp import TorquePlan
 from deburr.models.errors import ConfigError
 from deburr.models.robot import RobotModel
 from deburr.ocp import PHASE_WEIGHTS, OCPConfig, SolveResult, blend, build_ocp
+from deburr.ocp.phases import FORCE_RATE
 from deburr.task.timeline import TaskRef
 
 
@@ -60,6 +61,9 @@ class MPCSettings:
     collision_eps: float = 0.01  # [m]
     solve_timing: str = "measured"  # "measured": a plan reaches the motors after its solve time; "ideal": at once
     solve_budget: float = 0.6  # [-] share of the MPC period the solver may use (it stops there); 0: no budget
+    # [s/N^2] force-rate weight of the contact phases (deburr.ocp.phases.FORCE_RATE, the published value,
+    # unless a preset sets its own: it sets how fast the planned force loop is, see MPC_PRESETS)
+    force_rate: float = FORCE_RATE
 
     def __post_init__(self) -> None:
         if self.contact not in ("1d", "3d"):
@@ -68,6 +72,8 @@ class MPCSettings:
             raise ConfigError(f"solve_timing must be 'measured' or 'ideal', got {self.solve_timing!r}")
         if not (self.rate_hz > 0 and self.horizon_s > 0 and self.n_nodes >= 1):
             raise ConfigError("MPC rate_hz, horizon_s and n_nodes must be positive")
+        if not (np.isfinite(self.force_rate) and self.force_rate >= 0):
+            raise ConfigError(f"MPC force_rate must be a number >= 0 [s/N^2], got {self.force_rate!r}")
 
     @property
     def dt(self) -> float:
@@ -154,6 +160,9 @@ class ForceFeedbackMPC:
         key = tuple((r.prev_phase, r.phase, r.blend) for r in refs)
         if key != self._weights_key:  # weights change only while phases blend: skip the update otherwise
             weights = [blend(PHASE_WEIGHTS[r.prev_phase], PHASE_WEIGHTS[r.phase], r.blend) for r in refs]
+            if self.settings.force_rate != FORCE_RATE:  # the blend is linear: scaling it blends the preset's value
+                k = self.settings.force_rate / FORCE_RATE
+                weights = [replace(w, force_rate=k * w.force_rate) for w in weights]
             self.ocp.set_phase_weights(weights)
             self._weights_key = key
         return refs

@@ -117,9 +117,9 @@ PRE_CONTACT_WEIGHTS = PhaseWeights(
 # 20.6 ms at 20 ms nodes, where the node grid caps it). Its first torque pushes the real, stiff seat
 # and the measured force comes back through the 10 Hz Butterworth 20-30 ms later: at 2 ms nodes that
 # loop oscillated and diverged (Scenario 2, first pass). The force-rate cost sets the loop's speed
-# instead (see _FORCE_RATE).
+# instead (see FORCE_RATE).
 #
-# _FORCE_RATE [s/N^2]: weight of 0.5 |lambda_dot|^2 per second (running nodes, contact phases only).
+# FORCE_RATE [s/N^2]: weight of 0.5 |lambda_dot|^2 per second (running nodes, contact phases only).
 # The published 6e-7 per 20 ms node is the rate 6e-7 / 0.02 s = 3e-5 s/N^2 (the time scale
 # sqrt(3e-5 / 0.5) = 7.7 ms against the normal-force rate 0.5). Planned first-node force rate from
 # a 10 N error (10 N / rate = time constant), 2 ms nodes / 20 ms nodes: 3e-5: 9.1 / 23 ms; 3e-4:
@@ -129,18 +129,18 @@ PRE_CONTACT_WEIGHTS = PhaseWeights(
 # N, 1e-3: 1.68, both stable through insertion and both passes (the 100x smaller force weights without
 # a force-rate cost: 3.83 N). Any of these stabilised the 2 ms loop; the published value costs
 # Scenario 1 least.
-_FORCE_RATE = 6e-7 / _TUNED_DT  # the published value: 3e-5 s/N^2
+FORCE_RATE = 6e-7 / _TUNED_DT  # the published value: 3e-5 s/N^2
 INSERTION_WEIGHTS = PhaseWeights(
     position=30.0 / _TUNED_DT, position_terminal=30.0, orientation=20.0 / _TUNED_DT, orientation_terminal=20.0,
     normal_force=0.01 / _TUNED_DT, normal_force_terminal=0.05,
     tangential_force=0.1 / _TUNED_DT, tangential_force_terminal=0.1,
-    state_q=0.0, state_v=0.02 / _TUNED_DT, control=1e-4 / _TUNED_DT, force_rate=_FORCE_RATE,
+    state_q=0.0, state_v=0.02 / _TUNED_DT, control=1e-4 / _TUNED_DT, force_rate=FORCE_RATE,
 )
 DEBURRING_WEIGHTS = PhaseWeights(
     position=65.0 / _TUNED_DT, position_terminal=100.0, orientation=20.0 / _TUNED_DT, orientation_terminal=20.0,
     normal_force=0.01 / _TUNED_DT, normal_force_terminal=0.05,
     tangential_force=0.05 / _TUNED_DT, tangential_force_terminal=0.05,
-    state_q=0.0, state_v=0.02 / _TUNED_DT, control=1e-4 / _TUNED_DT, force_rate=_FORCE_RATE,
+    state_q=0.0, state_v=0.02 / _TUNED_DT, control=1e-4 / _TUNED_DT, force_rate=FORCE_RATE,
 )
 
 # The weights of each phase (the retract reuses the insertion weights: the force ramping down).
