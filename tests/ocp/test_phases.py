@@ -36,7 +36,7 @@ def test_pre_contact_raises_pose_and_lowers_state_reference():
 def test_insertion_builds_force_keeps_orientation_and_drops_configuration():
     assert changed(PRE_CONTACT_WEIGHTS, INSERTION_WEIGHTS) == {
         "normal_force", "normal_force_terminal", "tangential_force", "tangential_force_terminal", "state_q",
-        "position", "position_terminal", "force_rate"}
+        "position", "position_terminal", "orientation_terminal", "force_rate"}
     assert INSERTION_WEIGHTS.normal_force > 0 and INSERTION_WEIGHTS.tangential_force > 0
     assert INSERTION_WEIGHTS.orientation == PRE_CONTACT_WEIGHTS.orientation > 0
     assert INSERTION_WEIGHTS.state_q == 0.0

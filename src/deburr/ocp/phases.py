@@ -106,8 +106,13 @@ _TUNED_DT = 0.02
 TRAJECTORY_WEIGHTS = PhaseWeights(
     state_q=10.0 / _TUNED_DT, state_v=5.0, state_lambda=0.0, state_terminal_scale=0.3, control=1e-4 / _TUNED_DT,
 )
+# Pre-contact terminal pose weights: the running rates over 0.3 s (a Scenario 1 horizon), the cost-to-go a
+# 30 ms horizon lacks, as for trajectory following. With the published 100 / 20 the tip ran 5-15 mm
+# behind its reference at Scenario 2 settings and hole 5 (run alone) was pressed 8 mm off its seat, on
+# the plate; with 975 / 300 it stayed within 0.3-2.7 mm and seated (in the hole 94 % of the insertion).
 PRE_CONTACT_WEIGHTS = PhaseWeights(
-    position=65.0 / _TUNED_DT, position_terminal=100.0, orientation=20.0 / _TUNED_DT, orientation_terminal=20.0,
+    position=65.0 / _TUNED_DT, position_terminal=0.3 * 65.0 / _TUNED_DT, orientation=20.0 / _TUNED_DT,
+    orientation_terminal=0.3 * 20.0 / _TUNED_DT,
     state_q=0.002 / _TUNED_DT, state_v=0.02 / _TUNED_DT, control=1e-4 / _TUNED_DT,
 )
 # Force weights: the published values (0.01 / 0.05 normal, 0.1 or 0.05 tangential per 20 ms node).
