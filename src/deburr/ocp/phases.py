@@ -10,12 +10,15 @@ the running terms were summed unscaled, so with 2 ms nodes they weighed 10x more
 terminal terms than with 20 ms nodes (the controller of Scenario 2 then diverged on contact).
 
 Starting values: the authors' public polishing OCP, in this convention (force 0.01 / terminal 0.05,
-translation 65 / terminal 100, rotation 20, gravity-compensated control 1e-4, state 0.02). The
+force rate 6e-7, translation 65 / terminal 100, rotation 20, gravity-compensated control 1e-4, state
+0.02). The
 running values below are those numbers divided by 0.02 s, the node duration at which they were
 tuned here (Scenario 1), so that Scenario 1 keeps its behaviour exactly; terminal values unchanged.
 
 * trajectory following: state reference active, no force, no pose;
 * pre-contact: pose tracking up, less state reference;
+* contact phases (insertion, deburring, retract): the force-rate cost, which sets how fast the
+  planned force loop is (see FORCE_RATE);
 * insertion: normal force up, tangential force weight large (twice the deburring value),
   orientation kept, Q_q = 0, position held laterally with half the pre-contact weight;
 * deburring: circular p_ref tracked, normal force, tangential force suppressed, orientation kept.
