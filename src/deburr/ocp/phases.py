@@ -13,7 +13,8 @@ Starting values: the authors' public polishing OCP, in this convention (force 0.
 force rate 6e-7, translation 65 / terminal 100, rotation 20, gravity-compensated control 1e-4, state
 0.02). The
 running values below are those numbers divided by 0.02 s, the node duration at which they were
-tuned here (Scenario 1), so that Scenario 1 keeps its behaviour exactly; terminal values unchanged.
+tuned here (Scenario 1); terminal values unchanged, except those of trajectory following and
+pre-contact, which stand for the cost-to-go that Scenario 2's 30 ms horizon lacks (see there).
 
 * trajectory following: state reference active, no force, no pose;
 * pre-contact: pose tracking up, less state reference;
