@@ -136,8 +136,8 @@ PRE_CONTACT_WEIGHTS = PhaseWeights(
 # weights, normal-force RMSE): Scenario 1, 3D, wall: 0: 0.96 N, 3e-5: 1.03, 3e-4: 1.61, 1e-3: 2.34 (a
 # slower loop follows the force worse where nothing destabilises it); Scenario 2, hole 1: 3e-5: 1.73
 # N, 1e-3: 1.68, both stable through insertion and both passes (the 100x smaller force weights without
-# a force-rate cost: 3.83 N); hole 5 (run alone) diverged at insertion with 3e-5 (joint speed 1.8x the
-# limit) and held 30 N with 1e-3 (1.18 N). The published value here costs Scenario 1 least; each
+# a force-rate cost: 3.83 N); hole 5 (run alone, its tip then landing on the plate 8 mm off the seat)
+# diverged at insertion with 3e-5 (joint speed 1.8x the limit) and held 30 N with 1e-3 (1.18 N). The published value here costs Scenario 1 least; each
 # controller scales it to its own (MPCSettings.force_rate, the presets in deburr.scenarios.config).
 FORCE_RATE = 6e-7 / _TUNED_DT  # the published value: 3e-5 s/N^2
 INSERTION_WEIGHTS = PhaseWeights(

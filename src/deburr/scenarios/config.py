@@ -38,8 +38,10 @@ from deburr.task.timeline import TaskTiming
 # Force-rate weight [s/N^2]: Scenario 1 keeps the published 3e-5 (its 20 ms nodes already cap the planned
 # force loop; more slows it and costs force RMSE: 3D with wall, ideal timing, 1.03 N at 3e-5, 1.61 at 3e-4,
 # 2.34 at 1e-3). Scenario 2's 2 ms nodes do not cap it: 1e-3 plans a 37 ms force time constant (9 ms at
-# 3e-5), slower than the 20-30 ms the measured force takes through the 10 Hz filter; at 3e-5 hole 5
-# diverged at insertion (joint speed 1.8x the limit), at 1e-3 it held 30 N (RMSE 1.18 N), hole 1 1.68 N.
+# 3e-5), slower than the 20-30 ms the measured force takes through the 10 Hz filter; at 3e-5 hole 5 (run
+# alone, tip on the plate 8 mm off its seat) diverged at insertion (joint speed 1.8x the limit), at 1e-3 it
+# held 30 N (RMSE 1.18 N), hole 1 1.68 N; five holes in turn (ideal timing): 1.76 / 15.9 / 27.9 / 1.39 /
+# 1.37 N.
 SCENARIO2_FORCE_RATE = 1e-3
 MPC_PRESETS: dict[str, MPCSettings] = {
     "scenario1": MPCSettings(),
