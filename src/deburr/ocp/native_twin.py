@@ -14,6 +14,7 @@ from deburr.native import (CollisionSet, LinkedDynamics, NativeDynamics, SoftCon
 from deburr.ocp.constraints import (CollisionConstraint, FrictionConeConstraint, JointLimitConstraint,
                                     TorqueLimitConstraint)
 from deburr.ocp.residuals import (
+    ForceRateResidual,
     GravityControlResidual,
     NormalForceResidual,
     OrientationResidual,
@@ -31,6 +32,7 @@ _COST_KINDS = {
     TangentialForceResidual: _native.COST_TANGENTIAL_FORCE,
     StateResidual: _native.COST_STATE,
     GravityControlResidual: _native.COST_GRAVITY_CONTROL,
+    ForceRateResidual: _native.COST_FORCE_RATE,
 }
 _CONSTRAINT_KINDS = {
     TorqueLimitConstraint: _native.CON_TORQUE,
