@@ -198,7 +198,9 @@ class RigidTrackingOCP:
 
 
 # The K [N/m] of the reference offset f_ref / K, from a sweep in Scenario 1 (3D world, wall, ideal solve timing, one run
-# each). With Crocoddyl's dt-weighted running costs (running_scale 1) the rigid MPC pressed 8 to 17 N per cm of offset
+# each; the sweep ran when the soft-contact OCP did not yet integrate its running costs over dt, so "the soft-contact
+# OCP's objective" below was running_scale 1 / dt then and is running_scale 1 with the weights as rates now).
+# With Crocoddyl's dt-weighted running costs of the old per-node weights the rigid MPC pressed 8 to 17 N per cm of offset
 # and slipped out of the seat near the end of the 15 deg pass in every setting tried (K = 3000, 1000, 1200 N/m; 1500
 # with position weights x 1.5; 2400, 3600 with x 3; 600 with x 0.5; best RMSE 8.9 N). With the soft-contact OCP's
 # objective (running_scale 1 / dt): K = 3000, 1500, 1200, 1000 N/m gave RMSE 16.6, 5.6, 4.3, 9.1 N, and only 1200 kept
@@ -212,7 +214,7 @@ class ClassicalMPC:
     The same interface as :class:`~deburr.control.mpc.ForceFeedbackMPC` (``compute``, ``settings``,
     ``clipped_plans``), so the closed loop and the episode runner run it unchanged. ``assumed_stiffness`` [N/m]
     (default :data:`CLASSICAL_STIFFNESS`, the tuned one) is the K of the offset; ``position_scale`` scales the
-    position weights of the phases; ``running_scale`` (default 1 / dt: the soft-contact OCP's objective) the weights
+    position weights of the phases; ``running_scale`` (default 1: the soft-contact OCP's objective) the weights
     of the running nodes against the terminal one (the knobs of the tuning sweep)."""
 
     def __init__(self, robot: RobotModel, collision_model, settings: MPCSettings, q0: np.ndarray,
@@ -229,9 +231,9 @@ class ClassicalMPC:
         self.position_scale = float(position_scale)
         if running_scale is not None and not (np.isfinite(running_scale) and running_scale > 0):
             raise ConfigError(f"running_scale must be > 0, got {running_scale!r}")
-        # Default: the objective of the soft-contact OCP, whose nodes each add 0.5 w r^2 (no dt), so that "the same
-        # phase weights" means the same trade-offs; Crocoddyl's Euler model would weigh the running nodes by dt.
-        self.running_scale = float(1.0 / s.dt if running_scale is None else running_scale)
+        # Default 1: the phase weights are cost rates [1/s] and Crocoddyl's Euler model weighs a running node by dt,
+        # as the soft-contact OCP does, so "the same phase weights" means the same objective in both controllers.
+        self.running_scale = float(1.0 if running_scale is None else running_scale)
         self.phase_weights = dict(phase_weights or PHASE_WEIGHTS)
         self.N = s.n_nodes
         self.ocp = RigidTrackingOCP(robot, s.n_nodes, s.dt, q0, self._w(self.phase_weights[min(self.phase_weights)]),
