@@ -23,12 +23,10 @@ Arrays of a trajectory file (the prior reads the first seven)::
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
 import re
 import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -42,6 +40,7 @@ from deburr.models.robot import Q_HOME, VELOCITY_LIMIT, build_robot
 from deburr.models.scene import Scene, frame_from_axis, load_scene, shipped_scenes
 from deburr.planning.collision import CollisionChecker
 from deburr.planning.ik import UnreachableHoleError, ik_many, insertion_poses, precontact_pose, straight_line_ik
+from deburr.planning.pool import run_tasks
 from deburr.planning.refine import RefinementError, refine_approach, resample, timed_path
 from deburr.planning.rrt import PlanningError, plan
 
@@ -452,10 +451,8 @@ def generate(scene: Scene | str | Path, n: int, out: str | Path, workers: int = 
         return n - n_ok
 
     if need() > 0:
-        if backend == "local":
-            _run_local(todo, spec, workers, need, on_record)
-        else:
-            _run_ray(todo, spec, workers, need, on_record, ray_address)
+        run_tasks(run_task, todo, lambda tid: {**spec, "task_id": tid}, workers, need, on_record, backend,
+                  ray_address)
     bar.close()
     stats = stage_stats(_load_records(out))
     stats["n_trajectories"] = len(_done(out)[0])
@@ -480,63 +477,6 @@ def format_stats(stats: dict) -> str:
         lines.append(f"  this run: {r['new_ok']} new in {r['wall_time']:.1f} s on {r['workers']} worker(s) "
                      f"({r['backend']}): {r['trajectories_per_minute']:.1f} trajectories/min")
     return "\n".join(lines)
-
-
-def _run_local(todo, spec, workers, need, on_record) -> None:
-    if workers == 1:
-        for tid in todo:
-            if need() <= 0:
-                return
-            on_record(run_task({**spec, "task_id": tid}))
-        return
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-        running = set()
-        exhausted = False
-        while True:
-            while not exhausted and len(running) < workers and len(running) < need():
-                tid = next(todo, None)
-                if tid is None:
-                    exhausted = True
-                    break
-                running.add(pool.submit(run_task, {**spec, "task_id": tid}))
-            if not running:
-                return
-            done, running = wait(running, return_when=FIRST_COMPLETED)
-            for f in done:
-                on_record(f.result())
-
-
-def _run_ray(todo, spec, workers, need, on_record, address) -> None:
-    try:
-        import ray
-    except ImportError:
-        raise ConfigError("backend 'ray' needs the ray package (pip install 'ray==2.*')") from None
-    started = False
-    if not ray.is_initialized():
-        if address:
-            ray.init(address=address, include_dashboard=False, log_to_driver=False)
-        else:
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-        started = True
-    try:
-        remote = ray.remote(num_cpus=1)(run_task)
-        running = []
-        exhausted = False
-        while True:
-            while not exhausted and len(running) < workers and len(running) < need():
-                tid = next(todo, None)
-                if tid is None:
-                    exhausted = True
-                    break
-                running.append(remote.remote({**spec, "task_id": tid}))
-            if not running:
-                return
-            done, running = ray.wait(running, num_returns=1)
-            for ref in done:
-                on_record(ray.get(ref))
-    finally:
-        if started:
-            ray.shutdown()
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,0 +1,102 @@
+"""Run independent tasks on local processes or on Ray, results handed back one at a time.
+
+Shared by the dataset generator (:mod:`deburr.planning.dataset`) and the robustness campaign
+(:mod:`deburr.scenarios.campaign`). A task is ``fn(spec)`` with ``spec`` a plain dict (picklable) and
+``fn`` a module-level function; the caller gives the task ids to run (``todo``, an iterator), a
+function that builds each spec from its id, how many results it still needs (``need``, checked before
+each submission, so a run stops submitting once it has enough) and a callback for each result.
+
+``backend="local"``: a pool of ``workers`` spawned processes (in this process when ``workers == 1``).
+``backend="ray"``: ``ray.init(num_cpus=workers)`` locally, or the cluster at ``address``; Ray is an
+optional dependency (``pip install 'deburr[ray]'``), imported only here.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+from deburr.models.errors import ConfigError
+
+BACKENDS = ("local", "ray")
+
+
+def run_tasks(fn: Callable[[dict], dict], todo: Iterator[int], make_spec: Callable[[int], dict], workers: int,
+              need: Callable[[], int], on_result: Callable[[dict], None], backend: str = "local",
+              address: str | None = None) -> None:
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend must be one of {list(BACKENDS)}, got {backend!r}")
+    if backend == "ray":
+        _run_ray(fn, todo, make_spec, workers, need, on_result, address)
+    else:
+        _run_local(fn, todo, make_spec, workers, need, on_result)
+
+
+def _run_local(fn, todo, make_spec, workers, need, on_result) -> None:
+    if workers == 1:
+        for tid in todo:
+            if need() <= 0:
+                return
+            on_result(fn(make_spec(tid)))
+        return
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        running = set()
+        exhausted = False
+        try:
+            while True:
+                while not exhausted and len(running) < workers and len(running) < need():
+                    tid = next(todo, None)
+                    if tid is None:
+                        exhausted = True
+                        break
+                    running.add(pool.submit(fn, make_spec(tid)))
+                if not running:
+                    return
+                done, running = wait(running, return_when=FIRST_COMPLETED)
+                for f in done:
+                    on_result(f.result())
+        except BaseException:
+            for f in running:
+                f.cancel()
+            raise
+
+
+def import_ray():
+    """The ray module, or a one-line ConfigError saying how to install it."""
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("--backend ray needs the optional ray package: pip install 'deburr[ray]' "
+                          "(or pip install 'ray==2.60.0')") from None
+    return ray
+
+
+def _run_ray(fn, todo, make_spec, workers, need, on_result, address) -> None:
+    ray = import_ray()
+    started = False
+    if not ray.is_initialized():
+        if address:
+            ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1)(fn)
+        running = []
+        exhausted = False
+        while True:
+            while not exhausted and len(running) < workers and len(running) < need():
+                tid = next(todo, None)
+                if tid is None:
+                    exhausted = True
+                    break
+                running.append(remote.remote(make_spec(tid)))
+            if not running:
+                return
+            done, running = ray.wait(running, num_returns=1)
+            for ref in done:
+                on_result(ray.get(ref))
+    finally:
+        if started:
+            ray.shutdown()
