@@ -15,7 +15,7 @@ fi
 # build tools of the native extension (pinned as in pyproject.toml's build extra)
 .venv/bin/python -m pip install --quiet "setuptools>=68" wheel "cmeel==0.62.0" "cmeel-eigen==3.4.1"
 # every pinned runtime dependency first (the extension compiles against their headers and libraries) ...
-DEBURR_SKIP_NATIVE=1 .venv/bin/python -m pip install --quiet --no-build-isolation -e ".[test,build]"
+DEBURR_SKIP_NATIVE=1 .venv/bin/python -m pip install --quiet --no-build-isolation -e ".[test,build,ray]"
 # ... then the package again, this time compiling the extension (a few minutes on 2 cores)
 build_start=$(date +%s)
 .venv/bin/python -m pip install --quiet --no-build-isolation --no-deps -e .
