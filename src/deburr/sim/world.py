@@ -92,6 +92,19 @@ class Disturbance:
 
 
 @dataclass(frozen=True)
+class SensorDropout:
+    """The F/T sensor delivers no reading during [t_start, t_end): :meth:`World.measure` returns NaN for the
+    whole wrench (and so for ``lambda_raw``), as a driver does for a lost packet. The joint encoders go on."""
+
+    t_start: float  # [s]
+    t_end: float  # [s]
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.t_start) and np.isfinite(self.t_end) and self.t_end > self.t_start >= 0):
+            raise ConfigError(f"SensorDropout: needs finite 0 <= t_start < t_end, got [{self.t_start}, {self.t_end})")
+
+
+@dataclass(frozen=True)
 class Measurement:
     t: float  # [s] time of q, v
     q: np.ndarray  # (7,) [rad]
@@ -156,6 +169,7 @@ class World:
         seed: int = 0,
         disturbances: list[Disturbance] | tuple[Disturbance, ...] = (),
         lateral_tolerance: float = 0.0015,
+        dropouts: list[SensorDropout] | tuple[SensorDropout, ...] = (),
     ):
         self.robot = robot
         self.scene = scene
@@ -198,6 +212,8 @@ class World:
         self._disturbances: list[tuple[int, Disturbance]] = []
         for dist in disturbances:
             self.add_disturbance(dist)
+        self.dropouts = tuple(dropouts)
+        self.dropped_readings = 0  # F/T readings lost to a dropout since reset
         self.limits = LimitCounters()
         self._tau_prev: np.ndarray | None = None
         self.tau_applied = np.zeros(7)
@@ -234,6 +250,7 @@ class World:
         self.limits = LimitCounters()
         self._tau_prev = None
         self.tau_applied = np.zeros(7)
+        self.dropped_readings = 0
         return self.measure()
 
     def step(self, tau: np.ndarray) -> None:
@@ -299,6 +316,9 @@ class World:
         w = self.true_wrench_sensor()
         w[:3] += np.asarray(n.force_bias) + np.asarray(n.force_std) * self.rng.standard_normal(3)
         w[3:] += np.asarray(n.torque_bias) + np.asarray(n.torque_std) * self.rng.standard_normal(3)
+        if any(dr.t_start <= d.time < dr.t_end for dr in self.dropouts):
+            w[:] = np.nan  # drawn first, so that a dropout leaves the noise sequence of the run unchanged
+            self.dropped_readings += 1
         return Measurement(float(d.time), q, v, self.lambda_from_wrench(w), w)
 
     # ------------------------------------------------------------------ contacts
