@@ -7,6 +7,7 @@ diffusion prior) and the disturbances; the episode itself is this one function.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -14,14 +15,15 @@ import pinocchio as pin
 
 from deburr.scenarios.loop import run_closed_loop
 from deburr.control.mpc import ForceFeedbackMPC
-from deburr.eval.metrics import force_manipulability
+from deburr.eval.metrics import force_manipulability, run_metrics
+from deburr.eval.runlog import to_jsonable
 from deburr.eval.runlog import RunLogRecorder
 from deburr.models.geometry import build_collision_model
 from deburr.models.robot import RobotModel
 from deburr.models.scene import Scene
 from deburr.scenarios.config import RunConfig
 from deburr.scenarios.manifest import utc_now, write_manifest
-from deburr.sim.world import Disturbance, World
+from deburr.sim.world import Disturbance, SensorDropout, World
 from deburr.task.timeline import DEBURRING, HoleTask
 
 
@@ -49,17 +51,21 @@ def obstacle_segments_xy(scene: Scene, around: np.ndarray, half_length: float = 
 def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: RunConfig, out: Path,
                 meta: dict, q_start: np.ndarray, disturbances: tuple[Disturbance, ...] = (), video: bool = True,
                 progress: bool = True, duration: float | None = None, label: str = "closed loop",
-                world_scene: Scene | None = None) -> Path:
+                world_scene: Scene | None = None, dropouts: tuple[SensorDropout, ...] = ()) -> Path:
     """Run ``tasks`` from ``q_start`` under ``config`` and save the run log, ``manifest.json`` (and video) into
     ``out``.
 
     ``world_scene`` (default ``scene``) is the scene the simulated world is built from: a different
-    one models a workpiece placed with a pose error the controller does not know."""
+    one models a workpiece placed with a pose error the controller does not know. ``dropouts``: windows
+    in which the F/T sensor gives no reading.
+
+    Interrupted (KeyboardInterrupt), the run keeps what it recorded: the partial run log, ``metrics.json``
+    and ``manifest.json``, each marked ``"interrupted": true``; then the interrupt goes on up."""
     started = utc_now()
     settings = config.mpc
     cm = build_collision_model(robot, scene)
     world = World(robot, world_scene or scene, config.world, config.sensor, seed=config.seed,
-                  disturbances=disturbances)
+                  disturbances=disturbances, dropouts=dropouts)
     world.reset(q_start)
     mpc = ForceFeedbackMPC(robot, cm, settings, q_start)
     meta = dict(meta)
@@ -76,6 +82,7 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: 
         "obstacle_segments_xy": obstacle_segments_xy(scene, tasks[0].hole.center),
         "disturbances": [{"body": d.body, "wrench": d.wrench.tolist(), "t_start": d.t_start, "t_end": d.t_end}
                          for d in disturbances],
+        "sensor_dropouts": [[d.t_start, d.t_end] for d in dropouts],
     })
     total = duration if duration is not None else tasks[-1].t0 + tasks[-1].duration
     rec = RunLogRecorder(capacity_steps=int(round(total / world.dt)) + 10, capacity_solves=int(total * settings.rate_hz) + 10,
@@ -89,11 +96,16 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: 
             recorder = VideoRecorder(world.model, out / "run.mp4", fps=25, width=640, height=360)
         except RenderError as exc:
             print(f"deburr: no video ({exc})")
+    interrupted = False
     try:
         run_closed_loop(world, mpc, tasks, rec, duration=duration, video=recorder, progress=progress, label=label)
+    except KeyboardInterrupt:
+        interrupted = True
     finally:
         if recorder is not None:
             recorder.close()
+    rec.meta["interrupted"] = interrupted
+    rec.meta["ft_dropped_readings"] = world.dropped_readings
     log = rec.finish()
     # force manipulability at each hole's deburring pose (mid-deburring configuration of the run)
     for i, t in enumerate(tasks):
@@ -102,5 +114,9 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: 
             q = log.q[min(k, len(log.t) - 1)]
             log.meta["holes"][i]["force_manipulability"] = force_manipulability(tip_jacobian(robot, q))
     log.save(out)
-    write_manifest(out, config, started, extra={"label": label, "duration_s": total})
+    write_manifest(out, config, started, extra={"label": label, "duration_s": total, "interrupted": interrupted})
+    if interrupted:
+        metrics = {**run_metrics(log), "interrupted": True, "simulated_s": float(log.t[-1]) if len(log.t) else 0.0}
+        (out / "metrics.json").write_text(json.dumps(to_jsonable(metrics), indent=2))
+        raise KeyboardInterrupt
     return out
