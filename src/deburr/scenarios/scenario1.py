@@ -20,6 +20,7 @@ from deburr.models.robot import FOREARM, Q_HOME, RobotModel, build_robot
 from deburr.models.scene import Scene, load_scene
 from deburr.planning.ik import UnreachableHoleError, precontact_pose, solve_ik
 from deburr.scenarios.config import RunConfig
+from deburr.scenarios.perturb import WorldPerturbation
 from deburr.scenarios.runner import run_episode
 from deburr.task.timeline import HoleTask, TaskTiming, smoothstep
 
@@ -71,11 +72,12 @@ def plan_hole(robot: RobotModel, scene: Scene, hole_index: int, q_start: np.ndar
 
 def run_condition(cond: Condition, out: Path, config: RunConfig | None = None, scene: Scene | str = "scenario1",
                   repetition: int = 0, video: bool = True, progress: bool = True,
-                  duration: float | None = None) -> Path:
+                  duration: float | None = None, perturbation: WorldPerturbation | None = None) -> Path:
     """Run one condition into ``out`` (run log, manifest, video); returns the run directory.
 
     ``config`` defaults to the Scenario 1 preset; the condition sets its contact model and collision pair, and
-    repetition r runs with seed ``config.seed + r``."""
+    repetition r runs with seed ``config.seed + r``. ``perturbation``: the world's workpiece pose error (about
+    the hole centre; the controller keeps the nominal scene), a push and an F/T dropout in the deburring phase."""
     robot = build_robot()
     scene = load_scene(scene) if isinstance(scene, str) else scene
     has_wall = any(o.tag == WALL_TAG for o in scene.obstacles)
@@ -91,8 +93,14 @@ def run_condition(cond: Condition, out: Path, config: RunConfig | None = None, s
                      seed=config.seed + repetition)
     meta = {"scenario": 1, "condition": cond.name, "obstacle": cond.obstacle, "repetition": repetition,
             "reference": "baseline joint interpolation to an IK solution"}
+    world_scene, dist, drop = scene, (), ()
+    if perturbation is not None:
+        world_scene = perturbation.world_scene(scene, scene.holes[0].center)
+        dist, drop = perturbation.events([task], duration)
+        meta["perturbation"] = perturbation.to_dict()
     return run_episode(robot, scene, [task], config, out, meta, q_start, video=video, progress=progress,
-                       duration=duration, label=cond.name)
+                       duration=duration, label=cond.name, world_scene=world_scene, disturbances=dist,
+                       dropouts=drop)
 
 
 def write_scenario1_report(out: Path, runs: dict[str, Path], video: Path | None = None) -> dict:

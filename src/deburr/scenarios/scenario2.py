@@ -16,12 +16,15 @@ from pathlib import Path
 
 import numpy as np
 
+from deburr.eval.metrics import run_metrics
 from deburr.eval.report import report_from_runs
+from deburr.eval.runlog import RunLog
 from deburr.models.errors import ConfigError
 from deburr.models.robot import FOREARM, Q_HOME, build_robot
 from deburr.models.scene import Scene, load_scene
 from deburr.planning.collision import CollisionChecker
 from deburr.scenarios.config import RunConfig
+from deburr.scenarios.perturb import WorldPerturbation
 from deburr.scenarios.runner import run_episode
 from deburr.task.timeline import HoleTask, TaskTiming, smoothstep
 
@@ -93,9 +96,13 @@ def sequence_tasks(robot, scene: Scene, motions: list[dict], order: list[int], t
 
 def run_scenario2(out: Path, dataset: str | Path | None = None, scene: Scene | str = "workpiece",
                   config: RunConfig | None = None, holes: list[int] | None = None, video: bool = True,
-                  progress: bool = True, duration: float | None = None) -> dict:
+                  progress: bool = True, duration: float | None = None,
+                  perturbation: WorldPerturbation | None = None, report: bool = True) -> dict:
     """The holes of ``scene`` in turn (all, or the indices ``holes``), under ``config`` (default: the paper's
-    Scenario 2 preset)."""
+    Scenario 2 preset). ``perturbation``: the world's workpiece pose error (about the centroid of the holes;
+    the controller keeps the nominal scene), a push and an F/T dropout in the deburring phase of the
+    ``perturbation.hole``-th hole of the sequence. ``report=False``: the run directory only (``out/run``),
+    its metrics returned without a report."""
     robot = build_robot()
     scene = load_scene(scene) if isinstance(scene, str) else scene
     q_start = scene.start_q if scene.start_q is not None else Q_HOME
@@ -112,9 +119,16 @@ def run_scenario2(out: Path, dataset: str | Path | None = None, scene: Scene | s
     settings = config.mpc
     meta = {"scenario": 2, "condition": f"workpiece, five holes, MPC {settings.rate_hz:.0f} Hz / {1e3 * settings.horizon_s:.0f} ms",
             "reference": f"planner motions ({dataset or 'shipped library'})"}
+    world_scene, dist, drop = scene, (), ()
+    if perturbation is not None:
+        world_scene = perturbation.world_scene(scene, np.mean([h.center for h in scene.holes], axis=0))
+        dist, drop = perturbation.events(tasks, duration)
+        meta["perturbation"] = perturbation.to_dict()
     run_dir = out / "run"
     run_episode(robot, scene, tasks, config, run_dir, meta, q_start, video=video, progress=progress,
-                duration=duration, label="scenario 2")
+                duration=duration, label="scenario 2", world_scene=world_scene, disturbances=dist, dropouts=drop)
+    if not report:
+        return run_metrics(RunLog.load(run_dir))
     report_from_runs(out, "Scenario 2: five holes of the workpiece (simulated)", {"scenario 2": str(run_dir)},
                      video=run_dir / "run.mp4" if (run_dir / "run.mp4").exists() else None)
     return json.loads((out / "metrics.json").read_text())
