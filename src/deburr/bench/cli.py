@@ -6,10 +6,14 @@ import argparse
 import json
 from pathlib import Path
 
+from deburr.models.inputs import check_writable_file, nonneg_int, positive_float, positive_int, seed_int
+
 
 def _cmd_bench_mpc(args) -> int:
     from deburr.bench.mpc import run_benchmark, select_configs
 
+    if args.json:
+        check_writable_file(args.json, "--json")
     steps = args.steps if args.steps is not None else (10 if args.quick else 300)
     warmup = 3 if args.quick else 10
     rtf_duration = args.loop_duration if args.loop_duration is not None else (0.05 if args.quick else 2.0)
@@ -35,17 +39,17 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
                     "Crocoddyl's rigid free-dynamics OCP with the same settings; then a short closed loop for the "
                     "realtime factor. Timings depend on the machine's load: compare ratios, not milliseconds.")
     m.add_argument("--json", metavar="FILE", help="also write the results as JSON")
-    m.add_argument("--steps", type=int, default=None, help="timed steps per configuration (default 300; 10 with --quick)")
+    m.add_argument("--steps", type=positive_int, default=None, help="timed steps per configuration (default 300; 10 with --quick)")
     m.add_argument("--quick", action="store_true", help="few steps and a very short closed loop (for tests)")
     m.add_argument("--backend", choices=["native", "python"], default="native",
                    help="action models of the soft-contact OCP (default native C++; python is much slower)")
     m.add_argument("--configs", default=None, metavar="GLOBS",
                    help="comma-separated globs over names like 3d-wall-scenario1-fixed3 (default: all 16)")
-    m.add_argument("--loop-duration", type=float, default=None, metavar="S",
+    m.add_argument("--loop-duration", type=positive_float, default=None, metavar="S",
                    help="simulated seconds of the closed-loop realtime-factor run (default 2; 0.05 with --quick)")
-    m.add_argument("--threads", type=int, default=1,
+    m.add_argument("--threads", type=nonneg_int, default=1,
                    help="threads of each problem's calc/calcDiff and CSQP backward pass (default 1; 0 keeps "
                         "Crocoddyl's default, 2 here, whose OpenMP threads stall for seconds on a loaded machine)")
-    m.add_argument("--seed", type=int, default=0, help="seed of the state and force noise")
+    m.add_argument("--seed", type=seed_int, default=0, help="seed of the state and force noise")
     m.set_defaults(handler=_cmd_bench_mpc)
     return p

@@ -13,6 +13,7 @@ import json
 import sys
 
 from deburr.models.errors import ConfigError
+from deburr.models.inputs import check_writable_dir, check_writable_file, positive_int, seed_int
 
 
 def add_dataset_parser(subparsers) -> argparse.ArgumentParser:
@@ -20,10 +21,10 @@ def add_dataset_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("dataset", help="generate a planned-trajectory dataset, or validate one",
                               description="Generate trajectories (IK -> OMPL -> OCP) into PATH, resumable.")
     p.add_argument("--scene", help="shipped scene name (e.g. workpiece) or YAML file")
-    p.add_argument("--n", type=int, help="number of trajectories to have in PATH")
+    p.add_argument("--n", type=positive_int, help="number of trajectories to have in PATH")
     p.add_argument("--out", help="dataset directory (created; an existing one is resumed)")
-    p.add_argument("--workers", type=int, default=1, help="parallel workers (processes / Ray CPUs)")
-    p.add_argument("--seed", type=int, default=0, help="dataset seed")
+    p.add_argument("--workers", type=positive_int, default=1, help="parallel workers (processes / Ray CPUs)")
+    p.add_argument("--seed", type=seed_int, default=0, help="dataset seed")
     p.add_argument("--backend", choices=("local", "ray"), default="local")
     p.add_argument("--ray-address", default=None, help="Ray cluster address (default: a local instance)")
     p.set_defaults(handler=dataset_generate_main)
@@ -40,13 +41,14 @@ def dataset_generate_main(args: argparse.Namespace) -> int:
 
     missing = [f"--{k}" for k in ("scene", "n", "out") if getattr(args, k) is None]
     if missing:
-        print(f"deburr dataset: missing {', '.join(missing)}", file=sys.stderr)
+        print(f"deburr: error: dataset: missing {', '.join(missing)}", file=sys.stderr)
         return 2
     try:
+        check_writable_dir(args.out, "--out")
         stats = generate(args.scene, args.n, args.out, workers=args.workers, seed=args.seed, backend=args.backend,
                          ray_address=args.ray_address)
     except ConfigError as exc:
-        print(f"deburr dataset: {exc}", file=sys.stderr)
+        print(f"deburr: error: dataset: {exc}", file=sys.stderr)
         return 2
     return 0 if stats["n_trajectories"] >= args.n else 1
 
@@ -55,9 +57,11 @@ def dataset_validate_main(args: argparse.Namespace) -> int:
     from deburr.planning.dataset import validate
 
     try:
+        if args.json:
+            check_writable_file(args.json, "--json")
         rep = validate(args.path)
     except ConfigError as exc:
-        print(f"deburr dataset validate: {exc}", file=sys.stderr)
+        print(f"deburr: error: dataset validate: {exc}", file=sys.stderr)
         return 2
     print(rep.summary())
     if args.json:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import warnings
 from importlib import resources
 from pathlib import Path
 
@@ -52,9 +53,14 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     if not path.is_file():
         raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
     try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - any unpickling failure is a bad file
-        raise CheckpointError(f"checkpoint {str(path)!r} cannot be read: {exc}") from exc
+        with warnings.catch_warnings():  # torch's warnings about an odd pickle are not for the user either
+            warnings.simplefilter("ignore")
+            ck = torch.load(path, map_location="cpu", weights_only=True)
+    except OSError as exc:
+        raise CheckpointError(f"checkpoint {str(path)!r} cannot be read ({exc.strerror or exc})") from None
+    except Exception:  # noqa: BLE001 - any unpickling failure is a bad file; torch's advice is not for the user
+        raise CheckpointError(f"checkpoint {str(path)!r} is corrupt or not a checkpoint (it cannot be unpickled as a "
+                              f"{FORMAT} file); train one with `deburr train` or use the shipped one") from None
     if not isinstance(ck, dict) or ck.get("format") != FORMAT:
         raise CheckpointError(f"checkpoint {str(path)!r} is not a {FORMAT} file")
     for key in ("config", "model", "ema", "step"):

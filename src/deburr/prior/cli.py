@@ -11,6 +11,9 @@ import json
 
 import numpy as np
 
+from deburr.models.inputs import (check_writable_file, finite_float, nonneg_int, positive_float, positive_int,
+                                  seed_int)
+
 
 def add_subcommands(subparsers) -> None:
     """Add ``train`` and ``prior {sample, bench}`` to an argparse subparsers object."""
@@ -18,8 +21,8 @@ def add_subcommands(subparsers) -> None:
     p.add_argument("--data", required=True, help="dataset directory of traj_XXXXXX.npz files")
     p.add_argument("--out", required=True, help="checkpoint path (resumed if it exists)")
     p.add_argument("--config", default=None, help="YAML with model/diffusion/train sections")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--steps", type=int, default=None, help="override train.steps")
+    p.add_argument("--seed", type=seed_int, default=0)
+    p.add_argument("--steps", type=positive_int, default=None, help="override train.steps")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_train)
 
@@ -27,25 +30,26 @@ def add_subcommands(subparsers) -> None:
     prior_sub = prior.add_subparsers(dest="prior_command", required=True)
     p = prior_sub.add_parser("sample", help="sample candidate trajectories from a checkpoint")
     p.add_argument("--ckpt", required=True)
-    p.add_argument("--q0", type=float, nargs=7, required=True, metavar="Q", help="[rad]")
-    p.add_argument("--v0", type=float, nargs=7, default=[0.0] * 7, metavar="V", help="[rad/s]")
-    p.add_argument("--pos", type=float, nargs=3, required=True, metavar="P", help="target tip position [m]")
-    p.add_argument("--rot", type=float, nargs=9, default=list(np.eye(3).ravel()), metavar="R",
+    p.add_argument("--q0", type=finite_float, nargs=7, required=True, metavar="Q", help="[rad]")
+    p.add_argument("--v0", type=finite_float, nargs=7, default=[0.0] * 7, metavar="V", help="[rad/s]")
+    p.add_argument("--pos", type=finite_float, nargs=3, required=True, metavar="P", help="target tip position [m]")
+    p.add_argument("--rot", type=finite_float, nargs=9, default=list(np.eye(3).ravel()), metavar="R",
                    help="target rotation, 9 numbers row-major")
-    p.add_argument("--n", type=int, default=8)
-    p.add_argument("--steps", type=int, default=None)
-    p.add_argument("--guidance", type=float, default=None)
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--n", type=positive_int, default=8)
+    p.add_argument("--steps", type=positive_int, default=None)
+    p.add_argument("--guidance", type=finite_float, default=None)
+    p.add_argument("--seed", type=seed_int, default=None)
     p.add_argument("--out", required=True, help="output .npz with q (n, T, 7) and t (T,)")
     p.set_defaults(func=cmd_sample)
 
     p = prior_sub.add_parser("bench", help="latency percentiles and FLOPs of 25-step sampling")
     p.add_argument("--ckpt", default=None, help="checkpoint (default: untrained default model)")
-    p.add_argument("--batch", type=int, nargs="+", default=[1, 8])
-    p.add_argument("--steps", type=int, default=25)
-    p.add_argument("--repeats", type=int, default=50)
-    p.add_argument("--guidance", type=float, default=None)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--batch", type=positive_int, nargs="+", default=[1, 8])
+    p.add_argument("--steps", type=positive_int, default=25)
+    p.add_argument("--repeats", type=positive_int, default=50)
+    p.add_argument("--guidance", type=finite_float, default=None)
+    p.add_argument("--threads", type=positive_int, default=2)
+    p.add_argument("--seed", type=seed_int, default=0, help="seed of the untrained model's weights (without --ckpt)")
     p.add_argument("--baseline", action="store_true",
                    help="also time a plain nn.Transformer (d=128, 2+2 layers, 50 tokens) re-encoding every step")
     p.add_argument("--json", default=None, help="write the results to this JSON file")
@@ -57,11 +61,11 @@ def add_subcommands(subparsers) -> None:
     p.add_argument("--data", default=None,
                    help="dataset directory of the checkpoint's validation split (default: the checkpoint's data path; "
                         "skipped when absent)")
-    p.add_argument("--n-queries", type=int, default=40, help="freshly sampled start/target pairs (default 40)")
-    p.add_argument("--n-val", type=int, default=None, help="at most this many validation-split queries (default all)")
-    p.add_argument("--repeats", type=int, default=50, help="timed sampling calls per batch size (default 50)")
-    p.add_argument("--threads", type=int, default=1, help="torch threads for sampling and timing (default 1)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--n-queries", type=nonneg_int, default=40, help="freshly sampled start/target pairs (default 40)")
+    p.add_argument("--n-val", type=nonneg_int, default=None, help="at most this many validation-split queries (default all)")
+    p.add_argument("--repeats", type=positive_int, default=50, help="timed sampling calls per batch size (default 50)")
+    p.add_argument("--threads", type=positive_int, default=1, help="torch threads for sampling and timing (default 1)")
+    p.add_argument("--seed", type=seed_int, default=0)
     p.add_argument("--json", default=None, help="write the results to this JSON file")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_eval)
@@ -71,6 +75,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from deburr.prior.config import as_config
     from deburr.prior.train import train
 
+    check_writable_file(args.out, "--out")
     cfg = as_config(args.config)
     if args.steps is not None:
         cfg.train.steps = args.steps
@@ -83,6 +88,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_sample(args: argparse.Namespace) -> int:
     from deburr.prior.sampler import Prior
 
+    check_writable_file(args.out, "--out")
     prior = Prior.load(args.ckpt)
     q = prior.sample(args.q0, args.v0, args.pos, np.asarray(args.rot).reshape(3, 3), n_samples=args.n,
                      steps=args.steps, guidance=args.guidance, seed=args.seed)
@@ -124,7 +130,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from deburr.prior.model import DiffusionTransformer, count_parameters
     from deburr.prior.sampler import Prior, analytic_flops_per_sample, measure_latency
 
+    if args.json:
+        check_writable_file(args.json, "--json")
     torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
     if args.ckpt:
         prior = Prior.load(args.ckpt)
     else:
@@ -154,6 +163,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def cmd_eval(args: argparse.Namespace) -> int:
     from deburr.prior.evaluate import evaluate, format_table
 
+    if args.json:
+        check_writable_file(args.json, "--json")
     res = evaluate(args.ckpt, args.scene, n_queries=args.n_queries, seed=args.seed, data=args.data,
                    n_val=args.n_val, latency_repeats=args.repeats, threads=args.threads, progress=not args.no_progress)
     print(format_table(res))
