@@ -1,7 +1,8 @@
 """The ``deburr`` command line: one entry point, one subcommand per job.
 
-Bad input (a malformed scene, an unknown hole, a bad flag) ends with a one-line message naming the
-cause and exit status 2, never a traceback.
+Bad input (a malformed scene, an unknown hole, a bad flag, a number out of range, an output path that
+cannot be written, a non-empty output folder) ends with one line ``deburr: error: ...`` naming the cause
+and exit status 2, never a traceback. Output paths and numbers are checked before any work.
 """
 
 from __future__ import annotations
@@ -10,6 +11,26 @@ import argparse
 import sys
 
 from deburr.models.errors import ConfigError
+from deburr.models.inputs import (check_writable_dir, check_writable_file, positive_float, positive_int,
+                                  prepare_out_dir, seed_int)
+
+DEFAULT_OUT = "runs/latest"
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors under the project's single prefix (subcommands inherit it)."""
+
+    def error(self, message: str):
+        self.exit(2, f"deburr: error: {message.splitlines()[0]}\n")
+
+
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("deburr")
+    except metadata.PackageNotFoundError:
+        return "unknown (not installed)"
 
 
 def _cmd_scene(args) -> int:
@@ -22,10 +43,14 @@ def _cmd_scene(args) -> int:
         return 0
     if not args.scene:
         raise ConfigError("deburr scene: give a scene name or file, or --list")
+    from deburr.models.robot import build_robot
+    from deburr.models.workspace import check_workspace
+
     scene = load_scene(args.scene)
     tool = load_tool()
     for h in scene.holes:
         h.check_tip(tool.tip_radius)
+    check_workspace(build_robot(), scene)
     print(f"scene '{scene.name}' ({scene.source}): {len(scene.holes)} holes, {len(scene.obstacles)} obstacles, "
           f"{len(scene_solids(scene))} solids")
     for h in scene.holes:
@@ -37,7 +62,9 @@ def _cmd_scene(args) -> int:
 def _cmd_verify(args) -> int:
     from deburr.ocp.verify import verify_main
 
-    return verify_main(args.json)
+    if args.json:
+        check_writable_file(args.json, "--json")
+    return verify_main(args.json, seed=args.seed)
 
 
 def _num(x, spec: str = ".2f") -> str:
@@ -85,46 +112,85 @@ def _run_config(args, preset: str, scene):
     return cfg
 
 
-def _cmd_scenario(args) -> int:
-    from pathlib import Path
+# flags that belong to one scenario only (refused with another one): flag -> (attribute, scenario)
+SCENARIO_ONLY = {"--contact": ("contact", 1), "--obstacle/--no-obstacle": ("obstacle", 1), "--all": ("all", 1),
+                 "--repetitions": ("repetitions", 1), "--dataset": ("dataset", 2), "--mpc": ("mpc", 2),
+                 "--holes": ("holes", 2), "--no-prior": ("no_prior", 3), "--compare": ("compare", 3),
+                 "--ckpt": ("ckpt", 3)}
 
+
+def _check_scenario_flags(args) -> None:
+    for flag, (attr, number) in SCENARIO_ONLY.items():
+        value = getattr(args, attr, None)
+        given = value is not None if attr == "obstacle" else value not in (None, False)
+        if given and args.number != number:
+            raise ConfigError(f"{flag} is a flag of scenario {number}, not of scenario {args.number}")
+    if args.contact is None:
+        args.contact = "3d"
+    if args.obstacle is None:
+        args.obstacle = True
+    if args.repetitions is None:
+        args.repetitions = 1
+    if args.mpc is None:
+        args.mpc = "paper"
+
+
+def _out_dir(args):
+    """``--out``, checked before any work: writable and empty, or (``--overwrite``, or the default
+    ``runs/latest`` of a previous run) emptied."""
+    return prepare_out_dir(args.out, args.overwrite or args.out == DEFAULT_OUT, "--out")
+
+
+def _cmd_scenario(args) -> int:
+    from dataclasses import replace
+
+    from deburr.models.robot import build_robot
     from deburr.models.scene import load_scene
+    from deburr.models.workspace import check_workspace
     from deburr.scenarios.manifest import utc_now, write_manifest
 
-    if args.repetitions < 1:
-        raise ConfigError("--repetitions must be >= 1")
+    _check_scenario_flags(args)
+    # everything that can be wrong with the input is checked before the output folder is touched
+    holes = None
+    if args.number == 2 and args.holes:
+        try:
+            holes = [int(h) - 1 for h in args.holes.split(",")]
+        except ValueError:
+            raise ConfigError(f"--holes: a comma-separated list of hole numbers (1-based), got {args.holes!r}")
+        if any(h < 0 for h in holes):
+            raise ConfigError(f"--holes: hole numbers start at 1, got {args.holes!r}")
+    scene = load_scene(args.scene or ("scenario1" if args.number == 1 else "workpiece"))
+    # scenario 1 deburrs the first hole of its scene
+    check_workspace(build_robot(), replace(scene, holes=scene.holes[:1]) if args.number == 1 else scene)
+    if args.number == 2:
+        preset = "scenario2" if args.mpc == "paper" else "scenario1"
+    elif args.number == 3:
+        from deburr.scenarios.scenario3 import SCENARIO3_PRESET as preset
+    else:
+        preset = "scenario1"
+    config = _run_config(args, preset, scene)
+    if args.number == 3 and args.ckpt and not args.no_prior:
+        from deburr.prior.checkpoint import load_checkpoint
+
+        load_checkpoint(args.ckpt)
     started = utc_now()
-    out = Path(args.out)
+    out = _out_dir(args)
     video = not args.no_video
     if args.number == 2:
         from deburr.scenarios.scenario2 import run_scenario2
 
-        holes = None
-        if args.holes:
-            try:
-                holes = [int(h) - 1 for h in args.holes.split(",")]
-            except ValueError:
-                raise ConfigError(f"--holes: a comma-separated list of hole numbers (1-based), got {args.holes!r}")
-            if any(h < 0 for h in holes):
-                raise ConfigError(f"--holes: hole numbers start at 1, got {args.holes!r}")
-        scene = load_scene(args.scene or "workpiece")
-        config = _run_config(args, "scenario2" if args.mpc == "paper" else "scenario1", scene)
         metrics = run_scenario2(out, dataset=args.dataset, scene=scene, config=config, video=video,
                                 duration=args.duration, holes=holes)
         _print_holes(metrics)
     elif args.number == 3:
-        from deburr.scenarios.scenario3 import SCENARIO3_PRESET, run_scenario3
+        from deburr.scenarios.scenario3 import run_scenario3
 
-        scene = load_scene(args.scene or "workpiece")
-        config = _run_config(args, SCENARIO3_PRESET, scene)
         metrics = run_scenario3(out, use_prior=not args.no_prior, compare=args.compare, ckpt=args.ckpt,
                                 scene=scene, config=config, video=video, duration=args.duration)
         _print_holes(metrics)
     else:
         from deburr.scenarios.scenario1 import ALL_CONDITIONS, Condition, run_condition, write_scenario1_report
 
-        scene = load_scene(args.scene or "scenario1")
-        config = _run_config(args, "scenario1", scene)
         conds = ALL_CONDITIONS if args.all else [Condition(args.contact, args.obstacle)]
         runs, video_file = {}, None
         for cond in conds:
@@ -134,7 +200,7 @@ def _cmd_scenario(args) -> int:
                 run_condition(cond, d, config=config, scene=scene, repetition=rep, video=video and rep == 0,
                               duration=args.duration)
                 runs[name] = d
-                if (d / "run.mp4").exists() and (video_file is None or (cond.obstacle and cond.contact == "3d")):
+                if video and (d / "run.mp4").exists() and (video_file is None or (cond.obstacle and cond.contact == "3d")):
                     video_file = d / "run.mp4"
         metrics = write_scenario1_report(out, runs, video=video_file)
         _print_summary(metrics)
@@ -154,16 +220,79 @@ def _cmd_run(args) -> int:
     print("deburr run: Scenario 1, 3D contact model, with the wall (collision constraint forearm-wall), "
           f"simulated; results in {args.out}/")
     args.number, args.all, args.contact, args.obstacle, args.repetitions = 1, False, "3d", True, 1
-    args.scene = "scenario1"
+    args.scene, args.dataset, args.mpc, args.holes, args.no_prior, args.compare, args.ckpt = ("scenario1", None, None,
+                                                                                               None, False, False, None)
     return _cmd_scenario(args)
 
 
+def _cmd_campaign(args) -> int:
+    from deburr.scenarios.campaign import base_config, rerun_command, rerun_trial, run_campaign
+
+    if args.rerun:
+        given = [f for f, v in (("--scenario", args.scenario), ("--n", args.n), ("--workers", args.workers),
+                                ("--backend", args.backend), ("--duration", args.duration), ("--mpc", args.mpc),
+                                ("--config", args.config), ("--solve-timing", args.solve_timing),
+                                ("--seed", args.seed)) if v is not None]
+        if given:
+            raise ConfigError(f"--rerun takes the trial's own settings; {', '.join(given)} cannot be given with it")
+        from pathlib import Path
+
+        if not (Path(args.rerun) / "trial.json").is_file():
+            raise ConfigError(f"--rerun '{args.rerun}': no trial.json there (give a trial folder of a campaign)")
+        out = Path(args.out) if args.out else Path(args.rerun) / "rerun"
+        prepare_out_dir(out, args.overwrite or not args.out, "--out")
+        row, old = rerun_trial(args.rerun, out, video=not args.no_video)
+        keys = ("status", "success", "normal_force_rmse_N", "slip", "collision", "deadline_misses", "fallbacks")
+        print(f"{'':<22} {'rerun':>12} {'recorded':>12}")
+        for k in keys:
+            print(f"{k:<22} {str(row.get(k)):>12} {str(old.get(k) if old else None):>12}")
+        if row.get("error"):
+            print(f"deburr: the trial stopped: {row['error']}")
+        print(f"deburr: wrote {out}")
+        return 0
+    missing = [f for f, v in (("--scenario", args.scenario), ("--n", args.n), ("--out", args.out)) if v is None]
+    if missing:
+        raise ConfigError(f"campaign needs {', '.join(missing)} (or --rerun TRIAL_DIR)")
+    if args.mpc is not None and args.scenario != 2:
+        raise ConfigError("--mpc is a flag of scenario 2, not of scenario 1")
+    from pathlib import Path
+
+    out = Path(args.out)
+    resumable = (out / "campaign_meta.json").is_file()
+    if args.overwrite or not resumable:
+        prepare_out_dir(out, args.overwrite, "--out")
+    else:
+        check_writable_dir(out, "--out")
+    if args.backend == "ray":
+        from deburr.planning.pool import import_ray
+
+        import_ray()
+    base = base_config(args.scenario, args.mpc, args.config, args.solve_timing)
+    doc = run_campaign(out, args.scenario, args.n, seed=args.seed or 0, workers=args.workers or 1,
+                       backend=args.backend or "local", duration=args.duration, base=base)
+    ci = doc["success_rate_ci95"]
+    print(f"campaign: {doc['n_trials']} trials, success rate {doc['success_rate']:.2f} "
+          f"(95 % CI {ci[0]:.2f}-{ci[1]:.2f}); no slip/collision/error {doc['survival_rate']:.2f}; "
+          f"errors {doc['n_errors']}, slips {doc['slips']}, collisions {doc['collisions']}, "
+          f"non-finite torques {doc['nonfinite_torques']}")
+    for f in doc["failures"][:5]:
+        print(f"  trial {f['trial']}: {f['error'] or ('collision' if f['collision'] else 'slip' if f['slip'] else 'passes not completed')}"
+              f"; rerun: {f['rerun']}")
+    print(f"deburr: wrote {out / 'campaign.json'} and {out / 'report.html'} (rerun any trial: "
+          f"{rerun_command(out / 'trial_0000')})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="deburr", description=__doc__.splitlines()[0])
+    parser = Parser(prog="deburr", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"deburr {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     def closed_loop_flags(p):
-        p.add_argument("--out", default="runs/latest", help="output directory (default: runs/latest)")
+        p.add_argument("--out", default=DEFAULT_OUT,
+                       help=f"output directory, new or empty (default: {DEFAULT_OUT}, replaced on each run)")
+        p.add_argument("--overwrite", action="store_true",
+                       help="replace the files of a previous run in --out (a folder without manifest.json is never emptied)")
         p.add_argument("--no-video", action="store_true", help="do not render the MP4")
         p.add_argument("--solve-timing", choices=["measured", "ideal"], default=None,
                        help="measured: a torque plan reaches the motors after its measured solve time "
@@ -171,9 +300,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--config", metavar="FILE", default=None,
                        help="run configuration (YAML with any of the sections mpc, world, sensor, timing and "
                             "seed) applied over the preset and the scene's own sections")
-        p.add_argument("--seed", type=int, default=None, help="seed of the world's noise and disturbances "
-                                                               "(default 0; repetition r uses seed + r)")
-        p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+        p.add_argument("--seed", type=seed_int, default=None, help="seed of the world's noise and disturbances "
+                                                                    "(default 0; repetition r uses seed + r)")
+        p.add_argument("--duration", type=positive_float, default=None, help="stop after this many simulated seconds")
 
     p = sub.add_parser("run", help="the main job: Scenario 1, 3D contact, with the wall")
     closed_loop_flags(p)
@@ -181,16 +310,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("scenario", help="run a scenario of the paper in the simulated world")
     p.add_argument("number", type=int, choices=[1, 2, 3], help="scenario number")
-    p.add_argument("--contact", choices=["1d", "3d"], default="3d")
+    p.add_argument("--contact", choices=["1d", "3d"], default=None, help="scenario 1: contact model (default 3d)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--obstacle", dest="obstacle", action="store_true", default=True, help="with the wall (default)")
-    g.add_argument("--no-obstacle", dest="obstacle", action="store_false", help="without the wall")
-    p.add_argument("--all", action="store_true", help="run the four conditions (1D/3D x no wall/wall)")
-    p.add_argument("--repetitions", type=int, default=1)
+    g.add_argument("--obstacle", dest="obstacle", action="store_true", default=None,
+                   help="scenario 1: with the wall (default)")
+    g.add_argument("--no-obstacle", dest="obstacle", action="store_false", help="scenario 1: without the wall")
+    p.add_argument("--all", action="store_true", help="scenario 1: the four conditions (1D/3D x no wall/wall)")
+    p.add_argument("--repetitions", type=positive_int, default=None, help="scenario 1: runs per condition (default 1)")
     p.add_argument("--scene", default=None,
                    help="shipped scene name or YAML file (scenario 1: first hole; default scenario1 / workpiece)")
     p.add_argument("--dataset", default=None, help="scenario 2: motion dataset directory (default: shipped motions)")
-    p.add_argument("--mpc", choices=["paper", "scenario1"], default="paper",
+    p.add_argument("--mpc", choices=["paper", "scenario1"], default=None,
                    help="scenario 2: the paper's MPC (500 Hz, 30 ms horizon, 25 QP iterations; default) or "
                         "Scenario 1's (200 Hz, 300 ms, 150 QP iterations)")
     p.add_argument("--holes", default=None,
@@ -201,8 +331,28 @@ def build_parser() -> argparse.ArgumentParser:
     closed_loop_flags(p)
     p.set_defaults(func=_cmd_scenario)
 
+    p = sub.add_parser("campaign", help="robustness campaign: N closed-loop trials in randomised worlds, resumable")
+    p.add_argument("--scenario", type=int, choices=[1, 2], default=None, help="scenario of every trial")
+    p.add_argument("--n", type=positive_int, default=None, help="number of trials")
+    p.add_argument("--seed", type=seed_int, default=None, help="campaign seed: trial i draws from (seed, i) (default 0)")
+    p.add_argument("--out", default=None, help="campaign folder (new, empty, or a campaign to resume)")
+    p.add_argument("--overwrite", action="store_true", help="start the campaign in --out afresh")
+    p.add_argument("--workers", type=positive_int, default=None, help="parallel trials (default 1)")
+    p.add_argument("--backend", choices=["local", "ray"], default=None,
+                   help="local: a pool of processes (default); ray: the optional ray package")
+    p.add_argument("--duration", type=positive_float, default=None,
+                   help="simulated seconds of each trial (default: the whole task)")
+    p.add_argument("--mpc", choices=["paper", "scenario1"], default=None, help="scenario 2: the MPC preset")
+    p.add_argument("--config", metavar="FILE", default=None, help="run configuration the trials vary")
+    p.add_argument("--solve-timing", choices=["measured", "ideal"], default=None)
+    p.add_argument("--rerun", metavar="TRIAL_DIR", default=None,
+                   help="run one trial again from its folder (same world, seed, push and dropout)")
+    p.add_argument("--no-video", action="store_true", help="with --rerun: do not render the MP4")
+    p.set_defaults(func=_cmd_campaign)
+
     p = sub.add_parser("verify", help="check every derivative against finite differences, and the two worlds agree")
     p.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    p.add_argument("--seed", type=seed_int, default=0, help="seed of the random states (default 0)")
     p.set_defaults(func=_cmd_verify)
 
     from deburr.planning.cli import add_dataset_parser
@@ -230,12 +380,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version, or a bad flag (already reported on one line)
+        return int(exc.code or 0)
     try:
         handler = getattr(args, "handler", None) or args.func
         return int(handler(args) or 0)
     except ConfigError as exc:
-        print(f"deburr: error: {exc}", file=sys.stderr)
+        print(f"deburr: error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a file that cannot be read or written, named
+        where = f"'{exc.filename}': " if exc.filename else ""
+        print(f"deburr: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("deburr: interrupted", file=sys.stderr)
