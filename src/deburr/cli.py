@@ -42,7 +42,7 @@ def _cmd_scene(args) -> int:
         print("\n".join(shipped_scenes()))
         return 0
     if not args.scene:
-        raise ConfigError("deburr scene: give a scene name or file, or --list")
+        raise ConfigError("scene: give a scene name or file, or --list")
     from deburr.models.robot import build_robot
     from deburr.models.workspace import check_workspace
 

@@ -70,6 +70,8 @@ def _figures(doc: dict, fig_dir: Path) -> list[tuple[str, Path]]:
                 ax.plot(mids, [surv[idx == b].mean() if np.any(idx == b) else np.nan for b in range(len(mids))],
                         "--x", color="#cc6677")
             ax.set_xlabel(key)
+            lo, hi, _ = RANGES[key]
+            ax.set_xlim(lo - 0.03 * (hi - lo), hi + 0.03 * (hi - lo))  # the whole range drawn from
             ax.set_ylim(-0.2, 1.1)
             ax.set_ylabel("rate / outcome")
         for ax in axes.ravel()[len(varied):]:
