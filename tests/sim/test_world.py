@@ -146,3 +146,17 @@ def test_other_collision_and_clearance(robot, j1, colliding):
         assert {c.robot_geom for c in hits} >= {"panda_link5_collision"}
     else:
         assert not world.other_collisions()
+
+
+def test_hole_contact_uses_the_holes_placement_in_this_world(robot):
+    """A workpiece placed off its nominal pose: the tip seated in the real hole is in it, even when the caller
+    (the controller's task) names the nominal hole."""
+    from deburr.models.scene import load_scene
+
+    nominal = load_scene("scenario1").without_tag("wall")
+    placed = nominal.transformed(pin.exp3(np.zeros(3)), np.array([0.0, 0.0025, 0.0]))
+    world = World(robot, placed)
+    assert np.allclose(world.scene.hole("hole1").center, nominal.hole("hole1").center + [0.0, 0.0025, 0.0])
+    a = world.hole_contact(nominal.hole("hole1"))
+    b = world.hole_contact("hole1")
+    assert a == b

@@ -353,7 +353,7 @@ class World:
         return self.data.site_xpos[self._tip_site].copy()
 
     def hole_contact(self, hole: Hole | str, seated: bool = True) -> HoleContact:
-        """Classify the tip against one hole.
+        """Classify the tip against one hole (by name: this world's own placement of it is used).
 
         ``in_hole``: the tip touches this hole's cone, touches no scene geom outside this hole, and
         its centre is within ``lateral_tolerance`` of the hole axis. ``slipped`` (only meaningful
@@ -363,6 +363,10 @@ class World:
             if self.scene is None:
                 raise ConfigError(f"no scene, so no hole '{hole}'")
             hole = self.scene.hole(hole)
+        elif self.scene is not None and hole.name in self._hole_cone:
+            # the hole as placed in this world: the caller (the controller's task) may hold the nominal one
+            # of a workpiece the world has placed with a pose error
+            hole = self.scene.hole(hole.name)
         if hole.name not in self._hole_cone:
             raise ConfigError(f"hole '{hole.name}' is not part of this world's scene")
         p = self.tip_center()
