@@ -197,3 +197,10 @@ def test_a_real_process_prints_one_line(argv, tmp_path):
                          timeout=300)
     assert res.returncode == 2
     assert res.stderr.count("\n") == 1 and res.stderr.startswith("deburr: error: "), res.stderr
+
+
+def test_run_replaces_its_default_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for _ in range(2):
+        assert main(["run", "--duration", "0.02", "--no-video", "--solve-timing", "ideal"]) == 0
+    assert (tmp_path / "runs" / "latest" / "manifest.json").is_file()
