@@ -7,6 +7,7 @@ diffusion prior) and the disturbances; the episode itself is this one function.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -14,14 +15,14 @@ import pinocchio as pin
 
 from deburr.scenarios.loop import run_closed_loop
 from deburr.control.classical import make_controller
-from deburr.eval.metrics import force_manipulability
-from deburr.eval.runlog import RunLogRecorder
+from deburr.eval.metrics import force_manipulability, run_metrics
+from deburr.eval.runlog import RunLogRecorder, to_jsonable
 from deburr.models.geometry import build_collision_model
 from deburr.models.robot import RobotModel
 from deburr.models.scene import Scene
 from deburr.scenarios.config import RunConfig
 from deburr.scenarios.manifest import utc_now, write_manifest
-from deburr.sim.world import Disturbance, World
+from deburr.sim.world import Disturbance, SensorDropout, World
 from deburr.task.timeline import DEBURRING, HoleTask
 
 
@@ -62,7 +63,8 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: 
                 meta: dict, q_start: np.ndarray, disturbances: tuple[Disturbance, ...] = (), video: bool = True,
                 progress: bool = True, duration: float | None = None, label: str = "closed loop",
                 world_scene: Scene | None = None, watch_pairs: tuple = (), watch_scene: Scene | None = None,
-                controller: str = "ffmpc", controller_options: dict | None = None) -> Path:
+                controller: str = "ffmpc", controller_options: dict | None = None,
+                dropouts: tuple[SensorDropout, ...] = ()) -> Path:
     """Run ``tasks`` from ``q_start`` under ``config`` and save the run log, ``manifest.json`` (and video) into
     ``out``.
 
@@ -73,6 +75,10 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: 
     controller's collision model. ``controller`` names the controller
     (:func:`deburr.control.classical.make_controller`: "ffmpc", the force-feedback MPC, or "classical", the rigid
     pose-tracking baseline, with ``controller_options``)."""
+    ``dropouts``: windows in which the F/T sensor gives no reading.
+
+    Interrupted (KeyboardInterrupt), the run keeps what it recorded: the partial run log, ``metrics.json``
+    and ``manifest.json``, each marked ``"interrupted": true``; then the interrupt goes on up."""
     started = utc_now()
     settings = config.mpc
     # the whole-body constraint also keeps the tip off the plates of the holes it is not working on
@@ -81,7 +87,7 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: 
     watched = constrained + [tuple(p) for p in watch_pairs if tuple(p) not in constrained]
     watch_cm = cm if watch_scene is None else build_collision_model(robot, watch_scene)
     world = World(robot, world_scene or scene, config.world, config.sensor, seed=config.seed,
-                  disturbances=disturbances)
+                  disturbances=disturbances, dropouts=dropouts)
     world.reset(q_start)
     options = dict(controller_options or {})
     mpc = make_controller(controller, robot, cm, settings, q_start, **options)
@@ -104,6 +110,7 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: 
                          for d in disturbances],
         "collision_eps": settings.collision_eps,
         "clearance_pairs": [[a, b, (a, b) in constrained] for a, b in watched],
+        "sensor_dropouts": [[d.t_start, d.t_end] for d in dropouts],
     })
     full = float(tasks[-1].t0 + tasks[-1].duration)
     total = duration if duration is not None else full
@@ -127,22 +134,30 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: 
                                      title=f"{meta.get('condition', label)} (simulated)")
         except RenderError as exc:
             print(f"deburr: no video ({exc})")
+    interrupted = False
     try:
         run_closed_loop(world, mpc, tasks, rec, duration=duration, video=recorder, progress=progress, label=label,
                         collision_model=watch_cm, clearance_pairs=watched)
+    except KeyboardInterrupt:
+        interrupted = True
     except BaseException:
-        if recorder is not None:  # no half a minute of rendering after a failure or a Ctrl-C
+        if recorder is not None:  # no half a minute of rendering after a failure
             recorder.abort()
         raise
     if recorder is not None:
-        frames = recorder.frames
-        try:
-            recorder.close(progress=progress)
-            rec.meta["video"] = {"file": recorder.path.name, "poster": recorder.poster_path.name,
-                                 "frames": frames, "width": recorder.width, "height": recorder.height,
-                                 "render_s": recorder.render_s}
-        except Exception as exc:  # the run log matters more than its video
-            print(f"deburr: video not written ({type(exc).__name__}: {exc})")
+        if interrupted:  # nor after a Ctrl-C
+            recorder.abort()
+        else:
+            frames = recorder.frames
+            try:
+                recorder.close(progress=progress)
+                rec.meta["video"] = {"file": recorder.path.name, "poster": recorder.poster_path.name,
+                                     "frames": frames, "width": recorder.width, "height": recorder.height,
+                                     "render_s": recorder.render_s}
+            except Exception as exc:  # the run log matters more than its video
+                print(f"deburr: video not written ({type(exc).__name__}: {exc})")
+    rec.meta["interrupted"] = interrupted
+    rec.meta["ft_dropped_readings"] = world.dropped_readings
     log = rec.finish()
     # force manipulability at each hole's deburring pose (mid-deburring configuration of the run)
     for i, t in enumerate(tasks):
@@ -152,5 +167,9 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: 
             log.meta["holes"][i]["force_manipulability"] = force_manipulability(tip_jacobian(robot, q))
     log.save(out)
     write_manifest(out, config, started, extra={"label": label, "duration_s": total, "controller": controller,
-                                               "controller_options": options})
+                                               "controller_options": options, "interrupted": interrupted})
+    if interrupted:
+        metrics = {**run_metrics(log), "interrupted": True, "simulated_s": float(log.t[-1]) if len(log.t) else 0.0}
+        (out / "metrics.json").write_text(json.dumps(to_jsonable(metrics), indent=2))
+        raise KeyboardInterrupt
     return out

@@ -92,6 +92,19 @@ class Disturbance:
 
 
 @dataclass(frozen=True)
+class SensorDropout:
+    """The F/T sensor delivers no reading during [t_start, t_end): :meth:`World.measure` returns NaN for the
+    whole wrench (and so for ``lambda_raw``), as a driver does for a lost packet. The joint encoders go on."""
+
+    t_start: float  # [s]
+    t_end: float  # [s]
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.t_start) and np.isfinite(self.t_end) and self.t_end > self.t_start >= 0):
+            raise ConfigError(f"SensorDropout: needs finite 0 <= t_start < t_end, got [{self.t_start}, {self.t_end})")
+
+
+@dataclass(frozen=True)
 class Measurement:
     t: float  # [s] time of q, v
     q: np.ndarray  # (7,) [rad]
@@ -156,6 +169,7 @@ class World:
         seed: int = 0,
         disturbances: list[Disturbance] | tuple[Disturbance, ...] = (),
         lateral_tolerance: float = 0.0015,
+        dropouts: list[SensorDropout] | tuple[SensorDropout, ...] = (),
     ):
         self.robot = robot
         self.scene = scene
@@ -198,6 +212,8 @@ class World:
         self._disturbances: list[tuple[int, Disturbance]] = []
         for dist in disturbances:
             self.add_disturbance(dist)
+        self.dropouts = tuple(dropouts)
+        self.dropped_readings = 0  # F/T readings lost to a dropout since reset
         self.limits = LimitCounters()
         self._tau_prev: np.ndarray | None = None
         self.tau_applied = np.zeros(7)
@@ -234,6 +250,7 @@ class World:
         self.limits = LimitCounters()
         self._tau_prev = None
         self.tau_applied = np.zeros(7)
+        self.dropped_readings = 0
         return self.measure()
 
     def step(self, tau: np.ndarray) -> None:
@@ -299,6 +316,9 @@ class World:
         w = self.true_wrench_sensor()
         w[:3] += np.asarray(n.force_bias) + np.asarray(n.force_std) * self.rng.standard_normal(3)
         w[3:] += np.asarray(n.torque_bias) + np.asarray(n.torque_std) * self.rng.standard_normal(3)
+        if any(dr.t_start <= d.time < dr.t_end for dr in self.dropouts):
+            w[:] = np.nan  # drawn first, so that a dropout leaves the noise sequence of the run unchanged
+            self.dropped_readings += 1
         return Measurement(float(d.time), q, v, self.lambda_from_wrench(w), w)
 
     # ------------------------------------------------------------------ contacts
@@ -333,7 +353,7 @@ class World:
         return self.data.site_xpos[self._tip_site].copy()
 
     def hole_contact(self, hole: Hole | str, seated: bool = True) -> HoleContact:
-        """Classify the tip against one hole.
+        """Classify the tip against one hole (by name: this world's own placement of it is used).
 
         ``in_hole``: the tip touches this hole's cone, touches no scene geom outside this hole, and
         its centre is within ``lateral_tolerance`` of the hole axis. ``slipped`` (only meaningful
@@ -343,6 +363,10 @@ class World:
             if self.scene is None:
                 raise ConfigError(f"no scene, so no hole '{hole}'")
             hole = self.scene.hole(hole)
+        elif self.scene is not None and hole.name in self._hole_cone:
+            # the hole as placed in this world: the caller (the controller's task) may hold the nominal one
+            # of a workpiece the world has placed with a pose error
+            hole = self.scene.hole(hole.name)
         if hole.name not in self._hole_cone:
             raise ConfigError(f"hole '{hole.name}' is not part of this world's scene")
         p = self.tip_center()
