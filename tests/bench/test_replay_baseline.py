@@ -55,7 +55,7 @@ def test_rigid_baseline_solves_a_usable_plan(robot, dpass):
         t = float(rep.t[i])
         mpc.set_references(t, dpass.task)
         ref = dpass.task.at(t + 3 * mpc.dt)
-        assert np.allclose(mpc._pos[3].reference, ref.p_ref) and np.allclose(mpc._rot[3].reference, ref.R_ref)
+        assert np.allclose(mpc.ocp._pos[3].reference, ref.p_ref) and np.allclose(mpc.ocp._rot[3].reference, ref.R_ref)
         x0 = np.concatenate([rep.q[i], rep.v[i]])
         xs, us = mpc.warm_start(t, x0)
         assert np.array_equal(xs[0], x0)

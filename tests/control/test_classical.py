@@ -97,8 +97,11 @@ def test_make_controller(setup):
 
 
 def test_episode_runner_runs_the_classical_controller(tmp_path):
-    run = run_condition(Condition("3d", True, controller="classical"), tmp_path / "c", video=False, progress=False,
-                        duration=0.05, settings=MPCSettings(solve_timing="ideal"))
+    from deburr.scenarios.config import RunConfig
+
+    run = run_condition(Condition("3d", True, controller="classical"), tmp_path / "c",
+                        RunConfig.preset("scenario1", solve_timing="ideal"), video=False, progress=False,
+                        duration=0.05)
     log = RunLog.load(run)
     assert log.meta["controller"] == "classical" and log.meta["contact"] == "rigid"
     assert log.n_solves >= 5 and not np.any(log.fallback)

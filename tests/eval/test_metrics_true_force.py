@@ -5,7 +5,6 @@ import pytest
 
 from deburr.eval.metrics import HOLE_METRIC_KEYS, hole_metrics
 from deburr.eval.runlog import Phase, RunLog
-from deburr.models.mujoco_world import WorldParams
 from deburr.scenarios.scenario1 import Condition, run_condition
 
 from .synthetic import DT, single_hole_log
@@ -54,6 +53,8 @@ def test_plan_cone_violations_reported_when_recorded():
 
 def test_runner_records_the_world_friction(tmp_path):
     """The episode's meta carries the friction the world was built with, not a literal."""
-    run = run_condition(Condition("3d", False), tmp_path / "r", world_params=WorldParams(friction=0.9), video=False,
-                        progress=False, duration=0.02)
+    from deburr.scenarios.config import RunConfig
+
+    cfg = RunConfig().with_overrides({"world": {"friction": 0.9}}, "test")
+    run = run_condition(Condition("3d", False), tmp_path / "r", cfg, video=False, progress=False, duration=0.02)
     assert RunLog.load(run).meta["mu"] == pytest.approx(0.9)

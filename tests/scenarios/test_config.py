@@ -62,7 +62,8 @@ def test_force_rate_of_each_preset_reaches_the_contact_nodes(robot):
             return TaskRef(ph, prev, b, tip.translation, tip.rotation, 0.0, Q_HOME, np.zeros(7), False)
 
     for name in ("scenario1", "scenario2"):
-        s = replace(MPC_PRESETS[name], n_nodes=3, horizon_s=3 * MPC_PRESETS[name].dt)
+        # the force-rate weights alone: no collision constraint (scenario2's preset is whole-body)
+        s = replace(MPC_PRESETS[name], n_nodes=3, horizon_s=3 * MPC_PRESETS[name].dt, collision="paper")
         mpc = ForceFeedbackMPC(robot, None, s, Q_HOME)
         mpc._set_references(0.0, Q_HOME, np.zeros(7), np.zeros(3), Task(s.dt))
         got = [mpc.ocp.nodes[k].force_rate.weight[0] for k in range(3)]

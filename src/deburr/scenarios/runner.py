@@ -74,8 +74,7 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: 
     ``watch_scene``, default ``scene``; e.g. the forearm and a wall that this run leaves out), in the
     controller's collision model. ``controller`` names the controller
     (:func:`deburr.control.classical.make_controller`: "ffmpc", the force-feedback MPC, or "classical", the rigid
-    pose-tracking baseline, with ``controller_options``)."""
-    ``dropouts``: windows in which the F/T sensor gives no reading.
+    pose-tracking baseline, with ``controller_options``). ``dropouts``: windows in which the F/T sensor gives no reading.
 
     Interrupted (KeyboardInterrupt), the run keeps what it recorded: the partial run log, ``metrics.json``
     and ``manifest.json``, each marked ``"interrupted": true``; then the interrupt goes on up."""
