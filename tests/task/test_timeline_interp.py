@@ -118,3 +118,22 @@ def test_rate_limiter_bounds_the_torque_step():
     for _ in range(4):
         out = lim(np.array([5.0, -5.0, 0.5, 0, 0, 0, 0]))
     np.testing.assert_allclose(out, [5.0, -5.0, 0.5, 0, 0, 0, 0])  # reaches the command, 1 N m per step
+
+
+def test_at_many_equals_at(task):
+    """The vectorised references equal the per-instant ones across every phase and both passes."""
+    ts = np.concatenate([np.linspace(-0.5, task.duration + 0.5, 997), task.bounds, task.bounds + 1e-9,
+                         task.t_path[[0, -1]]])
+    refs = task.at_many(ts)
+    assert len(refs) == ts.size
+    for k, t in enumerate(ts):
+        r = task.at(float(t))
+        assert refs.phase[k] == r.phase and refs.prev_phase[k] == r.prev_phase
+        assert refs.blend[k] == pytest.approx(r.blend, abs=1e-12)
+        assert refs.f_ref[k] == pytest.approx(r.f_ref, abs=1e-12)
+        assert bool(refs.in_contact[k]) == r.in_contact
+        np.testing.assert_allclose(refs.p_ref[k], r.p_ref, atol=1e-12)
+        np.testing.assert_allclose(refs.R_ref[k], r.R_ref, atol=1e-12)
+        np.testing.assert_allclose(refs.q_ref[k], r.q_ref, atol=1e-12)
+        np.testing.assert_allclose(refs.v_ref[k], r.v_ref, atol=1e-12)
+        assert refs.row(k).phase == r.phase

@@ -172,3 +172,103 @@ class HoleTask:
         in_contact = phase in (INSERTION, DEBURRING) or (phase == RETRACT and f > 0.0)
         q_ref, v_ref = self._q_ref(s)
         return TaskRef(phase, prev, blend, p, R, f, q_ref, v_ref, in_contact)
+
+    def at_many(self, ts) -> "TaskRefs":
+        """:meth:`at` at every time of ``ts`` (M,) as arrays, vectorised (row k equals ``at(ts[k])``)."""
+        return _at_many(self, ts)
+
+
+@dataclass(frozen=True)
+class TaskRefs:
+    """References at M instants (the vectorised :class:`TaskRef`; row k is ``HoleTask.at(ts[k])``)."""
+
+    phase: np.ndarray  # (M,) int, Phase values
+    prev_phase: np.ndarray  # (M,) int
+    blend: np.ndarray  # (M,)
+    p_ref: np.ndarray  # (M, 3) [m]
+    R_ref: np.ndarray  # (M, 3, 3) tool_to_world
+    f_ref: np.ndarray  # (M,) [N]
+    q_ref: np.ndarray  # (M, 7) [rad]
+    v_ref: np.ndarray  # (M, 7) [rad/s]
+    in_contact: np.ndarray  # (M,) bool
+
+    def __len__(self) -> int:
+        return int(self.f_ref.shape[0])
+
+    def row(self, k: int) -> TaskRef:
+        """Row k as a :class:`TaskRef`."""
+        return TaskRef(Phase(int(self.phase[k])), Phase(int(self.prev_phase[k])), float(self.blend[k]),
+                       self.p_ref[k].copy(), self.R_ref[k].copy(), float(self.f_ref[k]), self.q_ref[k].copy(),
+                       self.v_ref[k].copy(), bool(self.in_contact[k]))
+
+
+def _smoothstep_v(s: np.ndarray) -> np.ndarray:
+    s = np.clip(s, 0.0, 1.0)
+    return s * s * (3.0 - 2.0 * s)
+
+
+def _exp3_v(w: np.ndarray) -> np.ndarray:
+    """Rotation matrices exp([w]x) of the rows of w (M, 3) (Rodrigues; series near zero), shape (M, 3, 3)."""
+    th = np.linalg.norm(w, axis=1)
+    small = th < 1e-8
+    ths = np.where(small, 1.0, th)
+    a = np.where(small, 1.0 - th ** 2 / 6.0, np.sin(ths) / ths)
+    b = np.where(small, 0.5 - th ** 2 / 24.0, (1.0 - np.cos(ths)) / ths ** 2)
+    W = np.zeros((w.shape[0], 3, 3))
+    W[:, 0, 1], W[:, 0, 2], W[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    W[:, 1, 0], W[:, 2, 0], W[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
+    return np.eye(3) + a[:, None, None] * W + b[:, None, None] * (W @ W)
+
+
+def _at_many(self: "HoleTask", ts) -> TaskRefs:
+    """:meth:`HoleTask.at` at every time of ``ts`` (M,), as arrays (no per-instant Python loop)."""
+    tm = self.timing
+    s = np.asarray(ts, dtype=float).reshape(-1) - self.t0
+    M = s.shape[0]
+    phase = np.clip(np.searchsorted(self.bounds, s, side="right") - 1, int(TRAJECTORY), int(RETRACT))
+    s_phase = s - self.bounds[phase]
+    blend_ = np.where(phase > TRAJECTORY, _smoothstep_v(s_phase / tm.blend), 1.0)
+    prev = np.maximum(phase - 1, int(TRAJECTORY))
+    standoff_point = self.seat + tm.standoff * self.n
+    p = np.tile(self.seat, (M, 1))
+    f = np.zeros(M)
+    R = np.tile(self.R0, (M, 1, 1))
+    is_traj, is_pre, is_ins = phase == TRAJECTORY, phase == PRE_CONTACT, phase == INSERTION
+    is_deb, is_ret = phase == DEBURRING, phase == RETRACT
+    p[is_traj] = standoff_point
+    if np.any(is_pre):
+        down = _smoothstep_v((s_phase[is_pre] - 0.5 * tm.precontact) / (0.5 * tm.precontact))
+        p[is_pre] = standoff_point + np.outer(down, self.seat - standoff_point)
+    f[is_ins] = np.minimum(tm.force, tm.force_rate * s_phase[is_ins])
+    if np.any(is_deb):
+        sd = s_phase[is_deb]
+        k = np.minimum((sd // tm.pass_duration).astype(int), len(tm.tilts_deg) - 1)
+        s_pass = sd - k * tm.pass_duration
+        tilts = np.asarray(tm.tilts_deg, dtype=float)
+        prev_tilt = np.where(k == 0, 0.0, tilts[np.maximum(k - 1, 0)])
+        tilt = np.radians(prev_tilt + (tilts[k] - prev_tilt) * _smoothstep_v(s_pass / tm.tilt_ramp))
+        phi = 2.0 * math.pi * s_pass / tm.pass_duration
+        k_axis = np.outer(np.cos(phi), self.e1) + np.outer(np.sin(phi), self.e2)
+        R[is_deb] = _exp3_v(tilt[:, None] * k_axis) @ self.R0
+        f[is_deb] = tm.force
+    if np.any(is_ret):
+        sr = s_phase[is_ret]
+        f[is_ret] = np.maximum(0.0, tm.force - tm.force_rate * sr)
+        lift = _smoothstep_v((sr - tm.force / tm.force_rate) / max(tm.retract - tm.force / tm.force_rate, 1e-3))
+        p[is_ret] = self.seat + np.outer(lift, standoff_point - self.seat)
+    in_contact = is_ins | is_deb | (is_ret & (f > 0.0))
+    # joint reference: linear between waypoints, held at rest beyond the ends
+    tp, qp = self.t_path, self.q_path
+    kseg = np.clip(np.searchsorted(tp, s, side="right") - 1, 0, max(len(tp) - 2, 0))
+    if len(tp) >= 2:
+        h = tp[kseg + 1] - tp[kseg]
+        a = ((s - tp[kseg]) / h)[:, None]
+        q_ref = (1.0 - a) * qp[kseg] + a * qp[kseg + 1]
+        v_ref = (qp[kseg + 1] - qp[kseg]) / h[:, None]
+    else:
+        q_ref, v_ref = np.tile(qp[0], (M, 1)), np.zeros((M, qp.shape[1]))
+    before, after = s <= tp[0], s >= tp[-1]
+    q_ref[before], v_ref[before] = qp[0], 0.0
+    q_ref[after], v_ref[after] = qp[-1], 0.0
+    return TaskRefs(phase, prev, blend_, p, R, f, q_ref, v_ref, in_contact)
+
