@@ -2,7 +2,7 @@
 
 It compiles against the C++ headers and libraries that the pinned pin / crocoddyl / eigenpy / coal wheels ship
 under their cmeel prefix, so it needs those installed first and a non-isolated build
-(``pip install --no-build-isolation -e .``, which setup.sh does). The two translation units compile in parallel
+(``pip install --no-build-isolation -e .``, which setup.sh does). The translation units compile in parallel
 with the system C++ compiler; the time taken is printed. Set DEBURR_SKIP_NATIVE=1 to skip the extension
 (the Python backend then serves alone).
 """
@@ -21,8 +21,9 @@ from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
 
 ROOT = Path(__file__).resolve().parent
-SOURCES = ["csrc/soft_contact.cpp", "csrc/bindings.cpp"]
-HEADERS = ["csrc/soft_contact.hpp"]
+SOURCES = ["csrc/soft_contact.cpp", "csrc/bindings.cpp", "csrc/native_step.cpp",
+           "csrc/collision_residual.cpp"]
+HEADERS = ["csrc/soft_contact.hpp", "csrc/native_step.hpp"]
 
 # the compile definitions that the installed pinocchio / coal CMake targets export
 DEFINES = [
@@ -41,7 +42,7 @@ DEFINES = [
     "BOOST_FUSION_INVOKE_MAX_ARITY=12",
     "NDEBUG",
 ]
-LIBS = ["crocoddyl", "pinocchio_collision", "pinocchio_default", "coal", "eigenpy",
+LIBS = ["mim_solvers", "crocoddyl", "pinocchio_collision", "pinocchio_default", "coal", "eigenpy",
         f"boost_python{sys.version_info.major}{sys.version_info.minor}", "boost_serialization"]
 
 

@@ -6,6 +6,11 @@
 
 #include "soft_contact.hpp"
 
+namespace deburr {
+void expose_controller_step();  // native_step.cpp
+void expose_collision_residual();  // collision_residual.cpp
+}
+
 namespace bp = boost::python;
 using namespace deburr;
 
@@ -154,4 +159,7 @@ BOOST_PYTHON_MODULE(_native) {
       .add_property("lamdot", &data_lamdot)
       .add_property("f", &data_f)
       .add_property("p", &data_p);
+
+  expose_controller_step();
+  expose_collision_residual();
 }

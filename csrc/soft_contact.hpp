@@ -156,6 +156,8 @@ class SoftContactActionModel : public crocoddyl::ActionModelAbstractTpl<double> 
   double get_dt() const { return dt_; }
   bool get_terminal() const { return terminal_; }
   const std::vector<CostTerm>& get_costs() const { return costs_; }
+  // the cost terms' parameters, written in place by deburr::ControllerStep (one call per controller step)
+  std::vector<CostTerm>& mutable_costs() { return costs_; }
   const std::shared_ptr<CollisionSet>& get_collision() const { return collision_; }
 
  private:

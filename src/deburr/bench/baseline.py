@@ -5,8 +5,10 @@ integrated by ``IntegratedActionModelEuler``; costs ``0.5 w ||r||^2`` on the too
 (``ResidualModelFrameTranslation``), its rotation (``ResidualModelFrameRotation``, log3(R_ref^T R)), the state
 (``ResidualModelState``) and the gravity-compensated control (``ResidualModelControlGrav``), with the weights of
 the deburring phase; torque limits as a ``ConstraintModelResidual`` on the control of the running nodes only
-(CSQP segfaults with a constrained terminal control). No joint-limit and no collision constraint: the
-soft-contact OCP carries both (the collision pair only in the "collision" configurations).
+(CSQP segfaults with a constrained terminal control). No joint-limit constraint. Robot-scene collision pairs
+(``collision_pairs`` with a collision model) become one ``ConstraintModelResidual`` per node on a signed-distance
+residual (``deburr.native.SignedDistanceResidual``, d_ij(q) >= eps, the soft-contact OCP's formulas), so that a
+configuration with k pairs is compared with a baseline carrying the same k pairs.
 
 :class:`RigidBaselineMPC` updates the references per node and shifts the warm start by the time elapsed
 since its last solve exactly as :class:`deburr.control.mpc.ForceFeedbackMPC` does.
@@ -22,6 +24,7 @@ import numpy as np
 import pinocchio as pin
 
 from deburr.control.mpc import shifted_warm_start
+from deburr.models.errors import ConfigError
 from deburr.models.robot import Q_HOME, RobotModel
 from deburr.ocp.phases import DEBURRING_WEIGHTS, PhaseWeights
 
@@ -29,7 +32,8 @@ from deburr.ocp.phases import DEBURRING_WEIGHTS, PhaseWeights
 class RigidBaselineMPC:
     def __init__(self, robot: RobotModel, n_nodes: int, dt: float, max_qp_iters: int, termination_tolerance: float,
                  max_sqp_iters: int = 3, eps_abs: float = 1e-4, eps_rel: float = 0.0,
-                 weights: PhaseWeights = DEBURRING_WEIGHTS, q0: np.ndarray | None = None):
+                 weights: PhaseWeights = DEBURRING_WEIGHTS, q0: np.ndarray | None = None,
+                 collision_model=None, collision_pairs=(), collision_eps: float = 0.01):
         self.robot = robot
         self.N, self.dt, self.max_sqp_iters = int(n_nodes), float(dt), int(max_sqp_iters)
         model = robot.model
@@ -40,6 +44,8 @@ class RigidBaselineMPC:
         lim = robot.torque_limit
         x0 = np.concatenate([Q_HOME if q0 is None else np.asarray(q0, float), np.zeros(model.nv)])
         self._pos, self._rot, self._state = [], [], []
+        self.collision_pairs = tuple(tuple(p) for p in collision_pairs)
+        cset = _collision_set(collision_model, self.collision_pairs) if self.collision_pairs else None
         running = []
         w = weights
         for k in range(self.N + 1):
@@ -59,7 +65,12 @@ class RigidBaselineMPC:
             costs.addCost("state", crocoddyl.CostModelResidual(
                 self.state, crocoddyl.ActivationModelWeightedQuad(wx), xres), 1.0)
             if terminal:
-                dam = crocoddyl.DifferentialActionModelFreeFwdDynamics(self.state, actuation, costs)
+                if cset is not None:
+                    cons = crocoddyl.ConstraintModelManager(self.state, nu)
+                    _add_collision(cons, self.state, nu, model, cset, len(self.collision_pairs), collision_eps)
+                    dam = crocoddyl.DifferentialActionModelFreeFwdDynamics(self.state, actuation, costs, cons)
+                else:
+                    dam = crocoddyl.DifferentialActionModelFreeFwdDynamics(self.state, actuation, costs)
                 self.terminal_model = crocoddyl.IntegratedActionModelEuler(dam, 0.0)
             else:
                 costs.addCost("control", crocoddyl.CostModelResidual(
@@ -68,6 +79,8 @@ class RigidBaselineMPC:
                 cons = crocoddyl.ConstraintModelManager(self.state, nu)
                 cons.addConstraint("torque", crocoddyl.ConstraintModelResidual(
                     self.state, crocoddyl.ResidualModelControl(self.state, nu), -lim, lim))
+                if cset is not None:
+                    _add_collision(cons, self.state, nu, model, cset, len(self.collision_pairs), collision_eps)
                 dam = crocoddyl.DifferentialActionModelFreeFwdDynamics(self.state, actuation, costs, cons)
                 running.append(crocoddyl.IntegratedActionModelEuler(dam, self.dt))
             self._pos.append(pos)
@@ -90,7 +103,16 @@ class RigidBaselineMPC:
         self._last = None
 
     def set_references(self, t: float, task) -> None:
-        """Per-node references of the task at t + k dt (tip position, tool rotation, joint reference)."""
+        """Per-node references of the task at t + k dt (tip position, tool rotation, joint reference); the task's
+        references are computed at once (``at_many``) and set node by node (Crocoddyl's residuals hold them)."""
+        if hasattr(task, "at_many"):
+            r = task.at_many(t + self.dt * np.arange(self.N + 1))
+            xr = np.hstack([r.q_ref, r.v_ref])
+            for k in range(self.N + 1):
+                self._pos[k].reference = r.p_ref[k]
+                self._rot[k].reference = r.R_ref[k]
+                self._state[k].reference = xr[k]
+            return
         for k in range(self.N + 1):
             r = task.at(t + k * self.dt)
             self._pos[k].reference = r.p_ref
@@ -117,3 +139,25 @@ class RigidBaselineMPC:
         self._last = (t, xs, us) if ok else None
         return {"time_ms": ms, "iters": int(self.solver.iter), "qp_iters": int(self.solver.qp_iters),
                 "kkt": float(self.solver.KKT), "converged": converged, "ok": ok, "xs": xs, "us": us}
+
+
+def _collision_set(collision_model, pairs):
+    """The native CollisionSet of (robot geometry, scene solid) name pairs of ``collision_model``."""
+    from deburr.native import CollisionSet  # the compiled extension (the benchmark needs it for the pairs)
+
+    if collision_model is None:
+        raise ConfigError("the baseline's collision pairs need a collision model")
+    gm = collision_model.geom_model
+    cs = CollisionSet(gm)
+    for a, b in pairs:
+        idx = collision_model.pair_index(a, b)
+        ga = collision_model.geom_id(a)
+        cs.add_pair(int(idx), int(ga), bool(gm.collisionPairs[idx].first == ga))
+    return cs
+
+
+def _add_collision(cons, state, nu: int, model, cset, n_pairs: int, eps: float) -> None:
+    from deburr.native import SignedDistanceResidual
+
+    cons.addConstraint("collision", crocoddyl.ConstraintModelResidual(
+        state, SignedDistanceResidual(state, nu, model, cset), np.full(n_pairs, eps), np.full(n_pairs, np.inf)))

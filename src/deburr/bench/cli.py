@@ -7,7 +7,30 @@ import json
 from pathlib import Path
 
 
+def _cmd_bench_scaling(args) -> int:
+    from deburr.bench.scaling import plot_scaling, run_scaling
+
+    steps = args.steps if args.steps is not None else (3 if args.quick else 100)
+    kw = {"pairs": (0, 1), "nodes": (10,), "settings": ("scenario2",)} if args.quick else {}
+    result = run_scaling(steps=steps, warmup=2 if args.quick else 10, seed=args.seed, **kw)
+    figure = Path(args.figure) if args.figure else (Path(args.json).with_suffix(".png") if args.json
+                                                    else Path("bench_scaling.png"))
+    if args.json:
+        path = Path(args.json)
+        if path.parent != Path(""):
+            path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(result, indent=2) + "\n")
+        print(f"deburr bench: wrote {path}")
+    if figure.parent != Path(""):
+        figure.parent.mkdir(parents=True, exist_ok=True)
+    plot_scaling(result, figure)
+    print(f"deburr bench: wrote {figure}")
+    return 0
+
+
 def _cmd_bench_mpc(args) -> int:
+    if args.scaling:
+        return _cmd_bench_scaling(args)
     from deburr.bench.mpc import run_benchmark, select_configs
 
     steps = args.steps if args.steps is not None else (10 if args.quick else 300)
@@ -47,5 +70,11 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
                    help="threads of each problem's calc/calcDiff and CSQP backward pass (default 1; 0 keeps "
                         "Crocoddyl's default, 2 here, whose OpenMP threads stall for seconds on a loaded machine)")
     m.add_argument("--seed", type=int, default=0, help="seed of the state and force noise")
+    m.add_argument("--scaling", action="store_true",
+                   help="instead: whole-step p50/p99 against collision pairs (0, 1, 4, 8, 16) and nodes (10, 15, 30, "
+                        "50), Scenario 1 and 2 settings, 3D, exactly 3 SQP, the rigid baseline with the same pairs "
+                        "(default 100 steps per configuration); writes a PNG figure")
+    m.add_argument("--figure", metavar="PNG", default=None,
+                   help="figure of --scaling (default: the --json FILE with .png, else bench_scaling.png)")
     m.set_defaults(handler=_cmd_bench_mpc)
     return p

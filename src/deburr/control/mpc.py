@@ -18,7 +18,17 @@ from deburr.control.interp import TorquePlan
 from deburr.models.errors import ConfigError
 from deburr.models.robot import RobotModel
 from deburr.ocp import PHASE_WEIGHTS, OCPConfig, SolveResult, blend, build_ocp
-from deburr.task.timeline import TaskRef
+from deburr.ocp.phases import node_weight_matrix
+from deburr.task.timeline import TaskRef, TaskRefs
+
+
+def stack_refs(refs: list[TaskRef]) -> TaskRefs:
+    """Per-instant references stacked into arrays (for a task without ``at_many``)."""
+    return TaskRefs(np.array([int(r.phase) for r in refs]), np.array([int(r.prev_phase) for r in refs]),
+                    np.array([r.blend for r in refs], float), np.array([r.p_ref for r in refs], float),
+                    np.array([r.R_ref for r in refs], float), np.array([r.f_ref for r in refs], float),
+                    np.array([r.q_ref for r in refs], float), np.array([r.v_ref for r in refs], float),
+                    np.array([r.in_contact for r in refs], bool))
 
 
 def _interp_rows(values: np.ndarray, ks: np.ndarray) -> np.ndarray:
@@ -60,12 +70,28 @@ class MPCSettings:
     collision_eps: float = 0.01  # [m]
     solve_timing: str = "measured"  # "measured": a plan reaches the motors after its solve time; "ideal": at once
     solve_budget: float = 0.6  # [-] share of the MPC period the solver may use (it stops there); 0: no budget
+    # CSQP settings (see deburr.ocp.OCPConfig; the README's benchmark section says what each one buys)
+    rho_update_interval: int = 25  # [QP iterations] between QP convergence checks / rho updates
+    rho: float = 0.1  # [-] initial ADMM penalty of every solve
+    eps_abs: float = 1e-4  # QP absolute tolerance
+    equality_qp_initial_guess: bool = True  # start each QP from the unconstrained solution
+    dual_warm_start: str = "keep"  # "keep" | "shift" | "reset": the ADMM duals at the start of a step
+    backend: str = "native"  # "native": C++ models | "python": the Python reference models
+    native_step: bool = True  # with the native backend: the whole step in one native call (else the Python path)
 
     def __post_init__(self) -> None:
         if self.contact not in ("1d", "3d"):
             raise ConfigError(f"MPC contact must be '1d' or '3d', got {self.contact!r}")
+        if self.backend not in ("native", "python"):
+            raise ConfigError(f"MPC backend must be 'native' or 'python', got {self.backend!r}")
         if self.solve_timing not in ("measured", "ideal"):
             raise ConfigError(f"solve_timing must be 'measured' or 'ideal', got {self.solve_timing!r}")
+        if self.dual_warm_start not in ("keep", "shift", "reset"):
+            raise ConfigError(f"dual_warm_start must be 'keep', 'shift' or 'reset', got {self.dual_warm_start!r}")
+        if not (isinstance(self.rho_update_interval, int) and self.rho_update_interval >= 1):
+            raise ConfigError(f"rho_update_interval must be an integer >= 1, got {self.rho_update_interval!r}")
+        if not (self.rho > 0 and self.eps_abs >= 0):
+            raise ConfigError(f"rho must be > 0 and eps_abs >= 0, got {self.rho!r}, {self.eps_abs!r}")
         if not (self.rate_hz > 0 and self.horizon_s > 0 and self.n_nodes >= 1):
             raise ConfigError("MPC rate_hz, horizon_s and n_nodes must be positive")
 
@@ -88,6 +114,9 @@ class StepOutput:
 
 
 class ForceFeedbackMPC:
+    # outcomes of the native step (deburr::StepStatus)
+    _step_ok, _step_non_finite = 0, 1
+
     def __init__(self, robot: RobotModel, collision_model, settings: MPCSettings, q0: np.ndarray):
         self.robot = robot
         self.settings = settings
@@ -98,6 +127,9 @@ class ForceFeedbackMPC:
             collision_pairs=tuple(s.collision_pairs), collision_eps=s.collision_eps,
             max_sqp_iters=s.max_sqp_iters, max_qp_iters=s.max_qp_iters,
             max_solve_time=s.solve_budget * s.period if s.solve_budget > 0 else float("inf"),
+            rho_update_interval=s.rho_update_interval, rho=s.rho, eps_abs=s.eps_abs,
+            equality_qp_initial_guess=s.equality_qp_initial_guess, dual_warm_start=s.dual_warm_start,
+            backend=s.backend,
         )
         x0 = np.concatenate([q0, np.zeros(7), np.zeros(self.m)])
         self.ocp = build_ocp(robot, collision_model, cfg, x0)
@@ -106,6 +138,10 @@ class ForceFeedbackMPC:
         self._weights_key: tuple | None = None
         self.clipped_plans = 0  # plans saturated at the torque limits  # (prev_phase, phase, blend) per node of the weights in place
         self.n = np.array([0.0, 0.0, 1.0])
+        # the whole step in one native call (None: the Python path below, the tested reference)
+        self._native_step = self.ocp.controller_step(TORQUE_REJECT_RATIO) if s.native_step else None
+        self._node_offsets = np.arange(self.N + 1) * s.dt  # [s] node k at t + k dt
+        self._no_weights = np.zeros((0, 8))
 
     # ------------------------------------------------------------------------------------------
     def x0(self, q: np.ndarray, v: np.ndarray, force_world: np.ndarray) -> np.ndarray:
@@ -158,10 +194,59 @@ class ForceFeedbackMPC:
             self._weights_key = key
         return refs
 
+    def _refs_at(self, t: float, task):
+        """The task's references at the N+1 nodes from t, as arrays (``TaskRefs``)."""
+        ts = t + self._node_offsets
+        if hasattr(task, "at_many"):
+            return task.at_many(ts)
+        return stack_refs([task.at(float(tk)) for tk in ts])
+
+    def _compute_native(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task) -> StepOutput:
+        """The step of :meth:`compute` in one native call: same references, weights, warm start and verdict."""
+        refs = self._refs_at(t, task)
+        n = np.asarray(task.n, dtype=float)
+        self.n = n
+        x_ref = np.empty((self.N + 1, 14 + self.m))
+        x_ref[:, :7] = refs.q_ref
+        x_ref[:, 7:14] = refs.v_ref
+        x_ref[:, 14:] = refs.f_ref[:, None] if self.m == 1 else refs.f_ref[:, None] * n
+        key = (refs.prev_phase.tobytes(), refs.phase.tobytes(), refs.blend.tobytes())
+        W = self._no_weights
+        if key != self._weights_key:  # weights change only while phases blend: skip the update otherwise
+            W = node_weight_matrix(refs.prev_phase, refs.phase, refs.blend)
+            self._weights_key = key
+        step = self._native_step
+        try:
+            status = step.step(t, self.x0(q, v, force_world), bool(refs.in_contact[0]), refs.p_ref,
+                               refs.R_ref.reshape(self.N + 1, 9), refs.f_ref, x_ref, n, W,
+                               int(self.settings.max_sqp_iters))
+        except (RuntimeError, ValueError, ArithmeticError) as exc:
+            self._last = None
+            self._weights_key = None
+            return StepOutput(None, None, f"solver error: {exc}", refs)
+        xs, us = step.xs, step.us
+        res = SolveResult(xs=xs, us=us, iters=int(step.iters), qp_iters=int(step.qp_iters), kkt=float(step.kkt),
+                          cost=float(step.cost), ok=status != self._step_non_finite, converged=bool(step.converged),
+                          time_ms=float(step.time_ms))
+        self.ocp.last = res
+        if status == self._step_non_finite:
+            self._last = None
+            return StepOutput(None, res, "non-finite solution", refs)
+        excess = float(step.excess)
+        if status != self._step_ok:
+            self._last = None
+            return StepOutput(None, res, f"torque plan at {excess:.2f} x the limits", refs)
+        self._last = (t, res)
+        self.clipped_plans += int(excess > 1.0)
+        lim = self.robot.torque_limit
+        return StepOutput(TorquePlan(t, self.settings.dt, np.clip(us, -lim, lim)), res, "", refs)
+
     def compute(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task) -> StepOutput:
         """Solve from the measured state at time t; return the torque plan, or None with a reason."""
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(np.isfinite(force_world))):
             return StepOutput(None, None, "non-finite measurement")
+        if self._native_step is not None:
+            return self._compute_native(t, q, v, force_world, task)
         refs = self._set_references(t, q, v, force_world, task)
         x0 = self.x0(q, v, force_world if refs[0].in_contact else np.zeros(3))
         xs, us = self._warm_start(t, x0)

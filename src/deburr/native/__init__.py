@@ -16,9 +16,10 @@ import pinocchio  # noqa: F401
 from deburr.contact.soft import SoftContactDynamics
 from deburr.native import _native
 from deburr.native._native import CollisionSet, SoftContactActionData, SoftContactActionModel
+from deburr.native._native import ControllerStep, SignedDistanceResidual
 from deburr.native._native import SoftContactDynamics as NativeDynamics
 
-__all__ = ["CollisionSet", "LinkedDynamics", "NativeDynamics", "SoftContactActionData", "SoftContactActionModel",
+__all__ = ["CollisionSet", "ControllerStep", "LinkedDynamics", "SignedDistanceResidual", "NativeDynamics", "SoftContactActionData", "SoftContactActionModel",
            "native_dynamics", "push_dynamics"]
 
 

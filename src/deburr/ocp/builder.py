@@ -52,6 +52,13 @@ class OCPConfig:
     eps_abs: float = 1e-4  # QP absolute tolerance
     eps_rel: float = 0.0  # QP relative tolerance
     max_solve_time: float = float("inf")  # [s] wall-time budget of one solve (the solver stops when reached)
+    # CSQP's ADMM: it checks QP convergence (and may update rho) every rho_update_interval QP iterations
+    rho_update_interval: int = 25
+    rho: float = 0.1  # [-] ADMM penalty every solve starts from (mim-solvers' default 0.1)
+    equality_qp_initial_guess: bool = True  # start each QP from the unconstrained LQR solution (an extra pass)
+    # ADMM duals at the start of a controller step: "keep" (the solver's default: the last QP's, unshifted),
+    # "shift" (moved on with the primal warm start; native step only), "reset" (zero)
+    dual_warm_start: str = "keep"
     backend: str = "native"  # "native": C++ action models (deburr.native) | "python": the Python reference
 
     def __post_init__(self) -> None:
@@ -61,7 +68,7 @@ class OCPConfig:
             raise ConfigError(f"OCPConfig.dt must be in (0, 1] [s], got {self.dt!r}")
         if not (isinstance(self.n_nodes, int) and 1 <= self.n_nodes <= 1000):
             raise ConfigError(f"OCPConfig.n_nodes must be an integer in [1, 1000], got {self.n_nodes!r}")
-        for name in ("max_sqp_iters", "max_qp_iters"):
+        for name in ("max_sqp_iters", "max_qp_iters", "rho_update_interval"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ConfigError(f"OCPConfig.{name} must be an integer >= 1, got {v!r}")
@@ -71,6 +78,10 @@ class OCPConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise ConfigError(f"OCPConfig.{name} must be a number >= 0, got {v!r}")
+        if not (isinstance(self.rho, (int, float)) and np.isfinite(self.rho) and self.rho > 0):
+            raise ConfigError(f"OCPConfig.rho must be a number > 0, got {self.rho!r}")
+        if self.dual_warm_start not in ("keep", "shift", "reset"):
+            raise ConfigError(f"OCPConfig.dual_warm_start must be 'keep', 'shift' or 'reset', got {self.dual_warm_start!r}")
         if self.backend not in ("native", "python"):
             raise ConfigError(f"OCPConfig.backend must be 'native' or 'python', got {self.backend!r}")
         if not isinstance(self.weights, PhaseWeights):
@@ -108,6 +119,15 @@ def _native_module():
         warnings.warn(f"deburr: native extension unavailable ({exc}); using the Python backend", stacklevel=3)
         return None
     return native_twin
+
+
+def _native_ext():
+    """The compiled extension module, or None when it cannot be imported (no warning: optional here)."""
+    try:
+        from deburr.native import _native
+    except ImportError:
+        return None
+    return _native
 
 
 class NodeTerms:
@@ -198,10 +218,39 @@ class OCP:
         self.solver.eps_abs = config.eps_abs
         self.solver.eps_rel = config.eps_rel
         self.solver.max_solve_time = config.max_solve_time
+        self.solver.rho_update_interval = config.rho_update_interval
+        self.solver.equality_qp_initial_guess = config.equality_qp_initial_guess
+        self._set_rho(config.rho)
         self.solver.with_callbacks = False
+        self._step = None  # the native controller step, built on first use (controller_step())
         self.last: SolveResult | None = None
         x_ref = np.tile(x0, (self.N + 1, 1))
         self.set_references(x_ref=x_ref)
+
+    def _set_rho(self, rho: float) -> None:
+        """CSQP's initial ADMM penalty: only the native extension reaches it (mim-solvers' Python API resets it)."""
+        native_ext = _native_ext()
+        if native_ext is not None and hasattr(native_ext, "set_csqp_rho_base"):
+            native_ext.set_csqp_rho_base(self.solver, float(rho))
+        elif rho != 0.1:
+            raise ConfigError("OCPConfig.rho other than 0.1 needs the native extension")
+
+    def controller_step(self, reject_ratio: float = float("inf")):
+        """The native :class:`ControllerStep` of this problem (native backend only; None otherwise): one call per
+        controller step sets the contact, references and weights in the native models and solves. It then owns
+        the parameters: the Python node terms keep the values they had (use set_references / set_phase_weights
+        to write all parameters from Python again). A solution whose torque exceeds ``reject_ratio`` x the limits is
+        rejected (not kept for the next warm start)."""
+        if self.native_models is None:
+            return None
+        if self._step is None:
+            native_ext = self._native._native
+            self._step = native_ext.ControllerStep(self.native_models, self.solver, np.asarray(self.dyn.K_active, float),
+                                                   np.asarray(self.dyn.B_active, float),
+                                                   np.asarray(self.robot.torque_limit, float), float(reject_ratio))
+            self._step.dual_warm_start = {"keep": native_ext.DUALS_KEEP, "shift": native_ext.DUALS_SHIFT,
+                                          "reset": native_ext.DUALS_RESET}[self.config.dual_warm_start]
+        return self._step
 
     # ---------------------------------------------------------------------------------------------
     def _check_x(self, x, name):

@@ -1,0 +1,98 @@
+// One controller step of deburr's force-feedback MPC in one native call (the Python reference is
+// deburr.control.mpc.ForceFeedbackMPC with OCPConfig(backend="python")):
+//   the contact on/off and its anchor from the measured state, the per-node references (the tip
+//   reference moved along the axis to f_ref / K beyond the anchor), the phase weights (only when
+//   given), the warm start shifted by the time since the last kept solution, the CSQP solve and the
+//   verdict on its result (finite, torque within reject_ratio x the limits).
+// The parameters live in the native models; Python passes arrays and reads the solution back.
+#pragma once
+
+#include <memory>
+#include <vector>
+
+#include <mim_solvers/csqp.hpp>
+
+#include "soft_contact.hpp"
+
+namespace deburr {
+
+// Columns of the per-node weight matrix W (N+1, 8) of ControllerStep::set_weights. Row k holds the
+// weights node k uses: running rates on the running nodes, the terminal weights on the last row.
+enum WeightColumn {
+  W_POSITION = 0,
+  W_ORIENTATION = 1,
+  W_NORMAL_FORCE = 2,
+  W_TANGENTIAL_FORCE = 3,
+  W_STATE_Q = 4,
+  W_STATE_V = 5,
+  W_STATE_LAMBDA = 6,
+  W_CONTROL = 7,
+  W_COLUMNS = 8
+};
+
+// Outcome of ControllerStep::step
+enum DualWarmStart { DUALS_KEEP = 0, DUALS_SHIFT = 1, DUALS_RESET = 2 };
+
+enum StepStatus { STEP_OK = 0, STEP_NON_FINITE = 1, STEP_TORQUE_EXCESS = 2 };
+
+class ControllerStep {
+ public:
+  ControllerStep(const std::vector<std::shared_ptr<SoftContactActionModel>>& models,
+                 mim_solvers::SolverCSQP* solver, const Matrix3d& K_active, const Matrix3d& B_active,
+                 const VectorXd& torque_limit, double reject_ratio);
+
+  // p_ref (N+1, 3) [m], R_ref (N+1, 9) tip_to_world row-major, f_ref (N+1,) [N], x_ref (N+1, nx), unit n (3,)
+  void set_references(const MatrixXd& p_ref, const MatrixXd& R_ref, const VectorXd& f_ref, const MatrixXd& x_ref,
+                      const Vector3d& n);
+  void set_weights(const MatrixXd& W);
+  // contact on (K, B active) or off (zero), the anchor, the normal; pushes the dynamics parameters once
+  void set_contact(bool active, const Vector3d& anchor, const Vector3d& n);
+  // p(q0) + K^-1 (S lambda0 + B J v0) with the dynamics' current S
+  Vector3d anchor_from_measurement(const VectorXd& x) const;
+  // g(q) - J^T f, the gravity compensation of state x (the cold-start control)
+  VectorXd tau_ref(const VectorXd& x) const;
+
+  // The whole step (see the file comment); W with zero rows keeps the weights in place. Returns a StepStatus.
+  int step(double t, const VectorXd& x_meas, bool contact, const MatrixXd& p_ref, const MatrixXd& R_ref,
+           const VectorXd& f_ref, const MatrixXd& x_ref, const Vector3d& n, const MatrixXd& W, std::size_t max_iters);
+  // CSQP from x0 with the warm start (xs_init, us_init); fills the solution fields below
+  bool solve(const VectorXd& x0, std::size_t max_iters);
+  void reset() { has_prev_ = false; }
+  // CSQP's initial ADMM penalty rho at the start of every solve (mim-solvers resets rho to this base value,
+  // which its Python API does not expose; its default is 0.1)
+  void set_rho_base(double rho);
+  double get_rho_base() const;
+  bool has_previous() const { return has_prev_; }
+
+  std::size_t N, nx, nu;
+  double dt;
+  double kappa;
+  // CSQP's ADMM duals y at the start of a step: DUALS_KEEP (the solver's own behaviour: the last QP's duals as they
+  // are), DUALS_SHIFT (moved on by the nodes elapsed since the kept solution, like the primal warm start),
+  // DUALS_RESET (zero)
+  int dual_warm_start = 0;
+  double reject_ratio;
+  Matrix3d K_active, B_active;
+  VectorXd torque_limit;
+  // solution of the last solve
+  MatrixXd xs, us;  // (N+1, nx), (N, nu)
+  std::size_t iters;
+  double qp_iters, kkt, cost, time_ms, excess;
+  bool converged;
+  Vector3d anchor, n;
+  MatrixXd p_ref_used;  // (N+1, 3) the tip reference after the axial shift of the last step
+
+ private:
+  void warm_start(double t, const VectorXd& x0);
+  std::vector<std::shared_ptr<SoftContactActionModel>> models_;
+  mim_solvers::SolverCSQP* solver_;
+  std::shared_ptr<SoftContactDynamics> dyn_;
+  mutable pinocchio::Data pdata_;
+  std::vector<VectorXd> xs_init_, us_init_;
+  bool has_prev_ = false;
+  double t_prev_ = 0.0;
+  MatrixXd xs_prev_, us_prev_;
+  std::vector<VectorXd> y_prev_;
+};
+
+}  // namespace deburr
