@@ -207,68 +207,79 @@ def _smoothstep_v(s: np.ndarray) -> np.ndarray:
     return s * s * (3.0 - 2.0 * s)
 
 
-def _exp3_v(w: np.ndarray) -> np.ndarray:
-    """Rotation matrices exp([w]x) of the rows of w (M, 3) (Rodrigues; series near zero), shape (M, 3, 3)."""
-    th = np.linalg.norm(w, axis=1)
-    small = th < 1e-8
-    ths = np.where(small, 1.0, th)
-    a = np.where(small, 1.0 - th ** 2 / 6.0, np.sin(ths) / ths)
-    b = np.where(small, 0.5 - th ** 2 / 24.0, (1.0 - np.cos(ths)) / ths ** 2)
-    W = np.zeros((w.shape[0], 3, 3))
-    W[:, 0, 1], W[:, 0, 2], W[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
-    W[:, 1, 0], W[:, 2, 0], W[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
-    return np.eye(3) + a[:, None, None] * W + b[:, None, None] * (W @ W)
+_I = np.eye(3)
+_TRAJ, _PRE, _INS, _DEB, _RET = (int(p) for p in Phase)
 
 
 def _at_many(self: "HoleTask", ts) -> TaskRefs:
-    """:meth:`HoleTask.at` at every time of ``ts`` (M,), as arrays (no per-instant Python loop)."""
+    """:meth:`HoleTask.at` at every time of ``ts`` (M,), as arrays (no per-instant Python loop). The times may come
+    in any order; each phase's rows are computed at once."""
     tm = self.timing
     s = np.asarray(ts, dtype=float).reshape(-1) - self.t0
     M = s.shape[0]
-    phase = np.clip(np.searchsorted(self.bounds, s, side="right") - 1, int(TRAJECTORY), int(RETRACT))
+    phase = np.clip(np.searchsorted(self.bounds, s, side="right") - 1, _TRAJ, _RET)
     s_phase = s - self.bounds[phase]
-    blend_ = np.where(phase > TRAJECTORY, _smoothstep_v(s_phase / tm.blend), 1.0)
-    prev = np.maximum(phase - 1, int(TRAJECTORY))
+    blend_ = _smoothstep_v(s_phase / tm.blend)
+    blend_[phase == _TRAJ] = 1.0
+    prev = np.maximum(phase - 1, _TRAJ)
     standoff_point = self.seat + tm.standoff * self.n
-    p = np.tile(self.seat, (M, 1))
+    p = np.empty((M, 3))
     f = np.zeros(M)
-    R = np.tile(self.R0, (M, 1, 1))
-    is_traj, is_pre, is_ins = phase == TRAJECTORY, phase == PRE_CONTACT, phase == INSERTION
-    is_deb, is_ret = phase == DEBURRING, phase == RETRACT
-    p[is_traj] = standoff_point
-    if np.any(is_pre):
-        down = _smoothstep_v((s_phase[is_pre] - 0.5 * tm.precontact) / (0.5 * tm.precontact))
-        p[is_pre] = standoff_point + np.outer(down, self.seat - standoff_point)
-    f[is_ins] = np.minimum(tm.force, tm.force_rate * s_phase[is_ins])
-    if np.any(is_deb):
-        sd = s_phase[is_deb]
-        k = np.minimum((sd // tm.pass_duration).astype(int), len(tm.tilts_deg) - 1)
-        s_pass = sd - k * tm.pass_duration
-        tilts = np.asarray(tm.tilts_deg, dtype=float)
-        prev_tilt = np.where(k == 0, 0.0, tilts[np.maximum(k - 1, 0)])
-        tilt = np.radians(prev_tilt + (tilts[k] - prev_tilt) * _smoothstep_v(s_pass / tm.tilt_ramp))
-        phi = 2.0 * math.pi * s_pass / tm.pass_duration
-        k_axis = np.outer(np.cos(phi), self.e1) + np.outer(np.sin(phi), self.e2)
-        R[is_deb] = _exp3_v(tilt[:, None] * k_axis) @ self.R0
-        f[is_deb] = tm.force
-    if np.any(is_ret):
-        sr = s_phase[is_ret]
-        f[is_ret] = np.maximum(0.0, tm.force - tm.force_rate * sr)
-        lift = _smoothstep_v((sr - tm.force / tm.force_rate) / max(tm.retract - tm.force / tm.force_rate, 1e-3))
-        p[is_ret] = self.seat + np.outer(lift, standoff_point - self.seat)
-    in_contact = is_ins | is_deb | (is_ret & (f > 0.0))
+    R = np.empty((M, 3, 3))
+    R[:] = self.R0
+    in_contact = np.zeros(M, dtype=bool)
+    for ph in np.unique(phase):
+        sel = phase == ph
+        sp = s_phase[sel]
+        if ph == _TRAJ:
+            p[sel] = standoff_point
+        elif ph == _PRE:
+            down = _smoothstep_v((sp - 0.5 * tm.precontact) / (0.5 * tm.precontact))
+            p[sel] = standoff_point + down[:, None] * (self.seat - standoff_point)
+        elif ph == _INS:
+            p[sel] = self.seat
+            f[sel] = np.minimum(tm.force, tm.force_rate * sp)
+            in_contact[sel] = True
+        elif ph == _DEB:
+            p[sel] = self.seat
+            f[sel] = tm.force
+            in_contact[sel] = True
+            k = np.minimum((sp // tm.pass_duration).astype(int), len(tm.tilts_deg) - 1)
+            s_pass = sp - k * tm.pass_duration
+            tilts = np.asarray(tm.tilts_deg, dtype=float)
+            prev_tilt = np.where(k == 0, 0.0, tilts[np.maximum(k - 1, 0)])
+            tilt = np.radians(prev_tilt + (tilts[k] - prev_tilt) * _smoothstep_v(s_pass / tm.tilt_ramp))
+            phi = 2.0 * math.pi * s_pass / tm.pass_duration
+            # unit horizontal axis u: exp3(tilt u) = cos I + sin [u]x + (1 - cos) u u^T (Rodrigues)
+            u = np.cos(phi)[:, None] * self.e1 + np.sin(phi)[:, None] * self.e2
+            c, sn = np.cos(tilt)[:, None, None], np.sin(tilt)[:, None, None]
+            ux = np.zeros((u.shape[0], 3, 3))
+            ux[:, 0, 1], ux[:, 0, 2], ux[:, 1, 2] = -u[:, 2], u[:, 1], -u[:, 0]
+            ux[:, 1, 0], ux[:, 2, 0], ux[:, 2, 1] = u[:, 2], -u[:, 1], u[:, 0]
+            rot = c * _I + sn * ux + (1.0 - c) * (u[:, :, None] * u[:, None, :])
+            R[sel] = rot @ self.R0
+        else:
+            fr = np.maximum(0.0, tm.force - tm.force_rate * sp)
+            f[sel] = fr
+            in_contact[sel] = fr > 0.0
+            lift = _smoothstep_v((sp - tm.force / tm.force_rate) / max(tm.retract - tm.force / tm.force_rate, 1e-3))
+            p[sel] = self.seat + lift[:, None] * (standoff_point - self.seat)
     # joint reference: linear between waypoints, held at rest beyond the ends
     tp, qp = self.t_path, self.q_path
-    kseg = np.clip(np.searchsorted(tp, s, side="right") - 1, 0, max(len(tp) - 2, 0))
-    if len(tp) >= 2:
-        h = tp[kseg + 1] - tp[kseg]
-        a = ((s - tp[kseg]) / h)[:, None]
-        q_ref = (1.0 - a) * qp[kseg] + a * qp[kseg + 1]
-        v_ref = (qp[kseg + 1] - qp[kseg]) / h[:, None]
+    if s.min() >= tp[-1]:  # past the path (every contact phase): the final configuration at rest
+        q_ref = np.empty((M, qp.shape[1]))
+        q_ref[:] = qp[-1]
+        v_ref = np.zeros((M, qp.shape[1]))
     else:
-        q_ref, v_ref = np.tile(qp[0], (M, 1)), np.zeros((M, qp.shape[1]))
-    before, after = s <= tp[0], s >= tp[-1]
-    q_ref[before], v_ref[before] = qp[0], 0.0
-    q_ref[after], v_ref[after] = qp[-1], 0.0
+        kseg = np.clip(np.searchsorted(tp, s, side="right") - 1, 0, max(len(tp) - 2, 0))
+        if len(tp) >= 2:
+            h = tp[kseg + 1] - tp[kseg]
+            a = ((s - tp[kseg]) / h)[:, None]
+            q_ref = (1.0 - a) * qp[kseg] + a * qp[kseg + 1]
+            v_ref = (qp[kseg + 1] - qp[kseg]) / h[:, None]
+        else:
+            q_ref, v_ref = np.tile(qp[0], (M, 1)), np.zeros((M, qp.shape[1]))
+        before, after = s <= tp[0], s >= tp[-1]
+        q_ref[before], v_ref[before] = qp[0], 0.0
+        q_ref[after], v_ref[after] = qp[-1], 0.0
     return TaskRefs(phase, prev, blend_, p, R, f, q_ref, v_ref, in_contact)
-
