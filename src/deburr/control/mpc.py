@@ -70,11 +70,15 @@ class MPCSettings:
     collision_eps: float = 0.01  # [m]
     solve_timing: str = "measured"  # "measured": a plan reaches the motors after its solve time; "ideal": at once
     solve_budget: float = 0.6  # [-] share of the MPC period the solver may use (it stops there); 0: no budget
-    # CSQP settings (see deburr.ocp.OCPConfig; the README's benchmark section says what each one buys)
-    rho_update_interval: int = 25  # [QP iterations] between QP convergence checks / rho updates
+    # CSQP settings (see deburr.ocp.OCPConfig), chosen by measurement (README, "MPC step time"): checking the QP
+    # every 5 iterations instead of mim-solvers' 25 lets the warm-started QPs stop at 5 (-15 to -25 % instructions
+    # per step, force RMSE within 0.2 N); the unconstrained initial guess costs an extra backward pass per QP and
+    # changed neither the KKT residual nor the tracking; shifting the duals changed nothing (the constraints are
+    # inactive while deburring), rho and eps_abs stay mim-solvers' defaults
+    rho_update_interval: int = 5  # [QP iterations] between QP convergence checks / rho updates
     rho: float = 0.1  # [-] initial ADMM penalty of every solve
     eps_abs: float = 1e-4  # QP absolute tolerance
-    equality_qp_initial_guess: bool = True  # start each QP from the unconstrained solution
+    equality_qp_initial_guess: bool = False  # start each QP from the unconstrained solution (an extra pass)
     dual_warm_start: str = "keep"  # "keep" | "shift" | "reset": the ADMM duals at the start of a step
     backend: str = "native"  # "native": C++ models | "python": the Python reference models
     native_step: bool = True  # with the native backend: the whole step in one native call (else the Python path)
