@@ -6,7 +6,7 @@ world's physics (:class:`~deburr.models.mujoco_world.WorldParams`), the sensor n
 seed. Each of those dataclasses is the only home of its defaults; the named controller presets of the paper are
 :data:`MPC_PRESETS`. A configuration is resolved in this order, each step overriding the one before:
 
-1. the scenario's preset (``scenario1``: 200 Hz / 300 ms / 150 QP iterations, ``scenario2``: 500 Hz / 30 ms / 25);
+1. the scenario's preset (``scenario1``: 200 Hz / 300 ms / 150 QP iterations, ``scenario2``: 500 Hz / 30 ms / 5);
 2. the scene file's sections ``mpc:``, ``world:``, ``sensor:``, ``timing:`` (if any);
 3. a run file given with ``--config FILE`` (a YAML mapping with any of ``mpc``, ``world``, ``sensor``, ``timing``,
    ``seed``);
@@ -33,11 +33,13 @@ from deburr.models.mujoco_world import WorldParams
 from deburr.sim.world import SensorNoise
 from deburr.task.timeline import TaskTiming
 
-# The paper's controllers. Scenario 1: 200 Hz, 300 ms horizon of 15 nodes, 3 SQP / 150 QP iterations (the
-# defaults of MPCSettings). Scenario 2: 500 Hz, 30 ms of 15 nodes, 3 SQP / 25 QP iterations.
+# The paper's controllers. Scenario 1: 200 Hz, 300 ms horizon of 15 nodes, 3 SQP / at most 150 QP iterations (the
+# defaults of MPCSettings). Scenario 2: 500 Hz, 30 ms of 15 nodes, 3 SQP; at most 5 QP iterations per SQP iteration
+# (the paper: 25): with the QP checked every 5 iterations the warm-started QPs mostly stop there, and a cap of 5
+# instead of 25 or 10 cut the step by 20 % of its instructions with the same force tracking (README, "MPC step time").
 MPC_PRESETS: dict[str, MPCSettings] = {
     "scenario1": MPCSettings(),
-    "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, max_qp_iters=25),
+    "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, max_qp_iters=5),
 }
 
 SECTIONS = ("mpc", "world", "sensor", "timing")
