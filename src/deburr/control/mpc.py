@@ -70,12 +70,13 @@ class MPCSettings:
     collision_eps: float = 0.01  # [m]
     solve_timing: str = "measured"  # "measured": a plan reaches the motors after its solve time; "ideal": at once
     solve_budget: float = 0.6  # [-] share of the MPC period the solver may use (it stops there); 0: no budget
-    # CSQP settings (see deburr.ocp.OCPConfig), chosen by measurement (README, "MPC step time"): checking the QP
-    # every 5 iterations instead of mim-solvers' 25 lets the warm-started QPs stop at 5 (-15 to -25 % instructions
-    # per step, force RMSE within 0.2 N); the unconstrained initial guess costs an extra backward pass per QP and
-    # changed neither the KKT residual nor the tracking; shifting the duals changed nothing (the constraints are
-    # inactive while deburring), rho and eps_abs stay mim-solvers' defaults
-    rho_update_interval: int = 5  # [QP iterations] between QP convergence checks / rho updates
+    # CSQP settings (see deburr.ocp.OCPConfig), chosen by measurement (README, "Solver settings"). The QP is checked
+    # for convergence (and rho adapted) every rho_update_interval iterations; the warm-started QPs of Scenario 1
+    # mostly run to their cap, where checking every 5 instead of 25 doubled the step (5x the rho updates), so 25
+    # stays; Scenario 2's preset caps the QP at 5 and checks there. The unconstrained initial guess of each QP is
+    # an extra backward pass per SQP iteration that changed neither the KKT residual nor the tracking; shifting the
+    # duals changed nothing (the constraints are inactive while deburring); rho and eps_abs: mim-solvers' defaults
+    rho_update_interval: int = 25  # [QP iterations] between QP convergence checks / rho updates
     rho: float = 0.1  # [-] initial ADMM penalty of every solve
     eps_abs: float = 1e-4  # QP absolute tolerance
     equality_qp_initial_guess: bool = False  # start each QP from the unconstrained solution (an extra pass)

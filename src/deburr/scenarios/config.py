@@ -34,12 +34,12 @@ from deburr.sim.world import SensorNoise
 from deburr.task.timeline import TaskTiming
 
 # The paper's controllers. Scenario 1: 200 Hz, 300 ms horizon of 15 nodes, 3 SQP / at most 150 QP iterations (the
-# defaults of MPCSettings). Scenario 2: 500 Hz, 30 ms of 15 nodes, 3 SQP; at most 5 QP iterations per SQP iteration
-# (the paper: 25): with the QP checked every 5 iterations the warm-started QPs mostly stop there, and a cap of 5
-# instead of 25 or 10 cut the step by 20 % of its instructions with the same force tracking (README, "MPC step time").
+# defaults of MPCSettings). Scenario 2: 500 Hz, 30 ms of 15 nodes, 3 SQP; at most 5 QP iterations per SQP iteration,
+# checked (rho adapted) at the 5th (the paper: 25 QP): the same force tracking at a fraction of the step
+# (README, "Solver settings").
 MPC_PRESETS: dict[str, MPCSettings] = {
     "scenario1": MPCSettings(),
-    "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, max_qp_iters=5),
+    "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, max_qp_iters=5, rho_update_interval=5),
 }
 
 SECTIONS = ("mpc", "world", "sensor", "timing")
