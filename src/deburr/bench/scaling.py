@@ -75,7 +75,8 @@ def run_scaling(steps: int = 100, warmup: int = 10, pairs=PAIRS, nodes=NODES, se
                 set_threads(mpc.ocp.problem, 1)
                 base = RigidBaselineMPC(robot, st.n_nodes, st.dt, st.max_qp_iters, 0.0, max_sqp_iters=st.max_sqp_iters,
                                         q0=rep.q[0], collision_model=cm if k else None, collision_pairs=kp)
-                base.solver.rho_update_interval = st.rho_update_interval
+                base.solver.rho_update_interval = st.rho_update_interval  # the same CSQP settings as the controller
+                base.solver.equality_qp_initial_guess = st.equality_qp_initial_guess
                 set_threads(base.problem, 1)
                 s_step, s_solve, s_kkt, b_step, b_solve, b_kkt = [], [], [], [], [], []
                 for i in range(n):
