@@ -191,7 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="shipped scene name or YAML file (scenario 1: first hole; default scenario1 / workpiece)")
     p.add_argument("--dataset", default=None, help="scenario 2: motion dataset directory (default: shipped motions)")
     p.add_argument("--mpc", choices=["paper", "scenario1"], default="paper",
-                   help="scenario 2: the paper's MPC (500 Hz, 30 ms horizon, 3 SQP, at most 5 QP iterations; default) or "
+                   help="scenario 2: the paper's MPC (500 Hz, 30 ms horizon, 25 QP iterations; default) or "
                         "Scenario 1's (200 Hz, 300 ms, 150 QP iterations)")
     p.add_argument("--holes", default=None,
                    help="scenario 2: the holes to run, in this order, 1-based and comma-separated (default: all five)")

@@ -28,7 +28,7 @@ MANIFEST_KEYS = {"config", "package_version", "git_commit", "git_dirty", "comman
 def test_presets_are_the_papers_controllers():
     s1, s2 = MPC_PRESETS["scenario1"], MPC_PRESETS["scenario2"]
     assert (s1.rate_hz, s1.horizon_s, s1.n_nodes, s1.max_sqp_iters, s1.max_qp_iters) == (200.0, 0.3, 15, 3, 150)
-    assert (s2.rate_hz, s2.horizon_s, s2.n_nodes, s2.max_sqp_iters, s2.max_qp_iters) == (500.0, 0.03, 15, 3, 5)
+    assert (s2.rate_hz, s2.horizon_s, s2.n_nodes, s2.max_sqp_iters, s2.max_qp_iters) == (500.0, 0.03, 15, 3, 25)
     assert s1.stiffness == s2.stiffness == MPCSettings().stiffness  # one default, not one per preset
 
 

@@ -6,7 +6,7 @@ world's physics (:class:`~deburr.models.mujoco_world.WorldParams`), the sensor n
 seed. Each of those dataclasses is the only home of its defaults; the named controller presets of the paper are
 :data:`MPC_PRESETS`. A configuration is resolved in this order, each step overriding the one before:
 
-1. the scenario's preset (``scenario1``: 200 Hz / 300 ms / 150 QP iterations, ``scenario2``: 500 Hz / 30 ms / 5);
+1. the scenario's preset (``scenario1``: 200 Hz / 300 ms / 150 QP iterations, ``scenario2``: 500 Hz / 30 ms / 25);
 2. the scene file's sections ``mpc:``, ``world:``, ``sensor:``, ``timing:`` (if any);
 3. a run file given with ``--config FILE`` (a YAML mapping with any of ``mpc``, ``world``, ``sensor``, ``timing``,
    ``seed``);
@@ -34,12 +34,14 @@ from deburr.sim.world import SensorNoise
 from deburr.task.timeline import TaskTiming
 
 # The paper's controllers. Scenario 1: 200 Hz, 300 ms horizon of 15 nodes, 3 SQP / at most 150 QP iterations (the
-# defaults of MPCSettings). Scenario 2: 500 Hz, 30 ms of 15 nodes, 3 SQP; at most 5 QP iterations per SQP iteration,
-# checked (rho adapted) at the 5th (the paper: 25 QP): the same force tracking at a fraction of the step
-# (README, "Solver settings").
+# defaults of MPCSettings). Scenario 2: 500 Hz, 30 ms of 15 nodes, 3 SQP / 25 QP iterations with mim-solvers' QP
+# settings (check every 25, unconstrained initial guess). A cap of 5 QP checked at the 5th made its step about 1.5x
+# cheaper with the same tracking under ideal timing, but under measured timing most of its plans were rejected
+# (README, "Solver settings"): not the default.
 MPC_PRESETS: dict[str, MPCSettings] = {
     "scenario1": MPCSettings(),
-    "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, max_qp_iters=5, rho_update_interval=5),
+    "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, max_qp_iters=25, rho_update_interval=25,
+                         equality_qp_initial_guess=True),
 }
 
 SECTIONS = ("mpc", "world", "sensor", "timing")

@@ -1,6 +1,6 @@
 """Scenario 2 of the paper: the five holes of the workpiece in turn, from the planner's motions.
 
-The MPC runs at 500 Hz with a 30 ms horizon of 15 nodes, 3 SQP and at most 5 QP iterations each, with the
+The MPC runs at 500 Hz with a 30 ms horizon of 15 nodes, 3 SQP and 25 QP iterations, with the
 collision constraint between the forearm capsule and the plane at the base of the part. For each
 hole, the joint reference of the approach is a motion of the planner's dataset (IK from many seeds,
 OMPL, OCP refinement): the return of the previous hole's motion to the rest configuration, then the
