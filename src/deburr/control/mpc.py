@@ -73,7 +73,7 @@ class MPCSettings:
     # CSQP settings (see deburr.ocp.OCPConfig), chosen by measurement (README, "Solver settings"). The QP is checked
     # for convergence (and rho adapted) every rho_update_interval iterations; the warm-started QPs of Scenario 1
     # mostly run to their cap, where checking every 5 instead of 25 doubled the step (5x the rho updates), so 25
-    # stays; Scenario 2's preset caps the QP at 5 and checks there. The unconstrained initial guess of each QP is
+    # stays (a small QP cap checked at the cap is cheaper, but see the Scenario 2 preset). The initial guess of each QP is
     # an extra backward pass per SQP iteration that changed neither the KKT residual nor the tracking; shifting the
     # duals changed nothing (the constraints are inactive while deburring); rho and eps_abs: mim-solvers' defaults
     rho_update_interval: int = 25  # [QP iterations] between QP convergence checks / rho updates
