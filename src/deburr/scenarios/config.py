@@ -33,9 +33,11 @@ from deburr.models.mujoco_world import WorldParams
 from deburr.sim.world import SensorNoise
 from deburr.task.timeline import TaskTiming
 
-# The paper's controllers. Scenario 1: 200 Hz, 300 ms horizon of 15 nodes, 3 SQP / 150 QP iterations (the
+# The paper's controllers. Scenario 1: 200 Hz, 300 ms horizon of 15 nodes, 3 SQP / at most 150 QP iterations (the
 # defaults of MPCSettings), the paper's single collision pair. Scenario 2: 500 Hz, 30 ms of 15 nodes, 3 SQP / 25 QP
-# iterations, whole-body collision avoidance.
+# iterations with mim-solvers' QP settings (check every 25, unconstrained initial guess), whole-body collision
+# avoidance. A cap of 5 QP checked at the 5th made its step about 1.5x cheaper with the same tracking under ideal
+# timing, but under measured timing most of its plans were rejected (README, "Solver settings"): not the default.
 # Force-rate weight [s/N^2]: Scenario 1 keeps the published 3e-5 (its 20 ms nodes already cap the planned
 # force loop; more slows it and costs force RMSE: 3D with wall, ideal timing, 1.03 N at 3e-5, 1.61 at 3e-4,
 # 2.34 at 1e-3). Scenario 2's 2 ms nodes do not cap it: 1e-3 plans a 37 ms force time constant (9 ms at
@@ -46,8 +48,8 @@ from deburr.task.timeline import TaskTiming
 SCENARIO2_FORCE_RATE = 1e-3
 MPC_PRESETS: dict[str, MPCSettings] = {
     "scenario1": MPCSettings(),
-    "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, max_qp_iters=25,
-                         force_rate=SCENARIO2_FORCE_RATE, collision="wholebody"),
+    "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, max_qp_iters=25, rho_update_interval=25,
+                         equality_qp_initial_guess=True, force_rate=SCENARIO2_FORCE_RATE, collision="wholebody"),
 }
 
 SECTIONS = ("mpc", "world", "sensor", "timing")

@@ -172,3 +172,114 @@ class HoleTask:
         in_contact = phase in (INSERTION, DEBURRING) or (phase == RETRACT and f > 0.0)
         q_ref, v_ref = self._q_ref(s)
         return TaskRef(phase, prev, blend, p, R, f, q_ref, v_ref, in_contact)
+
+    def at_many(self, ts) -> "TaskRefs":
+        """:meth:`at` at every time of ``ts`` (M,) as arrays, vectorised (row k equals ``at(ts[k])``)."""
+        return _at_many(self, ts)
+
+
+@dataclass(frozen=True)
+class TaskRefs:
+    """References at M instants (the vectorised :class:`TaskRef`; row k is ``HoleTask.at(ts[k])``)."""
+
+    phase: np.ndarray  # (M,) int, Phase values
+    prev_phase: np.ndarray  # (M,) int
+    blend: np.ndarray  # (M,)
+    p_ref: np.ndarray  # (M, 3) [m]
+    R_ref: np.ndarray  # (M, 3, 3) tool_to_world
+    f_ref: np.ndarray  # (M,) [N]
+    q_ref: np.ndarray  # (M, 7) [rad]
+    v_ref: np.ndarray  # (M, 7) [rad/s]
+    in_contact: np.ndarray  # (M,) bool
+
+    def __len__(self) -> int:
+        return int(self.f_ref.shape[0])
+
+    def row(self, k: int) -> TaskRef:
+        """Row k as a :class:`TaskRef`."""
+        return TaskRef(Phase(int(self.phase[k])), Phase(int(self.prev_phase[k])), float(self.blend[k]),
+                       self.p_ref[k].copy(), self.R_ref[k].copy(), float(self.f_ref[k]), self.q_ref[k].copy(),
+                       self.v_ref[k].copy(), bool(self.in_contact[k]))
+
+
+def _smoothstep_v(s: np.ndarray) -> np.ndarray:
+    s = np.clip(s, 0.0, 1.0)
+    return s * s * (3.0 - 2.0 * s)
+
+
+_I = np.eye(3)
+_TRAJ, _PRE, _INS, _DEB, _RET = (int(p) for p in Phase)
+
+
+def _at_many(self: "HoleTask", ts) -> TaskRefs:
+    """:meth:`HoleTask.at` at every time of ``ts`` (M,), as arrays (no per-instant Python loop). The times may come
+    in any order; each phase's rows are computed at once."""
+    tm = self.timing
+    s = np.asarray(ts, dtype=float).reshape(-1) - self.t0
+    M = s.shape[0]
+    phase = np.clip(np.searchsorted(self.bounds, s, side="right") - 1, _TRAJ, _RET)
+    s_phase = s - self.bounds[phase]
+    blend_ = _smoothstep_v(s_phase / tm.blend)
+    blend_[phase == _TRAJ] = 1.0
+    prev = np.maximum(phase - 1, _TRAJ)
+    standoff_point = self.seat + tm.standoff * self.n
+    p = np.empty((M, 3))
+    f = np.zeros(M)
+    R = np.empty((M, 3, 3))
+    R[:] = self.R0
+    in_contact = np.zeros(M, dtype=bool)
+    for ph in np.unique(phase):
+        sel = phase == ph
+        sp = s_phase[sel]
+        if ph == _TRAJ:
+            p[sel] = standoff_point
+        elif ph == _PRE:
+            down = _smoothstep_v((sp - 0.5 * tm.precontact) / (0.5 * tm.precontact))
+            p[sel] = standoff_point + down[:, None] * (self.seat - standoff_point)
+        elif ph == _INS:
+            p[sel] = self.seat
+            f[sel] = np.minimum(tm.force, tm.force_rate * sp)
+            in_contact[sel] = True
+        elif ph == _DEB:
+            p[sel] = self.seat
+            f[sel] = tm.force
+            in_contact[sel] = True
+            k = np.minimum((sp // tm.pass_duration).astype(int), len(tm.tilts_deg) - 1)
+            s_pass = sp - k * tm.pass_duration
+            tilts = np.asarray(tm.tilts_deg, dtype=float)
+            prev_tilt = np.where(k == 0, 0.0, tilts[np.maximum(k - 1, 0)])
+            tilt = np.radians(prev_tilt + (tilts[k] - prev_tilt) * _smoothstep_v(s_pass / tm.tilt_ramp))
+            phi = 2.0 * math.pi * s_pass / tm.pass_duration
+            # unit horizontal axis u: exp3(tilt u) = cos I + sin [u]x + (1 - cos) u u^T (Rodrigues)
+            u = np.cos(phi)[:, None] * self.e1 + np.sin(phi)[:, None] * self.e2
+            c, sn = np.cos(tilt)[:, None, None], np.sin(tilt)[:, None, None]
+            ux = np.zeros((u.shape[0], 3, 3))
+            ux[:, 0, 1], ux[:, 0, 2], ux[:, 1, 2] = -u[:, 2], u[:, 1], -u[:, 0]
+            ux[:, 1, 0], ux[:, 2, 0], ux[:, 2, 1] = u[:, 2], -u[:, 1], u[:, 0]
+            rot = c * _I + sn * ux + (1.0 - c) * (u[:, :, None] * u[:, None, :])
+            R[sel] = rot @ self.R0
+        else:
+            fr = np.maximum(0.0, tm.force - tm.force_rate * sp)
+            f[sel] = fr
+            in_contact[sel] = fr > 0.0
+            lift = _smoothstep_v((sp - tm.force / tm.force_rate) / max(tm.retract - tm.force / tm.force_rate, 1e-3))
+            p[sel] = self.seat + lift[:, None] * (standoff_point - self.seat)
+    # joint reference: linear between waypoints, held at rest beyond the ends
+    tp, qp = self.t_path, self.q_path
+    if s.min() >= tp[-1]:  # past the path (every contact phase): the final configuration at rest
+        q_ref = np.empty((M, qp.shape[1]))
+        q_ref[:] = qp[-1]
+        v_ref = np.zeros((M, qp.shape[1]))
+    else:
+        kseg = np.clip(np.searchsorted(tp, s, side="right") - 1, 0, max(len(tp) - 2, 0))
+        if len(tp) >= 2:
+            h = tp[kseg + 1] - tp[kseg]
+            a = ((s - tp[kseg]) / h)[:, None]
+            q_ref = (1.0 - a) * qp[kseg] + a * qp[kseg + 1]
+            v_ref = (qp[kseg + 1] - qp[kseg]) / h[:, None]
+        else:
+            q_ref, v_ref = np.tile(qp[0], (M, 1)), np.zeros((M, qp.shape[1]))
+        before, after = s <= tp[0], s >= tp[-1]
+        q_ref[before], v_ref[before] = qp[0], 0.0
+        q_ref[after], v_ref[after] = qp[-1], 0.0
+    return TaskRefs(phase, prev, blend_, p, R, f, q_ref, v_ref, in_contact)
