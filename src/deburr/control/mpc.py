@@ -191,6 +191,10 @@ class ForceFeedbackMPC:
             names = self.ranker.robot_names
             self._pair_eps = np.array([s.collision_eps_tool if names[k] in ("tool_shaft", "tool_tip")
                                        else s.collision_eps_body for k in range(self.ranker.n_pairs)])
+        # the whole step in one native call (None: the Python path below, the tested reference)
+        self._native_step = self.ocp.controller_step(TORQUE_REJECT_RATIO) if s.native_step else None
+        self._node_offsets = np.arange(self.N + 1) * s.dt  # [s] node k at t + k dt
+        self._no_weights = np.zeros((0, 8))
 
     # ------------------------------------------------------------------------------------------
     def select_pairs(self, q: np.ndarray, hole: str | None) -> list[int | None]:
@@ -210,10 +214,6 @@ class ForceFeedbackMPC:
             self.ocp.set_collision_slots(slots, eps)
             self.slot_changes += 1
         return slots
-        # the whole step in one native call (None: the Python path below, the tested reference)
-        self._native_step = self.ocp.controller_step(TORQUE_REJECT_RATIO) if s.native_step else None
-        self._node_offsets = np.arange(self.N + 1) * s.dt  # [s] node k at t + k dt
-        self._no_weights = np.zeros((0, 8))
 
     # ------------------------------------------------------------------------------------------
     def x0(self, q: np.ndarray, v: np.ndarray, force_world: np.ndarray) -> np.ndarray:
