@@ -19,7 +19,7 @@ from deburr.models.errors import ConfigError
 from deburr.models.proximity import NearPair, PairRanker, assign_slots
 from deburr.models.robot import RobotModel
 from deburr.ocp import PHASE_WEIGHTS, OCPConfig, SolveResult, blend, build_ocp
-from deburr.ocp.phases import FORCE_RATE, node_weight_matrix
+from deburr.ocp.phases import DEBURRING_WEIGHTS, FORCE_RATE, node_weight_matrix
 from deburr.task.timeline import TaskRef, TaskRefs
 
 
@@ -171,6 +171,8 @@ class ForceFeedbackMPC:
             rho_update_interval=s.rho_update_interval, rho=s.rho, eps_abs=s.eps_abs,
             equality_qp_initial_guess=s.equality_qp_initial_guess, dual_warm_start=s.dual_warm_start,
             backend=s.backend,
+            # the build-time weights carry this controller's force rate (the per-step weights scale it the same way)
+            weights=replace(DEBURRING_WEIGHTS, force_rate=s.force_rate),
         )
         x0 = np.concatenate([q0, np.zeros(7), np.zeros(self.m)])
         self.ocp = build_ocp(robot, collision_model, cfg, x0)
