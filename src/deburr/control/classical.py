@@ -27,8 +27,7 @@ import numpy as np
 import pinocchio as pin
 
 from deburr.contact.soft import NodeContext
-from deburr.control.interp import TorquePlan
-from deburr.control.mpc import TORQUE_REJECT_RATIO, ForceFeedbackMPC, MPCSettings, StepOutput, shifted_warm_start
+from deburr.control.mpc import ForceFeedbackMPC, MPCSettings, StepOutput, checked_plan, shifted_warm_start
 from deburr.models.errors import ConfigError
 from deburr.models.robot import RobotModel
 from deburr.ocp import PHASE_WEIGHTS, SolveResult, blend
@@ -286,22 +285,7 @@ class ClassicalMPC:
         else:
             t_prev, res = self._last
             xs, us = shifted_warm_start(t, t_prev, res.xs, res.us, self.settings.dt, x0)
-        try:
-            res = self.ocp.solve(x0, xs, us, self.settings.max_sqp_iters)
-        except (RuntimeError, ValueError, ArithmeticError) as exc:
-            self._last = None
-            return StepOutput(None, None, f"solver error: {exc}", refs)
-        if not res.ok:
-            self._last = None
-            return StepOutput(None, res, "non-finite solution", refs)
-        lim = self.robot.torque_limit
-        excess = float(np.max(np.abs(res.us) / lim))
-        if excess > TORQUE_REJECT_RATIO:
-            self._last = None
-            return StepOutput(None, res, f"torque plan at {excess:.2f} x the limits", refs)
-        self._last = (t, res)
-        self.clipped_plans += int(excess > 1.0)
-        return StepOutput(TorquePlan(t, self.settings.dt, np.clip(res.us, -lim, lim)), res, "", refs)
+        return checked_plan(self, t, lambda: self.ocp.solve(x0, xs, us, self.settings.max_sqp_iters), refs)
 
 
 CONTROLLERS = ("ffmpc", "classical")

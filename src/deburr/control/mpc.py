@@ -151,6 +151,29 @@ class StepOutput:
     refs: list = field(default_factory=list)
 
 
+def checked_plan(ctrl, t: float, solve, refs) -> StepOutput:
+    """The verdict on a solve, shared by the controllers: ``solve()`` (-> SolveResult) raising, a non-finite
+    solution or a plan beyond :data:`TORQUE_REJECT_RATIO` x the torque limits gives no plan (and no warm start for
+    the next step: ``ctrl._last = None``); otherwise ``ctrl._last = (t, result)`` and the plan, saturated at the limits
+    (an iterate stopped by the time budget may overshoot them a little; counted in ``ctrl.clipped_plans``)."""
+    try:
+        res = solve()
+    except (RuntimeError, ValueError, ArithmeticError) as exc:
+        ctrl._last = None
+        return StepOutput(None, None, f"solver error: {exc}", refs)
+    if not res.ok:
+        ctrl._last = None
+        return StepOutput(None, res, "non-finite solution", refs)
+    lim = ctrl.robot.torque_limit
+    excess = float(np.max(np.abs(res.us) / lim))
+    if excess > TORQUE_REJECT_RATIO:
+        ctrl._last = None
+        return StepOutput(None, res, f"torque plan at {excess:.2f} x the limits", refs)
+    ctrl._last = (t, res)
+    ctrl.clipped_plans += int(excess > 1.0)
+    return StepOutput(TorquePlan(t, ctrl.settings.dt, np.clip(res.us, -lim, lim)), res, "", refs)
+
+
 class ForceFeedbackMPC:
     # outcomes of the native step (deburr::StepStatus)
     _step_ok, _step_non_finite = 0, 1
@@ -329,24 +352,9 @@ class ForceFeedbackMPC:
         refs = self._set_references(t, q, v, force_world, task)
         x0 = self.x0(q, v, force_world if refs[0].in_contact else np.zeros(3))
         xs, us = self._warm_start(t, x0)
-        try:
-            res = self.ocp.solve(x0, xs, us)
-        except (RuntimeError, ValueError, ArithmeticError) as exc:
-            self._last = None
-            return StepOutput(None, None, f"solver error: {exc}", refs)
-        if not res.ok:
-            self._last = None
-            return StepOutput(None, res, "non-finite solution", refs)
-        lim = self.robot.torque_limit
-        excess = float(np.max(np.abs(res.us) / lim))
-        if excess > TORQUE_REJECT_RATIO:
-            self._last = None
-            return StepOutput(None, res, f"torque plan at {excess:.2f} x the limits", refs)
-        self._last = (t, res)
-        if self.ocp.cone_constraints and refs[0].in_contact:
-            margin = self.ocp.predicted_cone_margin(res.xs)
+        out = checked_plan(self, t, lambda: self.ocp.solve(x0, xs, us), refs)
+        if out.plan is not None and self.ocp.cone_constraints and refs[0].in_contact:
+            margin = self.ocp.predicted_cone_margin(out.result.xs)
             self.cone_margin_max = max(self.cone_margin_max, margin)
             self.cone_violations += int(margin > CONE_TOL_N)
-        # an iterate stopped by the time budget may overshoot the torque bounds a little: saturate it
-        self.clipped_plans += int(excess > 1.0)
-        return StepOutput(TorquePlan(t, self.settings.dt, np.clip(res.us, -lim, lim)), res, "", refs)
+        return out
