@@ -21,15 +21,7 @@ from deburr.models.robot import RobotModel
 from deburr.ocp.constraints import (CollisionConstraint, FrictionConeConstraint, JointLimitConstraint,
                                     TorqueLimitConstraint)
 from deburr.ocp.phases import DEBURRING_WEIGHTS, PhaseWeights
-from deburr.ocp.residuals import (
-    ForceRateResidual,
-    GravityControlResidual,
-    NormalForceResidual,
-    OrientationResidual,
-    StateResidual,
-    TangentialForceResidual,
-    TipPositionResidual,
-)
+from deburr.ocp.residuals import COST_TERMS
 
 
 @dataclass
@@ -144,41 +136,30 @@ def _native_ext():
     return _native
 
 
+_TERM_NAMES = frozenset(cls.name for cls in COST_TERMS)
+
+
 class NodeTerms:
-    """The cost terms and constraints of one node (references and weights are updated in place)."""
+    """The cost terms of one node, one of each class of :data:`deburr.ocp.residuals.COST_TERMS` that applies
+    (control terms on running nodes, the tangential force with the 3D model), by name (``terms.position``, ...;
+    None for a term this node does not carry). References and weights are updated in place."""
 
     def __init__(self, dyn: SoftContactDynamics, terminal: bool):
-        self.position = TipPositionResidual(dyn)
-        self.orientation = OrientationResidual(dyn)
-        self.normal_force = NormalForceResidual(dyn)
-        self.tangential_force = TangentialForceResidual(dyn) if dyn.m == 3 else None
-        self.state = StateResidual(dyn)
-        self.control = None if terminal else GravityControlResidual(dyn)
-        self.force_rate = None if terminal else ForceRateResidual(dyn)  # lambda_dot needs the dynamics: running only
         self.terminal = terminal
+        self.terms = {cls.name: cls(dyn) for cls in COST_TERMS
+                      if not (terminal and cls.uses_control) and not (cls.needs_3d and dyn.m != 3)}
+
+    def __getattr__(self, name: str):
+        if name in _TERM_NAMES:
+            return self.__dict__["terms"].get(name)
+        raise AttributeError(name)
 
     def costs(self) -> list:
-        return [t for t in (self.position, self.orientation, self.normal_force, self.tangential_force,
-                            self.state, self.control, self.force_rate) if t is not None]
+        return list(self.terms.values())
 
     def apply(self, w: PhaseWeights) -> None:
-        if self.terminal:
-            self.position.set_weight(w.position_terminal)
-            self.orientation.set_weight(w.orientation_terminal)
-            self.normal_force.set_weight(w.normal_force_terminal)
-            if self.tangential_force is not None:
-                self.tangential_force.set_weight(w.tangential_force_terminal)
-            s = w.state_terminal_scale
-            self.state.set_block_weights(s * w.state_q, s * w.state_v, s * w.state_lambda)
-        else:
-            self.position.set_weight(w.position)
-            self.orientation.set_weight(w.orientation)
-            self.normal_force.set_weight(w.normal_force)
-            if self.tangential_force is not None:
-                self.tangential_force.set_weight(w.tangential_force)
-            self.state.set_block_weights(w.state_q, w.state_v, w.state_lambda)
-            self.control.set_weight(w.control)
-            self.force_rate.set_weight(w.force_rate)
+        for term in self.terms.values():
+            term.apply_phase_weights(w, self.terminal)
 
 
 class OCP:

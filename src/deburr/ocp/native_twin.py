@@ -13,27 +13,11 @@ from deburr.native import (CollisionSet, LinkedDynamics, NativeDynamics, SoftCon
                            native_dynamics, push_dynamics)
 from deburr.ocp.constraints import (CollisionConstraint, FrictionConeConstraint, JointLimitConstraint,
                                     TorqueLimitConstraint)
-from deburr.ocp.residuals import (
-    ForceRateResidual,
-    GravityControlResidual,
-    NormalForceResidual,
-    OrientationResidual,
-    StateResidual,
-    TangentialForceResidual,
-    TipPositionResidual,
-)
+from deburr.ocp.residuals import COST_TERMS
 
 __all__ = ["LinkedDynamics", "native_twin", "push_bounds", "push_dynamics", "push_params", "push_slots"]
 
-_COST_KINDS = {
-    TipPositionResidual: _native.COST_POSITION,
-    OrientationResidual: _native.COST_ORIENTATION,
-    NormalForceResidual: _native.COST_NORMAL_FORCE,
-    TangentialForceResidual: _native.COST_TANGENTIAL_FORCE,
-    StateResidual: _native.COST_STATE,
-    GravityControlResidual: _native.COST_GRAVITY_CONTROL,
-    ForceRateResidual: _native.COST_FORCE_RATE,
-}
+_COST_KINDS = {cls: getattr(_native, cls.native_kind) for cls in COST_TERMS}  # the registry's C++ kinds
 _CONSTRAINT_KINDS = {
     TorqueLimitConstraint: _native.CON_TORQUE,
     JointLimitConstraint: _native.CON_JOINT,
@@ -111,24 +95,10 @@ def native_twin(model, ndyn: NativeDynamics | None = None, collision_cache: dict
     return nmodel
 
 
-def _cost_ref(term) -> np.ndarray:
-    if isinstance(term, TipPositionResidual):
-        return np.asarray(term.p_ref, dtype=float).reshape(3)
-    if isinstance(term, OrientationResidual):
-        return np.asarray(term.R_ref, dtype=float).reshape(9)  # row-major
-    if isinstance(term, NormalForceResidual):
-        return np.concatenate([np.asarray(term.n, dtype=float).reshape(3), [float(term.f_ref)]])
-    if isinstance(term, TangentialForceResidual):
-        return np.asarray(term.n, dtype=float).reshape(3)
-    if isinstance(term, StateResidual):
-        return np.asarray(term.x_ref, dtype=float).reshape(-1)
-    return np.zeros(0)
-
-
 def push_params(model, nmodel) -> None:
     """Copy the current weights, references and constraint bounds of Python ``model`` into C++ ``nmodel``."""
     for i, term in enumerate(model.costs):
-        nmodel.set_cost_params(i, np.asarray(term.weight, dtype=float), _cost_ref(term))
+        nmodel.set_cost_params(i, np.asarray(term.weight, dtype=float), term.native_ref())
     for i, con in enumerate(model.constraints):
         if isinstance(con, FrictionConeConstraint):
             nmodel.set_constraint_matrix(i, np.asarray(con.A, dtype=float))
