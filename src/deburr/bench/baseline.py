@@ -1,5 +1,7 @@
 """The timing baseline: the same horizon built from Crocoddyl's own rigid models, solved by the same CSQP.
 
+The problem is :class:`deburr.control.classical.RigidTrackingOCP` (the classical controller's), with these terms:
+
 Per node: ``DifferentialActionModelFreeFwdDynamics`` (``StateMultibody``, full actuation, no force state)
 integrated by ``IntegratedActionModelEuler``; costs ``0.5 w ||r||^2`` on the tool-tip translation
 (``ResidualModelFrameTranslation``), its rotation (``ResidualModelFrameRotation``, log3(R_ref^T R)), the state
@@ -18,11 +20,10 @@ from __future__ import annotations
 
 import time
 
-import crocoddyl
-import mim_solvers
 import numpy as np
 import pinocchio as pin
 
+from deburr.control.classical import RigidTrackingOCP
 from deburr.control.mpc import shifted_warm_start
 from deburr.models.errors import ConfigError
 from deburr.models.robot import Q_HOME, RobotModel
@@ -36,67 +37,20 @@ class RigidBaselineMPC:
                  collision_model=None, collision_pairs=(), collision_eps: float = 0.01):
         self.robot = robot
         self.N, self.dt, self.max_sqp_iters = int(n_nodes), float(dt), int(max_sqp_iters)
-        model = robot.model
-        self.state = crocoddyl.StateMultibody(model)
-        nu = self.state.nv
-        actuation = crocoddyl.ActuationModelFull(self.state)
-        fid = robot.tip_frame
-        lim = robot.torque_limit
-        x0 = np.concatenate([Q_HOME if q0 is None else np.asarray(q0, float), np.zeros(model.nv)])
-        self._pos, self._rot, self._state = [], [], []
         self.collision_pairs = tuple(tuple(p) for p in collision_pairs)
-        cset = _collision_set(collision_model, self.collision_pairs) if self.collision_pairs else None
-        running = []
-        w = weights
-        for k in range(self.N + 1):
-            terminal = k == self.N
-            costs = crocoddyl.CostModelSum(self.state, nu)
-            pos = crocoddyl.ResidualModelFrameTranslation(self.state, fid, np.zeros(3), nu)
-            rot = crocoddyl.ResidualModelFrameRotation(self.state, fid, np.eye(3), nu)
-            xres = crocoddyl.ResidualModelState(self.state, x0.copy(), nu)
-            s = w.state_terminal_scale if terminal else 1.0
-            wx = np.concatenate([np.full(model.nv, s * w.state_q), np.full(model.nv, s * w.state_v)])
-            wp = w.position_terminal if terminal else w.position
-            wr = w.orientation_terminal if terminal else w.orientation
-            costs.addCost("position", crocoddyl.CostModelResidual(
-                self.state, crocoddyl.ActivationModelWeightedQuad(np.full(3, wp)), pos), 1.0)
-            costs.addCost("orientation", crocoddyl.CostModelResidual(
-                self.state, crocoddyl.ActivationModelWeightedQuad(np.full(3, wr)), rot), 1.0)
-            costs.addCost("state", crocoddyl.CostModelResidual(
-                self.state, crocoddyl.ActivationModelWeightedQuad(wx), xres), 1.0)
-            if terminal:
-                if cset is not None:
-                    cons = crocoddyl.ConstraintModelManager(self.state, nu)
-                    _add_collision(cons, self.state, nu, model, cset, len(self.collision_pairs), collision_eps)
-                    dam = crocoddyl.DifferentialActionModelFreeFwdDynamics(self.state, actuation, costs, cons)
-                else:
-                    dam = crocoddyl.DifferentialActionModelFreeFwdDynamics(self.state, actuation, costs)
-                self.terminal_model = crocoddyl.IntegratedActionModelEuler(dam, 0.0)
-            else:
-                costs.addCost("control", crocoddyl.CostModelResidual(
-                    self.state, crocoddyl.ActivationModelWeightedQuad(np.full(nu, w.control)),
-                    crocoddyl.ResidualModelControlGrav(self.state, nu)), 1.0)
-                cons = crocoddyl.ConstraintModelManager(self.state, nu)
-                cons.addConstraint("torque", crocoddyl.ConstraintModelResidual(
-                    self.state, crocoddyl.ResidualModelControl(self.state, nu), -lim, lim))
-                if cset is not None:
-                    _add_collision(cons, self.state, nu, model, cset, len(self.collision_pairs), collision_eps)
-                dam = crocoddyl.DifferentialActionModelFreeFwdDynamics(self.state, actuation, costs, cons)
-                running.append(crocoddyl.IntegratedActionModelEuler(dam, self.dt))
-            self._pos.append(pos)
-            self._rot.append(rot)
-            self._state.append(xres)
-        self.running_models = running
-        self.problem = crocoddyl.ShootingProblem(x0, running, self.terminal_model)
-        self.solver = mim_solvers.SolverCSQP(self.problem)
-        self.solver.max_qp_iters = int(max_qp_iters)
-        self.solver.termination_tolerance = float(termination_tolerance)
-        self.solver.eps_abs = float(eps_abs)
-        self.solver.eps_rel = float(eps_rel)
-        self.solver.with_callbacks = False
-        self._data = model.createData()
+        if self.collision_pairs and collision_model is None:
+            raise ConfigError("the baseline's collision pairs need a collision model")
+        # the classical controller's problem, without its joint limits, the pairs on the C++ residual
+        self.ocp = RigidTrackingOCP(robot, self.N, self.dt, Q_HOME if q0 is None else np.asarray(q0, float), weights,
+                                    collision_model=collision_model, collision_pairs=self.collision_pairs,
+                                    collision_eps=collision_eps, native_collision=True)
+        self.ocp.configure_solver(max_qp_iters, termination_tolerance, eps_abs, eps_rel)
+        self.state, self.nx = self.ocp.state, self.ocp.nx
+        self.running_models, self.terminal_model = self.ocp.running_models, self.ocp.terminal_model
+        self.problem, self.solver = self.ocp.problem, self.ocp.solver
+        self._pos, self._rot, self._state = self.ocp._pos, self.ocp._rot, self.ocp._state
+        self._data = robot.model.createData()
         self._last: tuple[float, np.ndarray, np.ndarray] | None = None
-        self.nx = self.state.nx
 
     def reset(self) -> None:
         """Forget the last solution (the next solve starts cold)."""
@@ -139,25 +93,3 @@ class RigidBaselineMPC:
         self._last = (t, xs, us) if ok else None
         return {"time_ms": ms, "iters": int(self.solver.iter), "qp_iters": int(self.solver.qp_iters),
                 "kkt": float(self.solver.KKT), "converged": converged, "ok": ok, "xs": xs, "us": us}
-
-
-def _collision_set(collision_model, pairs):
-    """The native CollisionSet of (robot geometry, scene solid) name pairs of ``collision_model``."""
-    from deburr.native import CollisionSet  # the compiled extension (the benchmark needs it for the pairs)
-
-    if collision_model is None:
-        raise ConfigError("the baseline's collision pairs need a collision model")
-    gm = collision_model.geom_model
-    cs = CollisionSet(gm)
-    for a, b in pairs:
-        idx = collision_model.pair_index(a, b)
-        ga = collision_model.geom_id(a)
-        cs.add_pair(int(idx), int(ga), bool(gm.collisionPairs[idx].first == ga))
-    return cs
-
-
-def _add_collision(cons, state, nu: int, model, cset, n_pairs: int, eps: float) -> None:
-    from deburr.native import SignedDistanceResidual
-
-    cons.addConstraint("collision", crocoddyl.ConstraintModelResidual(
-        state, SignedDistanceResidual(state, nu, model, cset), np.full(n_pairs, eps), np.full(n_pairs, np.inf)))

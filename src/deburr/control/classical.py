@@ -66,13 +66,28 @@ class CollisionResidualData(crocoddyl.ResidualDataAbstract):
         model.con.prepare_context(self.ctx)
 
 
+def native_signed_distance(state, nu: int, model, collision_model, pairs):
+    """The C++ signed-distance residual (``deburr.native.SignedDistanceResidual``) of (robot geometry, scene solid)
+    name pairs of ``collision_model``: d_ij(q), with the soft-contact OCP's formulas."""
+    from deburr.native import CollisionSet, SignedDistanceResidual  # the compiled extension (optional elsewhere)
+
+    gm = collision_model.geom_model
+    cs = CollisionSet(gm)
+    for a, b in pairs:
+        idx = collision_model.pair_index(a, b)
+        ga = collision_model.geom_id(a)
+        cs.add_pair(int(idx), int(ga), bool(gm.collisionPairs[idx].first == ga))
+    return SignedDistanceResidual(state, nu, model, cs)
+
+
 class RigidTrackingOCP:
     """The rigid free-dynamics tracking problem of N + 1 nodes and its CSQP solver (references and weights updated
     in place, per node)."""
 
     def __init__(self, robot: RobotModel, n_nodes: int, dt: float, q0: np.ndarray, weights: PhaseWeights,
                  torque_limits: bool = True, joint_limits: bool = False, joint_limit_margin: float = 0.02,
-                 collision_model=None, collision_pairs=(), collision_eps: float = 0.01, running_scale: float = 1.0):
+                 collision_model=None, collision_pairs=(), collision_eps: float = 0.01, running_scale: float = 1.0,
+                 native_collision: bool = False):
         if collision_pairs and collision_model is None:
             raise ConfigError("collision pairs given without a collision model")
         self.robot = robot
@@ -116,7 +131,10 @@ class RigidTrackingOCP:
                 cons.addConstraint("joint", crocoddyl.ConstraintModelResidual(
                     self.state, crocoddyl.ResidualModelState(self.state, np.zeros(self.nx), nu), lb, ub))
             if collision_pairs:
-                cres = CollisionResidual(self.state, nu, collision_model, collision_pairs, collision_eps)
+                # the Python residual (the soft-contact OCP's CollisionConstraint), or its C++ twin
+                cres = (native_signed_distance(self.state, nu, model, collision_model, collision_pairs)
+                        if native_collision else
+                        CollisionResidual(self.state, nu, collision_model, collision_pairs, collision_eps))
                 cons.addConstraint("collision", crocoddyl.ConstraintModelResidual(
                     self.state, cres, np.full(cres.nr, collision_eps), np.full(cres.nr, BIG)))
             has_cons = (torque_limits and not terminal) or joint_limits or bool(collision_pairs)
