@@ -73,7 +73,12 @@ def test_published_starting_values():
     assert DEBURRING_WEIGHTS.state_terminal_scale == pytest.approx(node)
     assert TRAJECTORY_WEIGHTS.state_terminal_scale == pytest.approx(0.3)
     assert set(PHASE_WEIGHTS) == set(Phase)  # every phase has its weights
-    assert PHASE_WEIGHTS[Phase.RETRACT] is INSERTION_WEIGHTS  # the force ramps down as it ramped up
+    # the retract: the force ramps down as it ramped up, then the lift gets the pre-contact terminal pose weights
+    retract, pre = PHASE_WEIGHTS[Phase.RETRACT], PHASE_WEIGHTS[Phase.PRE_CONTACT]
+    assert retract.position_terminal == pre.position_terminal and retract.orientation_terminal == pre.orientation_terminal
+    for name in ("position", "orientation", "normal_force", "normal_force_terminal", "tangential_force", "state_v",
+                 "control", "force_rate"):
+        assert getattr(retract, name) == getattr(INSERTION_WEIGHTS, name)
 
 
 def test_blend_is_smooth_and_hits_the_ends():

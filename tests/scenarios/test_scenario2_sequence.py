@@ -32,14 +32,18 @@ def test_sequence_is_continuous_and_chained(robot, setup):
     # back to back in time
     for a, b in zip(tasks, tasks[1:]):
         assert b.t0 == pytest.approx(a.t0 + a.duration)
-    # each approach ends at its motion's pre-contact configuration; a later one starts where the previous
-    # hole's motion returned to rest
+    # each approach ends at its motion's pre-contact configuration; a later one starts at the previous hole's
+    # pre-contact configuration (the retract phase lifted the tip out), not at its seated one, and goes on along
+    # that motion's return to rest
     for k, (task, i) in enumerate(zip(tasks, order)):
         assert np.allclose(task.q_path[-1], motions[i]["q"][-1])
         assert np.all(np.diff(task.t_path) > 0)
         assert task.timing.approach >= task.t_path[-1]
         if k:
-            assert np.allclose(task.q_path[0], motions[order[k - 1]]["q_retract"][0])
+            prev = motions[order[k - 1]]
+            assert np.allclose(task.q_path[0], prev["q"][-1], atol=1e-6)
+            assert not np.allclose(task.q_path[0], prev["q_retract"][0], atol=1e-3)
+            assert any(np.allclose(row, prev["q_retract"][-1]) for row in task.q_path)  # through the rest pose
         speed = np.abs(np.diff(task.q_path, axis=0)) / np.diff(task.t_path)[:, None]
         assert np.all(speed < 2.175), "the joint reference asks for more than the Panda's joint speed"
 

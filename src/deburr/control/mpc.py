@@ -19,7 +19,7 @@ from deburr.models.errors import ConfigError
 from deburr.models.proximity import NearPair, PairRanker, assign_slots
 from deburr.models.robot import RobotModel
 from deburr.ocp import PHASE_WEIGHTS, OCPConfig, SolveResult, blend, build_ocp
-from deburr.ocp.phases import DEBURRING_WEIGHTS, FORCE_RATE, node_weight_matrix
+from deburr.ocp.phases import DEBURRING_WEIGHTS, FORCE_RATE, Phase, node_weight_matrix
 from deburr.task.timeline import TaskRef, TaskRefs
 
 
@@ -57,6 +57,8 @@ def shifted_warm_start(t: float, t_prev: float, xs_prev: np.ndarray, us_prev: np
 TORQUE_REJECT_RATIO = 1.5
 # [N] a predicted force farther than this outside the friction cone of mu_c counts as a violated plan
 CONE_TOL_N = 1e-3
+# [m] a pair inside its margin may come this much closer at node 0 than measured (see _recovery_bounds)
+COLLISION_RECOVERY_TOL = 5e-4
 # mu_c of the friction cone = this factor times the friction coefficient the controller is told (the paper's 0.6)
 CONE_SAFETY_FACTOR = 0.8
 
@@ -82,6 +84,18 @@ class MPCSettings:
     collision_eps_body: float = 0.005  # [m] "wholebody" margin of the links and the sensor (the wrist works
     # in a channel about 2 cm wider than itself on each side; seated there, IK postures keep 5-7 mm)
     collision_eps_tool: float = 0.003  # [m] "wholebody" margin of the tool shaft and tip (seated: 7-9 mm)
+    # [s] "wholebody": a pair inside its margin at the measured q is bounded by a margin recovered with this time
+    # constant instead of the full margin on every node (an infeasible QP; ForceFeedbackMPC._recovery_bounds); 0: off
+    collision_recovery_s: float = 0.1
+    # Guarded contact onset: in a contact phase the soft-contact model (and the force references) take over only once
+    # the measured normal force reaches contact_onset_N [N]; until then the tip keeps the pre-contact weights and a
+    # reference that goes on past the phase's own, along -n, at guard_speed [m/s] up to guard_depth [m], and the force
+    # ramp starts at the touch. (Switched on with the phase, a spring anchored at a tip still in the air is pressed by
+    # moving: the damping term B v gives the wanted force at v = f / B, and the tip met the seat at 53 mm/s and
+    # bounced: hole 2 of the workpiece.) 0: the contact model switches on with the phase.
+    contact_onset_N: float = 2.0
+    guard_speed: float = 0.01
+    guard_depth: float = 0.01
     solve_timing: str = "measured"  # "measured": a plan reaches the motors after its solve time; "ideal": at once
     solve_budget: float = 0.6  # [-] share of the MPC period the solver may use (it stops there); 0: no budget
     friction_cone: bool = False  # friction pyramid on the predicted force (3D model only)
@@ -130,6 +144,11 @@ class MPCSettings:
             raise ConfigError("MPC rate_hz, horizon_s and n_nodes must be positive")
         if self.friction_cone and self.contact != "3d":
             raise ConfigError("the friction cone needs the 3D contact model (contact='3d')")
+        if not all(np.isfinite(x) and x >= 0 for x in (self.contact_onset_N, self.guard_speed, self.guard_depth)):
+            raise ConfigError("MPC contact_onset_N, guard_speed and guard_depth must be numbers >= 0, got "
+                              f"{self.contact_onset_N!r}, {self.guard_speed!r}, {self.guard_depth!r}")
+        if not (np.isfinite(self.collision_recovery_s) and self.collision_recovery_s >= 0):
+            raise ConfigError(f"MPC collision_recovery_s must be a number >= 0 [s], got {self.collision_recovery_s!r}")
         if not (np.isfinite(self.force_rate) and self.force_rate >= 0):
             raise ConfigError(f"MPC force_rate must be a number >= 0 [s/N^2], got {self.force_rate!r}")
 
@@ -212,6 +231,11 @@ class ForceFeedbackMPC:
         self.ranker = PairRanker(robot, collision_model, s.collision_activation) if wholebody else None
         self.near: list[NearPair] = []  # the pairs of the last step's selection, nearest first
         self.slot_changes = 0  # steps whose selection changed the slots
+        self.guarded_steps = 0  # contact-phase steps before the touch (guarded onset)
+        self._contact_t0: float | None = None  # start of the current contact phase [s] (None: not in one)
+        self._touch_t: float | None = None  # when the measured normal force reached contact_onset_N [s]
+        self.recovery_steps = 0  # steps with a pair inside its margin at the measured q (recovery bounds)
+        self._recovering = False
         if self.ranker is not None:
             names = self.ranker.robot_names
             self._pair_eps = np.array([s.collision_eps_tool if names[k] in ("tool_shaft", "tool_tip")
@@ -234,16 +258,70 @@ class ForceFeedbackMPC:
             qs += [xs[len(xs) // 2, :7], xs[-1, :7]]
         self.near = self.ranker.rank(np.array(qs), hole, n)
         slots = assign_slots(self.ocp.collision_slots(), [p.pair_index for p in self.near])
-        if slots != self.ocp.collision_slots():
-            eps = [self.settings.collision_eps_body if k is None else float(self._pair_eps[k]) for k in slots]
-            self.ocp.set_collision_slots(slots, eps)
-            self.slot_changes += 1
+        changed = slots != self.ocp.collision_slots()
+        eps = [self.settings.collision_eps_body if k is None else float(self._pair_eps[k]) for k in slots]
+        bounds = self._recovery_bounds(slots, eps)
+        if bounds is not None or changed or self._recovering:
+            self.ocp.set_collision_slots(slots, eps if bounds is None else bounds)
+            self.slot_changes += int(changed)
+        self._recovering = bounds is not None
+        self.recovery_steps += int(self._recovering)
         return slots
+
+    def _recovery_bounds(self, slots: list[int | None], eps: list[float]) -> np.ndarray | None:
+        """Per-node lower bounds (N+1, slots) when a slot's pair is already inside its margin at the measured q
+        (None otherwise). The node-0 state is the measurement and the next few nodes barely depend on the torques
+        (2 ms nodes), so a bound eps on every node makes the QP infeasible there (measured: ADMM stops converging,
+        with 25 or 100 iterations, as soon as the distance crosses the margin, and the unconverged plans shook the
+        arm off its seat). Such a pair gets eps - (eps - d0 + tol) exp(-(t_k / tau)^2): met at node 0, flat over the
+        first nodes (which the torques can hardly move), reaching the margin over about tau = ``collision_recovery_s``.
+        Measured at the seated hole-1 posture, 2 mm inside the margin, Scenario 2 settings: tau = 0 (the margin on every
+        node): not converged, the plan 1.9 mm below its bounds; 0.02 s: 1.7 mm; 0.05 s: 0.24 mm; 0.1 s: converged, the
+        bounds met (a 30 ms horizon then asks for 9 % of the gap back: the next steps go on from there)."""
+        tau = self.settings.collision_recovery_s
+        if tau <= 0:
+            return None
+        d0 = self.ranker.first_distances
+        inside = [(i, d0[k]) for i, k in enumerate(slots) if k is not None and d0.get(k, np.inf) < eps[i]]
+        if not inside:
+            return None
+        bounds = np.tile(np.asarray(eps, dtype=float), (self.N + 1, 1))
+        decay = np.exp(-((self._node_offsets / tau) ** 2))
+        for i, d in inside:
+            bounds[:, i] = eps[i] - (eps[i] - d + COLLISION_RECOVERY_TOL) * decay
+        return bounds
 
     # ------------------------------------------------------------------------------------------
     def x0(self, q: np.ndarray, v: np.ndarray, force_world: np.ndarray) -> np.ndarray:
         lam = np.array([self.n @ force_world]) if self.m == 1 else np.asarray(force_world, float)
         return np.concatenate([q, v, lam])
+
+    def _guarded(self, t: float, force_world: np.ndarray, task, refs: TaskRefs) -> TaskRefs:
+        """The task's references with the guarded contact onset applied (see MPCSettings.contact_onset_N)."""
+        s = self.settings
+        if not refs.in_contact[0]:
+            self._contact_t0 = self._touch_t = None
+            return refs
+        n = np.asarray(task.n, dtype=float)
+        if self._contact_t0 is None:
+            self._contact_t0 = t
+        if s.contact_onset_N <= 0 and self._touch_t is None:
+            self._touch_t = t
+        if self._touch_t is None and float(n @ force_world) >= s.contact_onset_N:
+            self._touch_t = t
+        ts = t + self._node_offsets
+        if self._touch_t is not None:
+            rate = getattr(getattr(task, "timing", None), "force_rate", None)
+            if rate is None or self._touch_t <= self._contact_t0:
+                return refs
+            f_ref = np.minimum(refs.f_ref, rate * np.maximum(ts - self._touch_t, 0.0))  # the ramp from the touch
+            return replace(refs, f_ref=f_ref)
+        self.guarded_steps += 1
+        depth = np.minimum(s.guard_speed * (ts - self._contact_t0), s.guard_depth)
+        pre = np.full_like(refs.phase, int(Phase.PRE_CONTACT))
+        return replace(refs, phase=pre, prev_phase=pre, blend=np.ones_like(refs.blend),
+                       p_ref=refs.p_ref - depth[:, None] * n, f_ref=np.zeros_like(refs.f_ref),
+                       in_contact=np.zeros_like(refs.in_contact))
 
     def _warm_start(self, t: float, x0: np.ndarray):
         if self._last is None:
@@ -252,8 +330,9 @@ class ForceFeedbackMPC:
         return shifted_warm_start(t, t_prev, res.xs, res.us, self.settings.dt, x0)
 
     def _set_references(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task) -> list[TaskRef]:
-        dt, N = self.settings.dt, self.N
-        refs = [task.at(t + k * dt) for k in range(N + 1)]
+        N = self.N
+        arr = self._guarded(t, force_world, task, self._refs_at(t, task))
+        refs = [arr.row(k) for k in range(N + 1)]
         n = task.n
         self.n = n
         in_contact = refs[0].in_contact
@@ -303,7 +382,7 @@ class ForceFeedbackMPC:
 
     def _compute_native(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task) -> StepOutput:
         """The step of :meth:`compute` in one native call: same references, weights, warm start and verdict."""
-        refs = self._refs_at(t, task)
+        refs = self._guarded(t, force_world, task, self._refs_at(t, task))
         n = np.asarray(task.n, dtype=float)
         self.n = n
         x_ref = np.empty((self.N + 1, 14 + self.m))

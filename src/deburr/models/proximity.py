@@ -88,6 +88,9 @@ class PairRanker:
         self._hole_of = np.array(self.hole_of)
         self.n_pairs = n
         self.last_exact = 0  # pairs whose exact distance the last rank computed
+        # exact distance [m] at the first ranked configuration (the measured one) of the pairs whose bound there was
+        # below the activation distance (any other pair is at least that far)
+        self.first_distances: dict[int, float] = {}
 
     @staticmethod
     def _bound_radius(shape) -> float:
@@ -134,7 +137,8 @@ class PairRanker:
         exempt = self.exempt_mask(hole)
         best: dict[int, float] = {}
         exact = 0
-        for qk in qs:
+        self.first_distances = {}
+        for i, qk in enumerate(qs):
             lb = self.lower_bounds(qk)
             cand = np.flatnonzero((lb < self.activation) & ~exempt)
             for gid, go in enumerate(self.gm.geometryObjects):
@@ -142,6 +146,8 @@ class PairRanker:
                     self.gdata.oMg[gid] = go.placement
             for k in cand:
                 d = float(pin.computeDistance(self.gm, self.gdata, int(k)).min_distance)
+                if i == 0:
+                    self.first_distances[int(k)] = d
                 if d < self.activation and d < best.get(int(k), np.inf):
                     best[int(k)] = d
             exact += len(cand)

@@ -362,12 +362,18 @@ class OCP:
     def set_collision_slots(self, slots, eps=None) -> None:
         """Put pairs into the assignable collision slots of every node: ``slots`` has one entry per slot, a
         pair index or None (an empty slot: a zero row with infinite bounds); ``eps`` [m] per slot (None: the
-        configured margin). Nothing is rebuilt: the constraint dimension stays the same."""
+        configured margin), or one row per node (N+1, slots): a lower bound per node and slot (see
+        ``ForceFeedbackMPC.select_pairs``: a pair already inside its margin gets bounds the plan can meet). Nothing is
+        rebuilt: the constraint dimension stays the same."""
         if not self.collision_constraints or self.collision_constraints[0].n_slots == 0:
             raise ConfigError("set_collision_slots: this OCP has no assignable collision slots (collision_slots=0)")
         slots = list(slots)
-        for con in self.collision_constraints:
-            con.set_slots(slots, eps)
+        per_node = eps is not None and np.ndim(eps) == 2
+        if per_node and np.shape(eps)[0] != len(self.collision_constraints):
+            raise ConfigError(f"set_collision_slots: per-node eps needs {len(self.collision_constraints)} rows, "
+                              f"got {np.shape(eps)[0]}")
+        for k, con in enumerate(self.collision_constraints):
+            con.set_slots(slots, eps[k] if per_node else eps)
         for model in self.models():
             model.refresh_bounds()
         if self.native_models is None:

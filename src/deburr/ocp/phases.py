@@ -153,13 +153,20 @@ DEBURRING_WEIGHTS = PhaseWeights(
     state_q=0.0, state_v=0.02 / _TUNED_DT, control=1e-4 / _TUNED_DT, force_rate=FORCE_RATE,
 )
 
-# The weights of each phase (the retract reuses the insertion weights: the force ramping down).
+# The retract: the insertion weights (the force ramping down), with the pre-contact terminal pose weights for the
+# lift that follows (free motion). With the insertion's terminal weights (30 / 20) the 30 ms horizon of Scenario 2
+# had no cost-to-go for the lift: the arm stood still while the reference rose (hole 2 run alone: 26 mm behind
+# after 1 s, joint speeds 0.01 rad/s).
+RETRACT_WEIGHTS = replace(INSERTION_WEIGHTS, position_terminal=PRE_CONTACT_WEIGHTS.position_terminal,
+                          orientation_terminal=PRE_CONTACT_WEIGHTS.orientation_terminal)
+
+# The weights of each phase.
 PHASE_WEIGHTS: dict[Phase, PhaseWeights] = {
     Phase.TRAJECTORY: TRAJECTORY_WEIGHTS,
     Phase.PRE_CONTACT: PRE_CONTACT_WEIGHTS,
     Phase.INSERTION: INSERTION_WEIGHTS,
     Phase.DEBURRING: DEBURRING_WEIGHTS,
-    Phase.RETRACT: INSERTION_WEIGHTS,
+    Phase.RETRACT: RETRACT_WEIGHTS,
 }
 
 

@@ -73,7 +73,7 @@ def rest_transfer(checker, qa: np.ndarray, qb: np.ndarray, duration: float = 1.0
 
 def sequence_tasks(robot, scene: Scene, motions: list[dict], order: list[int], timing: TaskTiming) -> list[HoleTask]:
     """Chain the holes. The first approach is the first motion; each later approach is the previous
-    motion's return to its rest configuration, a checked transfer to the next motion's rest
+    motion's return (from its pre-contact configuration) to its rest configuration, a checked transfer to the next motion's rest
     configuration, and the next motion's approach."""
     checker = CollisionChecker(robot, scene, margin=0.01)
     tasks, t0, prev = [], 0.0, None
@@ -81,7 +81,11 @@ def sequence_tasks(robot, scene: Scene, motions: list[dict], order: list[int], t
         m = motions[i]
         pieces = [(m["q"], m["t"] - m["t"][0])]
         if prev is not None:
-            back = (prev["q_retract"], prev["t_retract"] - prev["t_retract"][0])
+            # the retract phase already lifted the tip out along the axis (in Cartesian space): the joint path back
+            # starts where the motion's pull-out ends, at its pre-contact configuration (from the seated one, the
+            # joint reference would push the tip back into the hole it just left)
+            k = int(np.argmin(np.linalg.norm(prev["q_retract"] - prev["q"][-1], axis=1)))
+            back = (prev["q_retract"][k:], prev["t_retract"][k:] - prev["t_retract"][k])
             pieces = [back, rest_transfer(checker, prev["q_retract"][-1], m["q"][0])] + pieces
         q_path, t_path = pieces[0]
         for q_p, t_p in pieces[1:]:

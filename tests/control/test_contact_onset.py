@@ -1,0 +1,171 @@
+"""The controller's guarded contact onset and its collision-recovery bounds.
+
+Guarded onset: in a contact phase the soft-contact model takes over only once the measured normal force reaches
+``contact_onset_N``; before, the references are the pre-contact ones, going on past the seat at ``guard_speed``,
+and the force ramp starts at the touch. Recovery: a collision pair already inside its margin at the measured q
+gets per-node bounds the QP can meet, instead of the margin on the (fixed) first node.
+"""
+
+import numpy as np
+import pytest
+
+from deburr.control.mpc import COLLISION_RECOVERY_TOL, ForceFeedbackMPC, MPCSettings
+from deburr.models.geometry import build_collision_model
+from deburr.models.scene import load_scene
+from deburr.ocp.phases import Phase
+from deburr.task.timeline import HoleTask, TaskTiming
+
+
+@pytest.fixture(scope="module")
+def workpiece(robot):
+    scene = load_scene("workpiece")
+    return scene, build_collision_model(robot, scene, tip_plates=True)
+
+
+@pytest.fixture(scope="module")
+def task(robot, workpiece):
+    scene, _ = workpiece
+    q = np.array(scene.start_q, dtype=float)
+    return HoleTask(scene.holes[0], robot.tool.tip_radius, np.array([q, q]), np.array([0.0, 1.0]), TaskTiming())
+
+
+def _mpc(robot, cm, q0, **kw):
+    s = MPCSettings(rate_hz=500.0, horizon_s=0.03, max_qp_iters=25, **kw)
+    return ForceFeedbackMPC(robot, cm, s, q0)
+
+
+def test_insertion_waits_for_the_touch_then_ramps_from_it(robot, workpiece, task):
+    scene, cm = workpiece
+    mpc = _mpc(robot, cm, scene.start_q)
+    s = mpc.settings
+    t_ins = task.t0 + task.bounds[Phase.INSERTION]
+    n = task.n
+    free = np.zeros(3)
+    # before any contact phase: the task's references unchanged
+    pre = mpc._refs_at(t_ins - 0.1, task)
+    assert mpc._guarded(t_ins - 0.1, free, task, pre) is pre
+    # in the air at the start of the insertion: pre-contact weights, no contact model, no force reference, the
+    # position reference going on past the seat at guard_speed
+    for dt_in in (0.0, 0.1, 0.3):
+        t = t_ins + dt_in
+        refs = mpc._guarded(t, free, task, mpc._refs_at(t, task))
+        assert np.all(refs.phase == Phase.PRE_CONTACT) and not refs.in_contact.any()
+        assert np.all(refs.f_ref == 0.0)
+        ts = t + np.arange(mpc.N + 1) * s.dt
+        depth = np.minimum(s.guard_speed * (ts - t_ins), s.guard_depth)
+        np.testing.assert_allclose(refs.p_ref, task.seat[None, :] - depth[:, None] * n, atol=1e-12)
+    assert mpc.guarded_steps == 3
+    # a force below the onset changes nothing; at the onset the contact phase takes over, its ramp from the touch
+    t = t_ins + 0.35
+    assert not mpc._guarded(t, 0.5 * s.contact_onset_N * n, task, mpc._refs_at(t, task)).in_contact.any()
+    t_touch = t_ins + 0.4
+    nominal = mpc._refs_at(t_touch, task)
+    refs = mpc._guarded(t_touch, s.contact_onset_N * n, task, nominal)
+    assert refs.in_contact.all() and np.all(refs.phase == Phase.INSERTION)
+    ts = t_touch + np.arange(mpc.N + 1) * s.dt
+    np.testing.assert_allclose(refs.f_ref, task.timing.force_rate * (ts - t_touch), atol=1e-12)
+    assert nominal.f_ref[0] == pytest.approx(task.timing.force_rate * 0.4)  # the timeline's ramp had gone on
+    # latched: the force may drop (the tip bouncing) without going back to the guard
+    t = t_touch + 0.1
+    assert mpc._guarded(t, free, task, mpc._refs_at(t, task)).in_contact.all()
+    # the next contact phase is guarded again
+    t_out = task.t0 + task.duration - 0.01
+    assert not mpc._refs_at(t_out, task).in_contact[0]
+    mpc._guarded(t_out, free, task, mpc._refs_at(t_out, task))
+    refs = mpc._guarded(t_ins, free, task, mpc._refs_at(t_ins, task))
+    assert not refs.in_contact.any()
+
+
+def test_touch_at_the_phase_start_keeps_the_timeline_ramp(robot, workpiece, task):
+    scene, cm = workpiece
+    mpc = _mpc(robot, cm, scene.start_q)
+    t_ins = task.t0 + task.bounds[Phase.INSERTION]
+    nominal = mpc._refs_at(t_ins, task)
+    refs = mpc._guarded(t_ins, 5.0 * task.n, task, nominal)
+    assert refs is nominal
+
+
+def test_onset_zero_switches_with_the_phase(robot, workpiece, task):
+    scene, cm = workpiece
+    mpc = _mpc(robot, cm, scene.start_q, contact_onset_N=0.0)
+    t_ins = task.t0 + task.bounds[Phase.INSERTION]
+    nominal = mpc._refs_at(t_ins + 0.2, task)
+    assert mpc._guarded(t_ins + 0.2, np.zeros(3), task, nominal) is nominal
+
+
+def _inside_configuration():
+    """The seated configuration of the shipped hole-1 motion (its pull-out starts there): the wrist and the tool
+    work 5-10 mm from the ribs and the plate."""
+    from deburr.scenarios.scenario2 import load_motions, shipped_motions
+
+    scene = load_scene("workpiece")
+    motions = load_motions(shipped_motions(), scene, scene.start_q)
+    return motions[0]["q_retract"][0]
+
+
+def _inside_mpc(robot, cm, q, gap=0.002, **kw):
+    """An MPC whose collision margin is ``gap`` [m] more than the nearest pair's distance at q (so that pair is
+    inside it), holding q (a task whose joint reference stays at q)."""
+    from deburr.models.proximity import PairRanker
+
+    ranker = PairRanker(robot, cm, 0.08)
+    d_min = ranker.rank(q[None, :], "hole1", 1)[0].distance
+    s = MPCSettings(rate_hz=500.0, horizon_s=0.03, max_qp_iters=25, collision="wholebody", collision_slots=4,
+                    collision_eps_body=d_min + gap, collision_eps_tool=d_min + gap, collision_lookahead=False,
+                    solve_budget=0.0, **kw)
+    scene = load_scene("workpiece")
+    task = HoleTask(scene.holes[0], robot.tool.tip_radius, np.array([q, q]), np.array([0.0, 1.0]), TaskTiming())
+    return ForceFeedbackMPC(robot, cm, s, q), task, d_min + gap
+
+
+def test_pair_inside_its_margin_gets_bounds_the_plan_can_meet(robot, workpiece):
+    _, cm = workpiece
+    q = _inside_configuration()
+    mpc, task, eps = _inside_mpc(robot, cm, q)
+    slots = mpc.select_pairs(q, "hole1")
+    d0 = mpc.ranker.first_distances
+    inside = [i for i, k in enumerate(slots) if k is not None and d0[k] < eps]
+    assert inside and mpc.recovery_steps == 1
+    exact = mpc.ranker.exact(q)
+    lbs = np.array([c.lb[c.n_fixed:] for c in mpc.ocp.collision_constraints])  # (N+1, slots)
+    for i, k in enumerate(slots):
+        if k is None:
+            continue
+        if i in inside:
+            # met at node 0 (the measured state), flat at first, rising towards the margin
+            assert lbs[0, i] == pytest.approx(exact[k] - COLLISION_RECOVERY_TOL, abs=1e-9)
+            assert np.all(np.diff(lbs[:, i]) >= 0) and lbs[-1, i] < eps
+            assert lbs[1, i] - lbs[0, i] < 0.01 * (eps - exact[k])
+        else:
+            assert np.all(lbs[:, i] == eps)
+    # out of the margin again: the plain margin on every node
+    far = mpc.select_pairs(load_scene("workpiece").start_q, "hole1")
+    lbs = np.array([c.lb[c.n_fixed:] for c in mpc.ocp.collision_constraints])
+    for i, k in enumerate(far):
+        if k is not None:
+            assert np.all(lbs[:, i] == eps)
+    assert mpc.recovery_steps == 1
+
+
+def _worst_violation(mpc, res) -> float:
+    """[m] the most a planned state's distance lies below its slot's bound, over nodes and slots."""
+    slots = mpc.ocp.collision_slots()
+    lbs = np.array([c.lb[c.n_fixed:] for c in mpc.ocp.collision_constraints])
+    d = np.array([mpc.ranker.exact(x[:7]) for x in res.xs])
+    return max(float(np.max(lbs[:, i] - d[:, k])) for i, k in enumerate(slots) if k is not None)
+
+
+def test_recovery_bounds_keep_the_qp_feasible(robot, workpiece):
+    """Measured 2 mm inside the margin: with the margin on every node the QP is infeasible (ADMM stops short, the
+    plan 2 mm below its bounds); with the recovery bounds it converges and the plan meets them."""
+    pytest.importorskip("deburr.ocp.native_twin", reason="native extension not built")
+    _, cm = workpiece
+    q = _inside_configuration()
+    out = {}
+    for tau in (0.0, MPCSettings.collision_recovery_s):
+        mpc, task, _ = _inside_mpc(robot, cm, q, collision_recovery_s=tau)
+        res = mpc.compute(0.5, q, np.zeros(7), np.zeros(3), task).result
+        out[tau] = (res.converged, _worst_violation(mpc, res))
+    assert not out[0.0][0] and out[0.0][1] > 1e-3
+    converged, worst = out[MPCSettings.collision_recovery_s]
+    assert converged and worst < 1e-5
