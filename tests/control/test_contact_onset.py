@@ -169,3 +169,25 @@ def test_recovery_bounds_keep_the_qp_feasible(robot, workpiece):
     assert not out[0.0][0] and out[0.0][1] > 1e-3
     converged, worst = out[MPCSettings.collision_recovery_s]
     assert converged and worst < 1e-5
+
+
+def test_recovery_floor_only_rises_while_inside(robot, workpiece):
+    """Re-based on the measured distance minus the tolerance at every step, the bounds would let the plan take the
+    arm that much closer at each step; the floor of a pair rises with it and is lowered only to what is measured."""
+    scene, cm = workpiece
+    mpc = _mpc(robot, cm, scene.start_q, collision="wholebody", collision_slots=2)
+    eps, tol = [0.005, 0.005], COLLISION_RECOVERY_TOL
+    slots = [7, None]
+
+    def node0(d):
+        mpc.ranker.first_distances = {} if d is None else {7: d}
+        b = mpc._recovery_bounds(slots, eps)
+        return None if b is None else b[0, 0]
+
+    assert node0(0.003) == pytest.approx(0.003 - tol)  # enters the margin
+    assert node0(0.0028) == pytest.approx(0.003 - tol)  # closer, but not below the floor: the floor holds
+    assert node0(0.0024) == pytest.approx(0.0024)  # pushed below the floor: down to what is measured, no further
+    assert node0(0.004) == pytest.approx(0.004 - tol)  # moving out: the floor rises
+    assert node0(0.0045) == pytest.approx(0.0045 - tol)
+    assert node0(0.006) is None and mpc._recovery_floor == {}  # out of the margin: plain bounds, floor forgotten
+    assert node0(0.003) == pytest.approx(0.003 - tol)

@@ -236,6 +236,7 @@ class ForceFeedbackMPC:
         self._touch_t: float | None = None  # when the measured normal force reached contact_onset_N [s]
         self.recovery_steps = 0  # steps with a pair inside its margin at the measured q (recovery bounds)
         self._recovering = False
+        self._recovery_floor: dict[int, float] = {}  # pair index -> its recovery floor [m] (see _recovery_bounds)
         if self.ranker is not None:
             names = self.ranker.robot_names
             self._pair_eps = np.array([s.collision_eps_tool if names[k] in ("tool_shaft", "tool_tip")
@@ -273,7 +274,8 @@ class ForceFeedbackMPC:
         (None otherwise). The node-0 state is the measurement and the next few nodes barely depend on the torques
         (2 ms nodes), so a bound eps on every node makes the QP infeasible there (measured: ADMM stops converging,
         with 25 or 100 iterations, as soon as the distance crosses the margin, and the unconverged plans shook the
-        arm off its seat). Such a pair gets eps - (eps - d0 + tol) exp(-(t_k / tau)^2): met at node 0, flat over the
+        arm off its seat). Such a pair gets eps - (eps - floor) exp(-(t_k / tau)^2), floor = d0 - tol when it enters
+        the margin (then rising with d0 - tol, lowered only to d0): met at node 0, flat over the
         first nodes (which the torques can hardly move), reaching the margin over about tau = ``collision_recovery_s``.
         Measured at the seated hole-1 posture, 2 mm inside the margin, Scenario 2 settings: tau = 0 (the margin on every
         node): not converged, the plan 1.9 mm below its bounds; 0.02 s: 1.7 mm; 0.05 s: 0.24 mm; 0.1 s: converged, the
@@ -282,13 +284,21 @@ class ForceFeedbackMPC:
         if tau <= 0:
             return None
         d0 = self.ranker.first_distances
-        inside = [(i, d0[k]) for i, k in enumerate(slots) if k is not None and d0.get(k, np.inf) < eps[i]]
+        inside = [(i, k, d0[k]) for i, k in enumerate(slots) if k is not None and d0.get(k, np.inf) < eps[i]]
+        # the floor of a pair only rises while it stays inside (max with d0 - tol), and goes down only to what is
+        # measured: re-based at d0 - tol every step, the plan could take the arm tol closer at every step (measured:
+        # link 5 0.2 mm into rib_left at hole 1)
+        floors = {}
+        for _, k, d in inside:
+            prev = self._recovery_floor.get(k)
+            floors[k] = d - COLLISION_RECOVERY_TOL if prev is None else min(d, max(prev, d - COLLISION_RECOVERY_TOL))
+        self._recovery_floor = floors
         if not inside:
             return None
         bounds = np.tile(np.asarray(eps, dtype=float), (self.N + 1, 1))
         decay = np.exp(-((self._node_offsets / tau) ** 2))
-        for i, d in inside:
-            bounds[:, i] = eps[i] - (eps[i] - d + COLLISION_RECOVERY_TOL) * decay
+        for i, k, _ in inside:
+            bounds[:, i] = eps[i] - (eps[i] - floors[k]) * decay
         return bounds
 
     # ------------------------------------------------------------------------------------------
