@@ -59,6 +59,32 @@ def force_manipulability(J: np.ndarray) -> float:
     return float(1.0 / np.sqrt(det))
 
 
+def axis_mobility(J: np.ndarray, n: np.ndarray) -> float:
+    """Tip mobility along the unit axis ``n`` of a linear Jacobian ``J`` (3, n):
+    m_n = 1 / sqrt(n^T (J J^T)^-1 n) [m/rad], larger = better (0 when J J^T is singular).
+
+    The radius along ``n`` of the velocity ellipsoid {J qdot : |qdot| <= 1}: the tip speed along the
+    axis per unit joint speed when the tip moves along the axis only (the minimum-norm joint velocity
+    for a tip velocity v n is J^+ n v, of norm |v| / m_n). Seated in a countersink, the tip may move
+    only along the hole axis, and the normal force is regulated by that motion into the compliant
+    contact, so m_n is the posture's force authority along the axis. It is the directional
+    counterpart of :func:`force_manipulability`, which is the volume of the whole force ellipsoid
+    (w_f = 1 / (s1 s2 s3) over the singular values of J) and says nothing about which direction is
+    poor: near the reach limit the poor direction is the arm's extension, about the hole axis of a
+    far hole facing the robot."""
+    J = np.asarray(J, dtype=float)
+    n = np.asarray(n, dtype=float)
+    if J.ndim != 2 or J.shape[0] > J.shape[1] or n.shape != (J.shape[0],):
+        raise ValueError(f"axis_mobility: J must be (m, n) with m <= n and the axis (m,), got {J.shape}, {n.shape}")
+    n = n / np.linalg.norm(n)
+    try:
+        x = np.linalg.solve(J @ J.T, n)
+    except np.linalg.LinAlgError:
+        return 0.0
+    nx = float(n @ x)
+    return float(1.0 / np.sqrt(nx)) if np.isfinite(nx) and nx > 0.0 else 0.0
+
+
 def normal_tangential(force: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Split forces (N, 3) on axis ``n`` (3,): returns (lambda_par (N,), |lambda_perp| (N,))."""
     force = np.asarray(force, dtype=float)

@@ -11,7 +11,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 
 from deburr.scenarios.loop import run_closed_loop
 from deburr.control.classical import make_controller
@@ -24,14 +23,6 @@ from deburr.scenarios.config import RunConfig
 from deburr.scenarios.manifest import utc_now, write_manifest
 from deburr.sim.world import Disturbance, SensorDropout, World
 from deburr.task.timeline import DEBURRING, HoleTask
-
-
-def tip_jacobian(robot: RobotModel, q: np.ndarray) -> np.ndarray:
-    """Linear Jacobian (3, 7) of the tool tip at q, world axes."""
-    data = robot.model.createData()
-    pin.computeJointJacobians(robot.model, data, q)
-    pin.framesForwardKinematics(robot.model, data, q)
-    return pin.getFrameJacobian(robot.model, data, robot.tip_frame, pin.LOCAL_WORLD_ALIGNED)[:3]
 
 
 def obstacle_segments_xy(scene: Scene, around: np.ndarray, half_length: float = 0.3) -> list:
@@ -163,7 +154,7 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: 
         k = int(np.searchsorted(log.t, t.t0 + t.bounds[DEBURRING] + 0.5 * t.timing.deburring))
         if len(log.t):
             q = log.q[min(k, len(log.t) - 1)]
-            log.meta["holes"][i]["force_manipulability"] = force_manipulability(tip_jacobian(robot, q))
+            log.meta["holes"][i]["force_manipulability"] = force_manipulability(robot.tip_jacobian(q))
     log.save(out)
     write_manifest(out, config, started, extra={"label": label, "duration_s": total, "controller": controller,
                                                "controller_options": options, "interrupted": interrupted})
