@@ -5,7 +5,7 @@ import pytest
 from deburr.models.robot import Q_HOME
 from deburr.models.scene import load_scene, parse_scene
 from deburr.planning.collision import CollisionChecker
-from deburr.planning.ik import UnreachableHoleError, ik_many, pose_errors, precontact_pose, solve_ik
+from deburr.planning.ik import UnreachableHoleError, ik_many, pose_errors, precontact_pose, seated_authority, solve_ik
 from deburr.planning.refine import ResidualCollision
 from deburr.planning.rrt import plan
 
@@ -45,6 +45,9 @@ def test_ik_many_far_hole_collision_free_and_distinct(robot):
         assert checker.is_valid(s.q)
         seated = robot.tip_pose(s.q_seated).translation
         assert np.linalg.norm(seated - sc.hole("hole3").seated_tip_center(robot.tool.tip_radius)) < 1e-4
+        # the force authority is that of the seated posture, the clearance that of the links along the insertion
+        assert (s.mobility, s.w_f, s.sigma_min) == pytest.approx(seated_authority(robot, s.q_seated, sc.hole("hole3").axis))
+        assert s.insertion_clearance >= 0.0 and s.insertion_pair[0].startswith("link")
     for a in range(len(sols)):
         for b in range(a):
             assert np.linalg.norm(sols[a].q - sols[b].q) >= 0.3

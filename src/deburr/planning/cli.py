@@ -1,6 +1,7 @@
 """Argument parsing for ``deburr dataset`` (wired into the main CLI by ``add_dataset_parser``).
 
     deburr dataset --scene FILE|NAME --n N --out PATH [--workers K] [--seed S] [--backend local|ray]
+                   [--ik-choice authority|random] [--ik-tolerance FRAC]
     deburr dataset validate PATH
 
 Handlers return an exit code: 0 ok, 1 validation failures (or no trajectory produced), 2 bad input.
@@ -13,7 +14,7 @@ import json
 import sys
 
 from deburr.models.errors import ConfigError
-from deburr.models.inputs import check_writable_dir, check_writable_file, positive_int, seed_int
+from deburr.models.inputs import check_writable_dir, check_writable_file, nonneg_float, positive_int, seed_int
 
 
 def add_dataset_parser(subparsers) -> argparse.ArgumentParser:
@@ -27,6 +28,10 @@ def add_dataset_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=seed_int, default=0, help="dataset seed")
     p.add_argument("--backend", choices=("local", "ray"), default="local")
     p.add_argument("--ray-address", default=None, help="Ray cluster address (default: a local instance)")
+    p.add_argument("--ik-choice", choices=("authority", "random"), default="authority",
+                   help="IK posture of each task: best force authority subject to clearance (default), or any")
+    p.add_argument("--ik-tolerance", type=nonneg_float, default=None,
+                   help="authority: draw among the postures within this fraction of the best (default 0.05; 0: the best)")
     p.set_defaults(handler=dataset_generate_main)
     sub = p.add_subparsers(dest="dataset_command")
     v = sub.add_parser("validate", help="re-check every trajectory of a dataset")
@@ -37,7 +42,7 @@ def add_dataset_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def dataset_generate_main(args: argparse.Namespace) -> int:
-    from deburr.planning.dataset import generate
+    from deburr.planning.dataset import GenConfig, generate
 
     missing = [f"--{k}" for k in ("scene", "n", "out") if getattr(args, k) is None]
     if missing:
@@ -45,8 +50,11 @@ def dataset_generate_main(args: argparse.Namespace) -> int:
         return 2
     try:
         check_writable_dir(args.out, "--out")
+        choice = {"ik_choice": args.ik_choice}
+        if args.ik_tolerance is not None:
+            choice["ik_tolerance"] = args.ik_tolerance
         stats = generate(args.scene, args.n, args.out, workers=args.workers, seed=args.seed, backend=args.backend,
-                         ray_address=args.ray_address)
+                         config=GenConfig(**choice), ray_address=args.ray_address)
     except ConfigError as exc:
         print(f"deburr: error: dataset: {exc}", file=sys.stderr)
         return 2

@@ -18,6 +18,9 @@ Arrays of a trajectory file (the prior reads the first seven)::
     hole_center (3,), hole_axis (3,)   the (perturbed) hole of this task
     q_contact (N_wp, 7), t_contact     insertion along -axis to the seated tip
     q_retract (N_wp, 7), t_retract     pull-out, then back to the start configuration (rest)
+    ik_roll (), ik_q_seated (7,)       the chosen IK posture: its tool roll [rad], its seated configuration
+    ik_mobility (), ik_w_f ()          its force authority (ik.seated_authority) [m/rad], [-]
+    ik_clearance ()                    the links' smallest distance to the scene along its insertion [m]
 """
 
 from __future__ import annotations
@@ -39,7 +42,8 @@ from deburr.models.errors import ConfigError
 from deburr.models.robot import Q_HOME, VELOCITY_LIMIT, build_robot
 from deburr.models.scene import Scene, frame_from_axis, load_scene, shipped_scenes
 from deburr.planning.collision import CollisionChecker
-from deburr.planning.ik import UnreachableHoleError, ik_many, insertion_poses, precontact_pose, straight_line_ik
+from deburr.planning.ik import (UnreachableHoleError, choose_solution, ik_many, insertion_poses, precontact_pose,
+                                straight_line_ik)
 from deburr.planning.pool import run_tasks
 from deburr.planning.refine import RefinementError, refine_approach, resample, timed_path
 from deburr.planning.rrt import PlanningError, plan
@@ -53,13 +57,17 @@ NOMINAL_STARTS = (
     np.array([-0.6, -0.2, 0.0, -2.0, 0.0, 1.8, 0.785398]),
     np.array([0.0, 0.2, 0.0, -1.8, 0.0, 2.0, 0.785398]),
 )
+IK_CHOICES = ("authority", "random")
 REQUIRED_KEYS = {"q": 2, "t": 1, "q0": 1, "v0": 1, "target_pos": 1, "target_rot": 2, "hole_id": 0}
 
 
 @dataclass
 class GenConfig:
     n_wp: int = 32  # waypoints per stored segment
-    n_ik_seeds: int = 64
+    # 64 -> 128 for the posture choice: at the workpiece's hole1, 14 of 16 tasks instead of 11 have a posture
+    # keeping the links 3 mm from the ribs (256 seeds: also 14); the best authority of the other holes is the
+    # same from 64 or 256 seeds (8 tasks each)
+    n_ik_seeds: int = 128
     standoff: float = 0.03  # [m] pre-contact tip distance from the surface along the axis
     plan_margin: float = 0.015  # [m] clearance required by the planner
     plan_resolution: float = 0.01  # [rad] motion-check resolution (largest joint step)
@@ -72,6 +80,21 @@ class GenConfig:
     check_margin: float = 0.0  # [m] clearance required of the stored (piecewise-linear) waypoints
     check_resolution: float = 0.005  # [rad] resolution of the stored-trajectory collision check
     planners: tuple = ("RRTConnect", "BITstar")
+    # choice of the IK posture (ik.choose_solution): "authority": the best force authority of the seated
+    # posture (tip mobility along the hole axis) among those whose insertion keeps the arm's links
+    # ik_min_clearance [m] from the scene, drawn among the admissible ones within ik_tolerance [-] of the
+    # best (0: the best itself); "random": any solution (the choice before the authority score)
+    ik_choice: str = "authority"
+    ik_min_clearance: float = 0.003
+    ik_tolerance: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.ik_choice not in IK_CHOICES:
+            raise ConfigError(f"ik_choice must be one of {IK_CHOICES}, got {self.ik_choice!r}")
+        if not 0.0 <= self.ik_tolerance < 1.0:
+            raise ConfigError(f"ik_tolerance must be in [0, 1), got {self.ik_tolerance!r}")
+        if self.ik_min_clearance < 0.0:
+            raise ConfigError(f"ik_min_clearance must be >= 0 m, got {self.ik_min_clearance!r}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -180,8 +203,19 @@ def run_task(spec: dict) -> dict:
         tm["ik"] = time.perf_counter() - t0
         return fail("ik", exc)
     tm["ik"] = time.perf_counter() - t0
-    sol = sols[int(rng.integers(len(sols)))]
     rec["n_ik_solutions"] = len(sols)
+    if cfg.ik_choice == "random":
+        sol = sols[int(rng.integers(len(sols)))]
+    else:
+        sol = choose_solution(sols, cfg.ik_min_clearance, cfg.ik_tolerance, rng)
+        if sol is None:
+            near = max(sols, key=lambda s: s.insertion_clearance)
+            return fail("ik", f"none of the {len(sols)} IK postures keeps the links {cfg.ik_min_clearance} m from "
+                              f"the scene along the insertion (best {near.insertion_clearance:.4f} m, "
+                              f"{'/'.join(near.insertion_pair)})")
+    rec["ik"] = {"mobility": sol.mobility, "w_f": sol.w_f, "sigma_min": sol.sigma_min,
+                 "insertion_clearance": sol.insertion_clearance, "insertion_pair": list(sol.insertion_pair),
+                 "mobility_max_all": max(s.mobility for s in sols)}
 
     # -- planning
     planner = cfg.planners[int(rng.integers(len(cfg.planners)))]
@@ -237,7 +271,9 @@ def run_task(spec: dict) -> dict:
         "task_id": np.int64(tid), "hole_name": np.str_(hole.name),
         "hole_center": hole.center.copy(), "hole_axis": hole.axis.copy(),
         "q_contact": q_con, "t_contact": t_con, "q_retract": q_ret, "t_retract": t_ret,
-        "ik_roll": np.float64(sol.roll),
+        "ik_roll": np.float64(sol.roll), "ik_q_seated": sol.q_seated.copy(),
+        "ik_mobility": np.float64(sol.mobility), "ik_w_f": np.float64(sol.w_f),
+        "ik_clearance": np.float64(sol.insertion_clearance),
     }
     problems = check_arrays(robot, strict, arrays, cfg.check_resolution)
     tm["validation"] = time.perf_counter() - t0

@@ -14,6 +14,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.optimize import least_squares
 
+from deburr.eval.metrics import axis_mobility, force_manipulability
 from deburr.models.errors import ConfigError
 from deburr.models.robot import RobotModel
 from deburr.models.scene import Hole, frame_from_axis
@@ -40,6 +41,7 @@ def precontact_pose(hole: Hole, standoff: float = 0.03, roll: float = 0.0) -> pi
     return pin.SE3(tool_rotation(hole.axis, roll), hole.center + standoff * hole.axis)
 
 
+TOOL_PREFIX = "tool_"  # robot geometries of the tool (sensor, shaft, tip), axisymmetric about the tool axis
 ROT_WEIGHT = 0.1  # [m/rad] weight of the axis error against the position error
 
 
@@ -111,6 +113,50 @@ class IKSolution:
     q_seated: np.ndarray  # (7,) configuration with the tip seated in the countersink [rad]
     clearance: float  # [m] smallest robot-scene distance at q
     roll: float  # [rad] roll of the tool about its axis relative to tool_rotation(axis, 0)
+    # force authority of the seated posture (see seated_authority)
+    mobility: float = float("nan")  # [m/rad] tip mobility along the hole axis at q_seated (the score)
+    w_f: float = float("nan")  # [-] the paper's force manipulability at q_seated (smaller = better)
+    sigma_min: float = float("nan")  # [m/rad] smallest singular value of the tip Jacobian at q_seated
+    # [m] smallest distance of the arm's links (not the tool) to the scene along the insertion, and the
+    # (link, scene solid) pair: the tool's capsules lie on the tool axis, placed by the hole alone
+    insertion_clearance: float = float("nan")
+    insertion_pair: tuple = ("", "")
+
+
+def seated_authority(robot: RobotModel, q: np.ndarray, axis: np.ndarray, data: pin.Data | None = None):
+    """Force authority of the posture ``q`` on a hole of axis ``axis``: (mobility, w_f, sigma_min).
+
+    The score is the tip's mobility along the hole axis, m_n = 1 / sqrt(n^T (J J^T)^-1 n) [m/rad]
+    (:func:`deburr.eval.metrics.axis_mobility`, larger = better), J the (3, 7) linear Jacobian of the
+    tip. Chosen by measurement on the workpiece's seated IK postures (1025 seeds per hole): the far
+    holes' postures are near the reach limit, where the poor direction of J is the arm's extension,
+    nearly the hole axis (m_n 0.08-0.09 against 0.37-0.80 m/rad at the other holes, close to the
+    smallest singular value). The paper's w_f = 1 / sqrt(det(J J^T)) (:func:`force_manipulability`,
+    smaller = better) is a volume: it ranks hole3's postures the wrong way round (over its 52
+    distinct postures w_f and m_n correlate at +0.96, so the lowest w_f is the lowest m_n, and the
+    postures that put link5 within 1 mm of rib_right). The torque-limited force along the axis,
+    min_i tau_max_i / |(J^T n)_i|, is 136 N in every posture measured (joint 6, 12 Nm over the wrist
+    offset), so it separates none. w_f and sigma_min are returned for the reports."""
+    jac = robot.tip_jacobian(q, data)
+    return axis_mobility(jac, axis), force_manipulability(jac), float(np.linalg.svd(jac, compute_uv=False).min())
+
+
+def choose_solution(sols: list[IKSolution], min_clearance: float = 0.0, tolerance: float = 0.0,
+                    rng: np.random.Generator | None = None) -> IKSolution | None:
+    """The solution of best force authority (largest ``mobility``) among those whose insertion keeps
+    the arm's links at least ``min_clearance`` [m] from the scene; None when no solution does.
+
+    ``tolerance`` [-] > 0 (with ``rng``): one drawn uniformly among the admissible solutions whose
+    mobility is within that fraction of the best, for a dataset that needs several postures per hole
+    while keeping the poor ones out."""
+    ok = [s for s in sols if s.insertion_clearance >= min_clearance]
+    if not ok:
+        return None
+    best = max(ok, key=lambda s: s.mobility)
+    if tolerance <= 0.0 or rng is None:
+        return best
+    near = [s for s in ok if s.mobility >= (1.0 - tolerance) * best.mobility]
+    return near[int(rng.integers(len(near)))]
 
 
 @dataclass
@@ -140,7 +186,9 @@ def ik_many(robot: RobotModel, checker: CollisionChecker, hole: Hole, n_seeds: i
     A solution is kept when it converged, lies within the joint limits, is valid for ``checker``
     (margin included) and the straight insertion to the seated tip is reachable and at least
     ``contact_margin`` [m] from the scene (tip-plate pairs are not checked). Solutions closer than
-    ``dedup_dist`` [rad] (joint-space norm) to a kept one are dropped. Raises
+    ``dedup_dist`` [rad] (joint-space norm) to a kept one are dropped. Each solution carries the
+    force authority of its seated posture (:func:`seated_authority`) and the clearance of its
+    insertion (the arm's links, the part that depends on the posture), for :func:`choose_solution`. Raises
     :class:`UnreachableHoleError` naming the hole when none is left."""
     rng = rng or np.random.default_rng(0)
     data = robot.model.createData()
@@ -149,6 +197,7 @@ def ik_many(robot: RobotModel, checker: CollisionChecker, hole: Hole, n_seeds: i
     target = precontact_pose(hole, standoff)
     z_rot0 = target.rotation
     rep = IKReport(len(seeds), 0, 0, 0, 0, 0)
+    arm = [k for k in range(len(checker.gm.collisionPairs)) if not checker.pair_names(k)[0].startswith(TOOL_PREFIX)]
     sols: list[IKSolution] = []
     for seed in seeds:
         q, ok = solve_ik(robot, target, seed, free_roll=True, data=data)
@@ -167,12 +216,17 @@ def ik_many(robot: RobotModel, checker: CollisionChecker, hole: Hole, n_seeds: i
         path = straight_line_ik(robot, q, insertion_poses(hole, robot.tool.tip_radius, standoff, rot), False, data)
         if path is None or not all(checker.in_limits(p) for p in path):
             continue
-        if min(checker.min_distance(p)[0] for p in path) < contact_margin:
+        d_path = np.array([checker.distances(p) for p in path])  # (n_poses, n_pairs)
+        if d_path.min() < contact_margin:
             continue
+        d_arm = d_path[:, arm].min(axis=0)
+        k_ins = arm[int(np.argmin(d_arm))]
+        d_ins, pair_ins = float(d_arm.min()), checker.pair_names(k_ins)
         rep.n_seatable += 1
         x0 = z_rot0[:, 0]
         roll = float(np.arctan2(rot[:, 0] @ z_rot0[:, 1], rot[:, 0] @ x0))
-        sols.append(IKSolution(q, path[-1], checker.min_distance(q)[0], roll))
+        mob, w_f, s_min = seated_authority(robot, path[-1], hole.axis, data)
+        sols.append(IKSolution(q, path[-1], checker.min_distance(q)[0], roll, mob, w_f, s_min, d_ins, pair_ins))
     rep.n_distinct = len(sols)
     if not sols:
         raise UnreachableHoleError(
