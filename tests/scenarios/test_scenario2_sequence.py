@@ -66,3 +66,24 @@ def test_dataset_without_a_hole_is_refused(tmp_path, setup):
     np.savez(tmp_path / "traj_000000.npz", **m)
     with pytest.raises(ConfigError, match="no motion for hole"):
         load_motions(tmp_path, scene, scene.start_q)
+
+
+def test_write_library_keeps_one_motion_per_hole_nearest_the_start(tmp_path, setup):
+    from deburr.scenarios.scenario2 import write_library
+
+    scene, motions = setup
+    src = tmp_path / "ds"
+    src.mkdir()
+    for k, m in enumerate(motions):  # each hole twice: as shipped, and with a start farther from start_q
+        arrays = {key: v for key, v in m.items() if key != "source"}
+        np.savez(src / f"traj_{2 * k:06d}.npz", **arrays)
+        np.savez(src / f"traj_{2 * k + 1:06d}.npz", **{**arrays, "q0": arrays["q0"] + 0.5})
+    (src / "meta.json").write_text('{"scene": "workpiece"}')
+    out = tmp_path / "lib"
+    out.mkdir()
+    (out / "traj_000009.npz").write_bytes(b"stale")
+    files = write_library(src, out, scene)
+    assert [f.name for f in files] == [f"traj_{i:06d}.npz" for i in range(len(scene.holes))]
+    assert sorted(p.name for p in out.iterdir()) == sorted([f.name for f in files] + ["meta.json"])
+    for i, m in enumerate(load_motions(out, scene, scene.start_q)):
+        assert int(m["hole_id"]) == i and np.allclose(m["q0"], motions[i]["q0"])

@@ -12,6 +12,7 @@ approach of this hole's motion; then pre-contact, insertion, the two passes and 
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import replace
 from importlib import resources
 from pathlib import Path
@@ -39,7 +40,8 @@ def shipped_motions() -> Path:
 
 
 def load_motions(path: str | Path, scene: Scene, q_start: np.ndarray) -> list[dict]:
-    """For every hole of ``scene``, the dataset motion whose start is nearest to ``q_start``."""
+    """For every hole of ``scene``, the dataset motion whose start is nearest to ``q_start`` (its arrays,
+    and ``source``: the file it was read from)."""
     path = Path(path)
     files = sorted(path.glob("traj_*.npz")) if path.is_dir() else []
     if not files:
@@ -49,6 +51,7 @@ def load_motions(path: str | Path, scene: Scene, q_start: np.ndarray) -> list[di
         try:
             with np.load(f) as d:
                 rec = {k: d[k] for k in ("q", "t", "q0", "hole_id", "q_retract", "t_retract")}
+            rec["source"] = str(f)
         except (OSError, KeyError, ValueError) as exc:
             raise ConfigError(f"motion file '{f}' is unreadable or lacks a key ({exc})") from None
         h = int(rec["hole_id"])
@@ -59,6 +62,26 @@ def load_motions(path: str | Path, scene: Scene, q_start: np.ndarray) -> list[di
     if missing:
         raise ConfigError(f"motion dataset '{path}' has no motion for hole(s) {missing}")
     return [best[i][1] for i in range(len(scene.holes))]
+
+
+def write_library(dataset: str | Path, out: str | Path, scene: Scene | str = "workpiece") -> list[Path]:
+    """The shipped library from a dataset: for every hole, the motion :func:`load_motions` picks (start
+    nearest the scene's start configuration) copied to ``out/traj_<hole index>.npz``, with the dataset's
+    ``meta.json`` (scene, seed, settings; ``deburr dataset validate`` reads it); returns the files."""
+    scene = load_scene(scene) if isinstance(scene, str) else scene
+    q_start = scene.start_q if scene.start_q is not None else Q_HOME
+    dataset, out = Path(dataset), Path(out)
+    motions = load_motions(dataset, scene, q_start)
+    out.mkdir(parents=True, exist_ok=True)
+    for old in out.glob("traj_*.npz"):
+        old.unlink()
+    files = []
+    for i, m in enumerate(motions):
+        files.append(out / f"traj_{i:06d}.npz")
+        shutil.copyfile(m["source"], files[-1])
+    if (dataset / "meta.json").is_file():
+        shutil.copyfile(dataset / "meta.json", out / "meta.json")
+    return files
 
 
 def rest_transfer(checker, qa: np.ndarray, qb: np.ndarray, duration: float = 1.0, n: int = 8):
