@@ -83,7 +83,12 @@ class GenConfig:
     # choice of the IK posture (ik.choose_solution): "authority": the best force authority of the seated
     # posture (tip mobility along the hole axis) among those whose insertion keeps the arm's links
     # ik_min_clearance [m] from the scene, drawn among the admissible ones within ik_tolerance [-] of the
-    # best (0: the best itself); "random": any solution (the choice before the authority score)
+    # best (0: the best itself); "random": any solution (the choice before the authority score).
+    # 3 mm: with the MPC's 5 mm link margin only 3 of 8 hole1 tasks of the workpiece keep a posture (256
+    # seeds); 3 mm still rejects the postures within 0-3 mm of a rib (hole1's best mobility at 0.5 mm from
+    # rib_left, hole3's link5 / rib_right ones). 5 %: a dataset keeps several postures per hole for the
+    # prior (50 trajectories, seed 0: 5 / 7 / 7 / 8 / 8 approach modes per hole; the best only: 5 / 4 / 5 / 7
+    # / 3; random: 5 / 8 / 7 / 7 / 9, with 8 of 10 hole1 motions under 3 mm); the shipped library uses 0
     ik_choice: str = "authority"
     ik_min_clearance: float = 0.003
     ik_tolerance: float = 0.05

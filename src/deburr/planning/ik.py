@@ -128,13 +128,13 @@ def seated_authority(robot: RobotModel, q: np.ndarray, axis: np.ndarray, data: p
 
     The score is the tip's mobility along the hole axis, m_n = 1 / sqrt(n^T (J J^T)^-1 n) [m/rad]
     (:func:`deburr.eval.metrics.axis_mobility`, larger = better), J the (3, 7) linear Jacobian of the
-    tip. Chosen by measurement on the workpiece's seated IK postures (1025 seeds per hole): the far
-    holes' postures are near the reach limit, where the poor direction of J is the arm's extension,
-    nearly the hole axis (m_n 0.08-0.09 against 0.37-0.80 m/rad at the other holes, close to the
+    tip. Chosen by measurement on the workpiece's seated IK postures (4 runs of 513 seeds per hole): the
+    far holes' postures are near the reach limit, where the poor direction of J is the arm's extension,
+    nearly the hole axis (m_n 0.076-0.093 against 0.37-0.80 m/rad at the other holes, close to the
     smallest singular value). The paper's w_f = 1 / sqrt(det(J J^T)) (:func:`force_manipulability`,
-    smaller = better) is a volume: it ranks hole3's postures the wrong way round (over its 52
-    distinct postures w_f and m_n correlate at +0.96, so the lowest w_f is the lowest m_n, and the
-    postures that put link5 within 1 mm of rib_right). The torque-limited force along the axis,
+    smaller = better) is a volume: it ranks hole3's postures the wrong way round (over its 161
+    postures w_f and m_n correlate at +0.96; the six of lowest w_f have the lowest m_n and put link5
+    0.8-2.1 mm from rib_right). The torque-limited force along the axis,
     min_i tau_max_i / |(J^T n)_i|, is 136 N in every posture measured (joint 6, 12 Nm over the wrist
     offset), so it separates none. w_f and sigma_min are returned for the reports."""
     jac = robot.tip_jacobian(q, data)
