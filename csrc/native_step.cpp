@@ -1,6 +1,7 @@
 // Implementation and Python bindings of deburr::ControllerStep (see native_step.hpp).
 #include "native_step.hpp"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <stdexcept>
@@ -59,6 +60,25 @@ ControllerStep::ControllerStep(const std::vector<std::shared_ptr<SoftContactActi
   p_ref_used = MatrixXd::Zero(N + 1, 3);
   xs_init_.assign(N + 1, VectorXd::Zero(nx));
   us_init_.assign(N, VectorXd::Zero(nu));
+  // the rows of the friction cone and of the collision constraint on every node, and the distinct collision sets
+  for (std::size_t k = 0; k <= N; ++k) {
+    const std::vector<ConstraintTerm>& cons = models_[k]->get_constraints();
+    for (std::size_t i = 0; i < cons.size(); ++i) {
+      const Rows r{k, i, models_[k]->constraint_row(i), cons[i].ng};
+      if (cons[i].kind == CON_FRICTION_CONE) cone_rows_.push_back(r);
+      if (cons[i].kind == CON_COLLISION) {
+        collision_rows_.push_back(r);
+        const std::shared_ptr<CollisionSet>& cs = models_[k]->get_collision();
+        if (std::find(collision_sets_.begin(), collision_sets_.end(), cs) == collision_sets_.end())
+          collision_sets_.push_back(cs);
+      }
+    }
+  }
+  for (const auto& cs : collision_sets_)
+    if (cs->size() - cs->n_fixed != collision_sets_[0]->size() - collision_sets_[0]->n_fixed ||
+        cs->n_fixed != collision_sets_[0]->n_fixed)
+      throw std::invalid_argument("the nodes' collision sets differ in their fixed pairs or slots");
+  y_prev_.clear();
   iters = 0;
   qp_iters = kkt = cost = time_ms = excess = 0.0;
   converged = false;
@@ -102,7 +122,7 @@ void ControllerStep::set_references(const MatrixXd& p_ref, const MatrixXd& R_ref
 
 void ControllerStep::set_weights(const MatrixXd& W) {
   if (W.rows() != static_cast<long>(N + 1) || W.cols() != W_COLUMNS)
-    throw std::invalid_argument("weights must be (N+1, 8)");
+    throw std::invalid_argument("weights must be (N+1, 9)");
   if (!W.allFinite() || (W.array() < 0.0).any()) throw std::invalid_argument("weights must be finite and >= 0");
   const int nq = dyn_->nq, nv = dyn_->nv;
   for (std::size_t k = 0; k <= N; ++k) {
@@ -128,11 +148,83 @@ void ControllerStep::set_weights(const MatrixXd& W) {
         case COST_GRAVITY_CONTROL:
           c.weight.setConstant(W(k, W_CONTROL));
           break;
+        case COST_FORCE_RATE:
+          c.weight.setConstant(W(k, W_FORCE_RATE));
+          break;
         default:
           break;
       }
     }
   }
+}
+
+void ControllerStep::set_friction_cone(double mu) {
+  if (!(mu > 0.0) || !std::isfinite(mu)) throw std::invalid_argument("friction-cone mu must be a positive number");
+  if (cone_rows_.empty()) throw std::invalid_argument("these models carry no friction-cone constraint");
+  cone_mu = mu;
+  cone_active_ = -1;
+  cone_has_n_ = false;
+}
+
+namespace {
+// rows (faces, 3) of the inner friction pyramid A f <= 0 about n (deburr.ocp.constraints.friction_pyramid)
+MatrixXd friction_pyramid(const Vector3d& n_in, double mu, int faces) {
+  const Vector3d n = n_in / n_in.norm();
+  Eigen::Index i_min = 0;
+  n.cwiseAbs().minCoeff(&i_min);  // the first smallest entry, as numpy's argmin
+  Vector3d e = Vector3d::Zero();
+  e[i_min] = 1.0;
+  Vector3d t1 = e - n * n.dot(e);
+  t1 /= t1.norm();
+  const Vector3d t2 = n.cross(t1);
+  const double pi = 3.14159265358979323846;
+  const double c = mu * std::cos(pi / faces);
+  MatrixXd A(faces, 3);
+  for (int i = 0; i < faces; ++i) {
+    const double ang = 2.0 * pi * i / faces;
+    A.row(i) = (std::cos(ang) * t1 + std::sin(ang) * t2 - c * n).transpose();
+  }
+  return A;
+}
+}  // namespace
+
+void ControllerStep::update_cone(bool contact, const Vector3d& n_) {
+  if (!(cone_mu > 0.0)) return;
+  if (!cone_has_n_ || n_ != cone_n_) {
+    cone_n_ = n_;
+    cone_has_n_ = true;
+    for (const Rows& r : cone_rows_)
+      models_[r.model]->set_constraint_matrix(r.index, friction_pyramid(n_, cone_mu, r.ng));
+  }
+  const int active = contact ? 1 : 0;
+  if (active == cone_active_) return;
+  cone_active_ = active;
+  for (const Rows& r : cone_rows_)
+    for (int j = 0; j < r.ng; ++j) models_[r.model]->set_bound(r.row + j, -NO_BOUND, contact ? 0.0 : NO_BOUND);
+}
+
+std::size_t ControllerStep::n_collision_slots() const {
+  return collision_sets_.empty() ? 0 : collision_sets_[0]->size() - collision_sets_[0]->n_fixed;
+}
+
+void ControllerStep::set_collision_slots(const Eigen::VectorXi& pairs, const VectorXd& eps) {
+  const std::size_t n = n_collision_slots();
+  if (n == 0) throw std::invalid_argument("these models have no assignable collision slots");
+  if (pairs.size() != static_cast<long>(n) || eps.size() != static_cast<long>(n))
+    throw std::invalid_argument("set_collision_slots needs one pair index (-1: empty) and one eps per slot");
+  if (!eps.allFinite()) throw std::invalid_argument("collision eps must be finite");
+  const std::size_t n_fixed = collision_sets_[0]->n_fixed;
+  for (const auto& cs : collision_sets_) {
+    for (std::size_t j = 0; j < n; ++j) {
+      if (pairs[j] < 0)
+        cs->clear_slot(n_fixed + j);
+      else
+        cs->assign_slot(n_fixed + j, static_cast<std::size_t>(pairs[j]));
+    }
+  }
+  for (const Rows& r : collision_rows_)
+    for (std::size_t j = 0; j < n; ++j)
+      models_[r.model]->set_bound(r.row + n_fixed + j, pairs[j] < 0 ? -NO_BOUND : eps[j], NO_BOUND);
 }
 
 void ControllerStep::set_contact(bool active, const Vector3d& anchor_, const Vector3d& n_) {
@@ -245,6 +337,7 @@ int ControllerStep::step(double t, const VectorXd& x_meas, bool contact, const M
   }
   set_references(p_ref_used, R_ref, f_ref, x_ref, nu_);
   if (W.rows() > 0) set_weights(W);
+  update_cone(contact, nu_);
   if (dual_warm_start == DUALS_RESET)
     for (VectorXd& y : solver_->y_) y.setZero();
   warm_start(t, x0);
@@ -319,6 +412,8 @@ void expose_controller_step() {
   bp::scope().attr("STEP_OK") = static_cast<int>(STEP_OK);
   bp::scope().attr("STEP_NON_FINITE") = static_cast<int>(STEP_NON_FINITE);
   bp::scope().attr("STEP_TORQUE_EXCESS") = static_cast<int>(STEP_TORQUE_EXCESS);
+  bp::scope().attr("NO_BOUND") = NO_BOUND;
+  bp::scope().attr("WEIGHT_COLUMNS") = static_cast<int>(W_COLUMNS);
   // the solver object is kept alive by the Python owner (deburr.ocp.builder.OCP holds both)
   bp::class_<ControllerStep, std::shared_ptr<ControllerStep>, boost::noncopyable>(
       "ControllerStep", "One controller step (references, weights, contact, warm start, CSQP solve) in one call.",
@@ -330,6 +425,12 @@ void expose_controller_step() {
            bp::args("self", "t", "x_meas", "contact", "p_ref", "R_ref", "f_ref", "x_ref", "n", "W", "max_iters"))
       .def("set_references", &ControllerStep::set_references, bp::args("self", "p_ref", "R_ref", "f_ref", "x_ref", "n"))
       .def("set_weights", &ControllerStep::set_weights, bp::args("self", "W"))
+      .def("set_friction_cone", &ControllerStep::set_friction_cone, bp::args("self", "mu"))
+      .def("set_collision_slots", &ControllerStep::set_collision_slots, bp::args("self", "pairs", "eps"))
+      .add_property("n_collision_slots", &ControllerStep::n_collision_slots)
+      .def_readonly("cone_mu", &ControllerStep::cone_mu)
+      .def_readwrite("reject_ratio", &ControllerStep::reject_ratio)
+      .add_property("previous_time", &ControllerStep::previous_time)
       .def("set_contact", &ControllerStep::set_contact, bp::args("self", "active", "anchor", "n"))
       .def("anchor_from_measurement", &ControllerStep::anchor_from_measurement, bp::args("self", "x"))
       .def("tau_ref", &ControllerStep::tau_ref, bp::args("self", "x"))

@@ -2,8 +2,10 @@
 // deburr.control.mpc.ForceFeedbackMPC with OCPConfig(backend="python")):
 //   the contact on/off and its anchor from the measured state, the per-node references (the tip
 //   reference moved along the axis to f_ref / K beyond the anchor), the phase weights (only when
-//   given), the warm start shifted by the time since the last kept solution, the CSQP solve and the
-//   verdict on its result (finite, torque within reject_ratio x the limits).
+//   given), the friction cone's rows about the normal (on in contact, off in free motion), the warm
+//   start shifted by the time since the last kept solution, the CSQP solve and the verdict on its
+//   result (finite, torque within reject_ratio x the limits). The whole-body collision slots are set
+//   apart (set_collision_slots), when the controller's choice of pairs changes.
 // The parameters live in the native models; Python passes arrays and reads the solution back.
 #pragma once
 
@@ -16,8 +18,9 @@
 
 namespace deburr {
 
-// Columns of the per-node weight matrix W (N+1, 8) of ControllerStep::set_weights. Row k holds the
-// weights node k uses: running rates on the running nodes, the terminal weights on the last row.
+// Columns of the per-node weight matrix W (N+1, 9) of ControllerStep::set_weights (deburr.ocp.phases.WEIGHT_COLUMNS).
+// Row k holds the weights node k uses: running rates on the running nodes, the terminal weights on the last row
+// (no control and force-rate terms there).
 enum WeightColumn {
   W_POSITION = 0,
   W_ORIENTATION = 1,
@@ -27,8 +30,12 @@ enum WeightColumn {
   W_STATE_V = 5,
   W_STATE_LAMBDA = 6,
   W_CONTROL = 7,
-  W_COLUMNS = 8
+  W_FORCE_RATE = 8,
+  W_COLUMNS = 9
 };
+
+// The bound that stands for "no bound" (deburr.ocp.constraints.BIG; CSQP needs finite numbers)
+constexpr double NO_BOUND = 1e10;
 
 // Outcome of ControllerStep::step
 enum DualWarmStart { DUALS_KEEP = 0, DUALS_SHIFT = 1, DUALS_RESET = 2 };
@@ -45,6 +52,14 @@ class ControllerStep {
   void set_references(const MatrixXd& p_ref, const MatrixXd& R_ref, const VectorXd& f_ref, const MatrixXd& x_ref,
                       const Vector3d& n);
   void set_weights(const MatrixXd& W);
+  // the friction cone's mu_c: each step then sets the rows A (the inner pyramid about the step's normal, one row per
+  // face, deburr.ocp.constraints.friction_pyramid) and switches them on in contact (ub 0), off in free motion
+  // (ub NO_BOUND). Without this call the cone rows keep the bounds and matrix they were given.
+  void set_friction_cone(double mu);
+  // the pairs of the assignable collision slots (one entry per slot, -1: empty) and their margins eps [m]: the
+  // collision sets of every node, and the rows' bounds (eps <= d, or none for an empty slot)
+  void set_collision_slots(const Eigen::VectorXi& pairs, const VectorXd& eps);
+  std::size_t n_collision_slots() const;
   // contact on (K, B active) or off (zero), the anchor, the normal; pushes the dynamics parameters once
   void set_contact(bool active, const Vector3d& anchor, const Vector3d& n);
   // p(q0) + K^-1 (S lambda0 + B J v0) with the dynamics' current S
@@ -63,6 +78,7 @@ class ControllerStep {
   void set_rho_base(double rho);
   double get_rho_base() const;
   bool has_previous() const { return has_prev_; }
+  double previous_time() const { return t_prev_; }
 
   std::size_t N, nx, nu;
   double dt;
@@ -81,9 +97,22 @@ class ControllerStep {
   bool converged;
   Vector3d anchor, n;
   MatrixXd p_ref_used;  // (N+1, 3) the tip reference after the axial shift of the last step
+  double cone_mu = 0.0;  // 0: the cone rows are not managed by the step (set_friction_cone)
 
  private:
   void warm_start(double t, const VectorXd& x0);
+  void update_cone(bool contact, const Vector3d& n);
+  struct Rows {  // one node's constraint: model index, constraint index, its first row of g, its rows
+    std::size_t model;
+    std::size_t index;
+    std::size_t row;
+    int ng;
+  };
+  std::vector<Rows> cone_rows_, collision_rows_;
+  std::vector<std::shared_ptr<CollisionSet>> collision_sets_;  // distinct sets of the nodes
+  int cone_active_ = -1;  // -1: not set yet
+  bool cone_has_n_ = false;
+  Vector3d cone_n_;
   std::vector<std::shared_ptr<SoftContactActionModel>> models_;
   mim_solvers::SolverCSQP* solver_;
   std::shared_ptr<SoftContactDynamics> dyn_;

@@ -95,7 +95,9 @@ void CollisionSet::update_robot_geoms() {
 }
 
 void CollisionSet::add_pair(std::size_t pair_index, std::size_t robot_geom, bool robot_first) {
+  if (n_fixed != pairs.size()) throw std::invalid_argument("fixed collision pairs come before the assignable slots");
   pairs.push_back(make_pair(pair_index, robot_geom, robot_first));
+  ++n_fixed;
   update_robot_geoms();
 }
 
@@ -107,6 +109,17 @@ void CollisionSet::set_slot(std::size_t slot, std::size_t pair_index, std::size_
   if (slot >= pairs.size()) throw std::invalid_argument("collision slot out of range");
   pairs[slot] = make_pair(pair_index, robot_geom, robot_first);
   update_robot_geoms();
+}
+
+bool CollisionSet::assign_slot(std::size_t slot, std::size_t pair_index) {
+  if (slot >= pairs.size()) throw std::invalid_argument("collision slot out of range");
+  if (pair_index >= geom_model.collisionPairs.size()) throw std::invalid_argument("collision pair index out of range");
+  if (pairs[slot].active && pairs[slot].pair_index == pair_index) return false;
+  const pinocchio::CollisionPair& cp = geom_model.collisionPairs[pair_index];
+  const bool robot_first = geom_model.geometryObjects[cp.first].parentJoint != 0;
+  pairs[slot] = make_pair(pair_index, robot_first ? cp.first : cp.second, robot_first);
+  update_robot_geoms();
+  return true;
 }
 
 void CollisionSet::clear_slot(std::size_t slot) {
@@ -306,6 +319,19 @@ void SoftContactActionModel::set_bounds(const VectorXd& lb, const VectorXd& ub) 
     throw std::invalid_argument("constraint bounds must have ng entries");
   g_lb_ = lb;
   g_ub_ = ub;
+}
+
+void SoftContactActionModel::set_bound(std::size_t row, double lb, double ub) {
+  if (row >= ng_) throw std::invalid_argument("constraint row out of range");
+  g_lb_[static_cast<long>(row)] = lb;
+  g_ub_[static_cast<long>(row)] = ub;
+}
+
+std::size_t SoftContactActionModel::constraint_row(std::size_t i) const {
+  if (i >= constraints_.size()) throw std::invalid_argument("constraint index out of range");
+  std::size_t row = 0;
+  for (std::size_t j = 0; j < i; ++j) row += static_cast<std::size_t>(constraints_[j].ng);
+  return row;
 }
 
 void SoftContactActionModel::set_constraint_matrix(std::size_t i, const MatrixXd& A) {

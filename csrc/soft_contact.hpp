@@ -78,14 +78,19 @@ struct CollisionSet {
     bool active;             // false: an empty slot (zero row)
   };
   explicit CollisionSet(const pinocchio::GeometryModel& gm);
-  void add_pair(std::size_t pair_index, std::size_t robot_geom, bool robot_first);  // a new active slot
-  void add_slots(std::size_t n);                                                     // n new empty slots
+  // a new active slot, fixed (before any assignable slot)
+  void add_pair(std::size_t pair_index, std::size_t robot_geom, bool robot_first);
+  void add_slots(std::size_t n);  // n new empty (assignable) slots
   void set_slot(std::size_t slot, std::size_t pair_index, std::size_t robot_geom, bool robot_first);
+  // slot holds pair pair_index, its robot side found as deburr.models.geometry.robot_side does (the body attached to
+  // a joint; scene solids hang from the universe); returns whether the slot changed
+  bool assign_slot(std::size_t slot, std::size_t pair_index);
   void clear_slot(std::size_t slot);
   std::size_t size() const { return pairs.size(); }
 
   pinocchio::GeometryModel geom_model;
-  std::vector<Pair> pairs;                // the slots
+  std::vector<Pair> pairs;  // the slots: n_fixed fixed pairs, then the assignable slots
+  std::size_t n_fixed = 0;
   std::vector<std::size_t> robot_geoms;  // sorted, unique: the robot bodies of the active slots
 
  private:
@@ -171,6 +176,9 @@ class SoftContactActionModel : public crocoddyl::ActionModelAbstractTpl<double> 
   // normal force (n (3), f_ref), tangential force n (3), state x_ref (nx), control and force rate: empty
   void set_cost_params(std::size_t i, const VectorXd& weight, const VectorXd& ref);
   void set_bounds(const VectorXd& lb, const VectorXd& ub);
+  // bounds of one row of g (the rows of constraint i start at constraint_row(i))
+  void set_bound(std::size_t row, double lb, double ub);
+  std::size_t constraint_row(std::size_t i) const;
   // rows A (ng, m) of friction-cone constraint i (index among the constraints)
   void set_constraint_matrix(std::size_t i, const MatrixXd& A);
 

@@ -1,6 +1,8 @@
 """The controller step in one native call equals the Python path: the same solution (to 1e-8) on a few replayed
-steps, in contact (with the wall pair, while the phase weights blend) and out of contact, for the 1D and 3D models;
-and the vectorised weights equal the per-node blend."""
+steps, in contact (with the wall pair, while the phase weights blend) and out of contact, for the 1D and 3D models,
+with the force-rate weights, with the friction cone across the switch into and out of contact, and with whole-body
+collision slots that change between steps; a rejected plan leaves no trace (the next step warm-starts from the last
+accepted one, with its duals); and the vectorised weights equal the per-node blend."""
 
 from dataclasses import replace
 
@@ -11,9 +13,10 @@ from deburr.bench.replay import deburring_pass
 from deburr.control.mpc import ForceFeedbackMPC
 from deburr.models.geometry import build_collision_model
 from deburr.models.scene import load_scene
-from deburr.ocp.phases import PHASE_WEIGHTS, Phase, blend, node_weight_matrix
-from deburr.scenarios.config import MPC_PRESETS
-from deburr.task.timeline import PRE_CONTACT
+from deburr.ocp.constraints import BIG, FrictionConeConstraint
+from deburr.ocp.phases import FORCE_RATE, PHASE_WEIGHTS, WEIGHT_COLUMNS, Phase, blend, node_weight_matrix
+from deburr.scenarios.config import MPC_PRESETS, SCENARIO2_FORCE_RATE
+from deburr.task.timeline import INSERTION, PRE_CONTACT
 
 native = pytest.importorskip("deburr.native._native")
 
@@ -30,9 +33,9 @@ def cm(robot):
 
 
 def _mpcs(robot, cm, dpass, contact, **kw):
-    # the native step covers the costs and constraints it was built with: no force-rate weight, the paper's pair
-    s = replace(MPC_PRESETS["scenario2"], contact=contact, solve_budget=0.0, collision_pairs=dpass.wall_pairs,
-                collision="paper", force_rate=0.0, native_step=True, **kw)
+    # Scenario 2's controller without the solve budget (the wall time must not cut either solve), the wall pair
+    kw = {"collision_pairs": dpass.wall_pairs, "collision": "paper", "force_rate": 0.0, **kw}
+    s = replace(MPC_PRESETS["scenario2"], contact=contact, solve_budget=0.0, native_step=True, **kw)
     q0 = dpass.spline(dpass.t_start)
     fast = ForceFeedbackMPC(robot, cm, s, q0)
     ref = ForceFeedbackMPC(robot, cm, replace(s, backend="python", native_step=False), q0)
@@ -88,19 +91,157 @@ def test_dual_warm_start_options_solve(robot, cm, dpass, dual_warm_start):
         assert out.plan is not None and np.all(np.isfinite(out.result.us))
 
 
+class _TiltedTask:
+    """The deburring pass's task with another contact direction (the references unchanged)."""
+
+    def __init__(self, task, n):
+        self._task = task
+        self.n = np.asarray(n, dtype=float) / np.linalg.norm(n)
+        self.hole = task.hole
+        self.t0, self.bounds = task.t0, task.bounds
+
+    def at(self, t):
+        return self._task.at(t)
+
+    def at_many(self, ts):
+        return self._task.at_many(ts)
+
+
+def _switch_steps(dpass, tangential=0.0, task=None):
+    """Steps across the switch into contact (pre-contact -> insertion, the weights blending from the pre-contact
+    ones, whose force rate is 0) and back out (to pre-contact), the measured arm of the deburring pass; the
+    measured force in contact has ``tangential`` x its normal part across the axis."""
+    rep = dpass.replay(period=0.002, n=6, seed=1)
+    task = task or dpass.task
+    n = task.n
+    t_perp = np.cross(n, [1.0, 0.0, 0.0])
+    t_perp /= np.linalg.norm(t_perp)
+    t_ins = task.t0 + task.bounds[INSERTION]
+    times = [t_ins - 0.004, t_ins - 0.002, t_ins + 0.002, t_ins + 0.004, t_ins + 0.05, t_ins + 0.052,
+             t_ins - 0.1, t_ins - 0.098]
+    out = []
+    for i, t in enumerate(times):
+        ref = task.at(t)
+        f_par = max(ref.f_ref, 5.0)
+        f = (f_par * n + tangential * f_par * t_perp) if ref.in_contact else np.zeros(3)
+        out.append((t, rep.q[i % 6], rep.v[i % 6], f))
+    return out
+
+
+def _assert_same_steps(fast, ref, steps, task, atol=1e-8):
+    for t, q, v, f in steps:
+        a, b = fast.compute(t, q, v, f, task), ref.compute(t, q, v, f, task)
+        assert a.plan is not None and b.plan is not None, (t, a.reason, b.reason)
+        assert a.result.iters == b.result.iters
+        np.testing.assert_allclose(a.result.xs, b.result.xs, rtol=0, atol=atol)
+        np.testing.assert_allclose(a.result.us, b.result.us, rtol=0, atol=atol)
+
+
+@pytest.mark.parametrize("force_rate", [FORCE_RATE, SCENARIO2_FORCE_RATE])
+def test_native_step_equals_the_python_path_with_the_force_rate(robot, cm, dpass, force_rate):
+    """The force-rate column of the weights (scaled to the controller's force rate) reaches the native models:
+    into contact the weights blend from the pre-contact ones (no force rate) to the insertion's."""
+    fast, ref = _mpcs(robot, cm, dpass, "3d", force_rate=force_rate)
+    steps = _switch_steps(dpass) + _steps(dpass)
+    _assert_same_steps(fast, ref, steps, dpass.task)
+    # the term is not idle where it is tested: without it the first blended contact step plans otherwise
+    t, q, v, f = steps[2]
+    assert dpass.task.at(t).in_contact and 0.0 < dpass.task.at(t).blend < 1.0
+    other, _ = _mpcs(robot, cm, dpass, "3d", force_rate=0.0)
+    with_rate, _ = _mpcs(robot, cm, dpass, "3d", force_rate=force_rate)
+    a, b = with_rate.compute(t, q, v, f, dpass.task), other.compute(t, q, v, f, dpass.task)
+    assert np.max(np.abs(a.result.us - b.result.us)) > 1e-4
+
+
+def test_native_step_equals_the_python_path_with_the_friction_cone(robot, cm, dpass):
+    """The cone's rows about the task's normal, switched on into contact and off again out of it. The measured
+    force leans 0.5 x its normal part across the axis and mu_c is 0.2, so the cone binds in contact."""
+    fast, ref = _mpcs(robot, cm, dpass, "3d", force_rate=SCENARIO2_FORCE_RATE, friction_cone=True,
+                      friction_cone_mu=0.2)
+    step = fast._native_step
+    assert step.cone_mu == pytest.approx(0.2)
+    # the hole's axis, then another one (the pyramid follows the normal)
+    tilted = _TiltedTask(dpass.task, [0.2, -0.1, 1.0])
+    steps = [(s, dpass.task) for s in _switch_steps(dpass, tangential=0.5)]
+    steps += [(s, tilted) for s in _switch_steps(dpass, tangential=0.5, task=tilted)[2:6]]
+    cone_rows = [(k, m.constraints.index(c), c) for k, m in enumerate(fast.ocp.models()) for c in m.constraints
+                 if isinstance(c, FrictionConeConstraint)]
+    assert [k for k, _, _ in cone_rows] == list(range(1, fast.N + 1))
+    for (t, q, v, f), task in steps:
+        a, b = fast.compute(t, q, v, f, task), ref.compute(t, q, v, f, task)
+        assert a.plan is not None and b.plan is not None, (t, a.reason, b.reason)
+        np.testing.assert_allclose(a.result.xs, b.result.xs, rtol=0, atol=1e-8)
+        np.testing.assert_allclose(a.result.us, b.result.us, rtol=0, atol=1e-8)
+        # the native bounds of the cone rows: ub 0 in contact, BIG in free motion
+        in_contact = dpass.task.at(t).in_contact
+        for k, _, con in cone_rows:
+            start = sum(c.ng for c in fast.ocp.models()[k].constraints[: fast.ocp.models()[k].constraints.index(con)])
+            ub = np.asarray(fast.ocp.native_models[k].g_ub)[start:start + con.ng]
+            np.testing.assert_array_equal(ub, 0.0 if in_contact else BIG)
+    assert fast.cone_violations == ref.cone_violations
+    assert fast.cone_margin_max == pytest.approx(ref.cone_margin_max, abs=1e-8)
+    # the cone binds: the same contact step without it plans otherwise
+    free, _ = _mpcs(robot, cm, dpass, "3d", force_rate=SCENARIO2_FORCE_RATE)
+    coned, _ = _mpcs(robot, cm, dpass, "3d", force_rate=SCENARIO2_FORCE_RATE, friction_cone=True,
+                     friction_cone_mu=0.2)
+    (t, q, v, f), _ = steps[2]
+    a, b = coned.compute(t, q, v, f, dpass.task), free.compute(t, q, v, f, dpass.task)
+    assert np.max(np.abs(a.result.xs[:, 14:] - b.result.xs[:, 14:])) > 1e-3
+
+
+def _wholebody_steps(dpass):
+    # the measured arm moved between steps so that the nearest pairs change (some slots are taken, some freed)
+    rep = dpass.replay(period=0.002, n=6, seed=2)
+    offsets = [np.zeros(7), np.array([0.0, 0.3, 0, 0, 0, 0, 0]), np.array([0.4, 0.0, 0, -0.3, 0, 0, 0]), np.zeros(7),
+               np.array([0, 0, 0, 0, 0, 0.5, 0]), np.zeros(7)]
+    return [(float(rep.t[i]), rep.q[i] + offsets[i], rep.v[i], rep.force_world[i]) for i in range(6)]
+
+
+def test_native_step_equals_the_python_path_with_wholebody_slots(robot, cm, dpass):
+    fast, ref = _mpcs(robot, cm, dpass, "3d", force_rate=SCENARIO2_FORCE_RATE, collision="wholebody",
+                      collision_pairs=(), collision_slots=3, collision_activation=0.3, collision_eps_body=0.01,
+                      collision_eps_tool=0.004)
+    seen = []
+    for t, q, v, f in _wholebody_steps(dpass):
+        a, b = fast.compute(t, q, v, f, dpass.task), ref.compute(t, q, v, f, dpass.task)
+        assert a.plan is not None and b.plan is not None, (t, a.reason, b.reason)
+        assert fast.ocp.collision_slots() == ref.ocp.collision_slots()
+        np.testing.assert_allclose(a.result.xs, b.result.xs, rtol=0, atol=1e-8)
+        np.testing.assert_allclose(a.result.us, b.result.us, rtol=0, atol=1e-8)
+        seen.append(tuple(fast.ocp.collision_slots()))
+    assert fast.slot_changes == ref.slot_changes >= 3 and len(set(seen)) >= 3
+    # the native sets and bounds are those the Python constraints give once they catch up
+    con = fast.ocp.collision_constraints[0]
+    cs = fast.ocp._collision_sets[0]
+    native_slots = [cs.slot(k) for k in range(len(cs))]
+    lb_native = [np.asarray(m.g_lb).copy() for m in fast.ocp.native_models]
+    fast.ocp._flush_slots()
+    assert native_slots == [None if e is None else (e[2], e[3], e[5]) for e in con.slots]
+    for m, lb in zip(fast.ocp.models(), lb_native):
+        np.testing.assert_array_equal(np.concatenate([c.lb for c in m.constraints]), lb)
+
+
 def test_node_weight_matrix_equals_the_blend():
     rng = np.random.default_rng(0)
     prev = rng.integers(0, 5, 9)
     phase = np.minimum(prev + rng.integers(0, 2, 9), 4)
     s = rng.uniform(0, 1, 9)
     W = node_weight_matrix(prev, phase, s)
+    W3 = node_weight_matrix(prev, phase, s, force_rate_scale=3.0)
+    assert W.shape == (9, len(WEIGHT_COLUMNS)) == (9, native.WEIGHT_COLUMNS)
     for k in range(9):
         w = blend(PHASE_WEIGHTS[Phase(prev[k])], PHASE_WEIGHTS[Phase(phase[k])], s[k])
         if k < 8:
             row = [w.position, w.orientation, w.normal_force, w.tangential_force, w.state_q, w.state_v,
-                   w.state_lambda, w.control]
+                   w.state_lambda, w.control, w.force_rate]
         else:
             c = w.state_terminal_scale
             row = [w.position_terminal, w.orientation_terminal, w.normal_force_terminal, w.tangential_force_terminal,
-                   c * w.state_q, c * w.state_v, c * w.state_lambda, 0.0]
+                   c * w.state_q, c * w.state_v, c * w.state_lambda, 0.0, 0.0]
         np.testing.assert_allclose(W[k], row, rtol=1e-15, atol=0)
+        np.testing.assert_allclose(W3[k], row[:-1] + [3.0 * row[-1]], rtol=1e-15, atol=0)
+    assert np.any(W[:-1, -1] > 0)
+
+
+def test_the_native_no_bound_is_the_python_one():
+    assert native.NO_BOUND == BIG

@@ -19,7 +19,7 @@ from deburr.models.errors import ConfigError
 from deburr.models.proximity import NearPair, PairRanker, assign_slots
 from deburr.models.robot import RobotModel
 from deburr.ocp import PHASE_WEIGHTS, OCPConfig, SolveResult, blend, build_ocp
-from deburr.ocp.phases import DEBURRING_WEIGHTS, FORCE_RATE, node_weight_matrix
+from deburr.ocp.phases import DEBURRING_WEIGHTS, FORCE_RATE, WEIGHT_COLUMNS, node_weight_matrix
 from deburr.task.timeline import TaskRef, TaskRefs
 
 
@@ -101,9 +101,9 @@ class MPCSettings:
     equality_qp_initial_guess: bool = False  # start each QP from the unconstrained solution (an extra pass)
     dual_warm_start: str = "keep"  # "keep" | "shift" | "reset": the ADMM duals at the start of a step
     backend: str = "native"  # "native": C++ models | "python": the Python reference models
-    # with the native backend: the whole step in one native call (else the Python path, the default). The native
-    # step does not yet carry the force-rate weights, the friction cone's switching or the whole-body slots' choice
-    # of margins, so it is refused with any of them (see __post_init__)
+    # with the native backend: the whole step in one native call (False: the Python path, the tested reference,
+    # which sets every node's references and weights from Python). Both carry the force-rate weights, the
+    # friction cone's switching and the whole-body slots (tests/control/test_native_step.py holds them equal)
     native_step: bool = False
 
     def __post_init__(self) -> None:
@@ -123,9 +123,6 @@ class MPCSettings:
             raise ConfigError(f"rho_update_interval must be an integer >= 1, got {self.rho_update_interval!r}")
         if not (self.rho > 0 and self.eps_abs >= 0):
             raise ConfigError(f"rho must be > 0 and eps_abs >= 0, got {self.rho!r}, {self.eps_abs!r}")
-        if self.native_step and (self.force_rate > 0 or self.friction_cone or self.collision == "wholebody"):
-            raise ConfigError("native_step does not support force_rate > 0, the friction cone or whole-body collision "
-                              "yet; use native_step: false (the default)")
         if not (self.rate_hz > 0 and self.horizon_s > 0 and self.n_nodes >= 1):
             raise ConfigError("MPC rate_hz, horizon_s and n_nodes must be positive")
         if self.friction_cone and self.contact != "3d":
@@ -201,8 +198,8 @@ class ForceFeedbackMPC:
         self.ocp = build_ocp(robot, collision_model, cfg, x0)
         self.N = s.n_nodes
         self._last: tuple[float, SolveResult] | None = None
-        self._weights_key: tuple | None = None
-        self.clipped_plans = 0  # plans saturated at the torque limits  # (prev_phase, phase, blend) per node of the weights in place
+        self._weights_key: tuple | None = None  # (prev_phase, phase, blend) per node of the weights in place
+        self.clipped_plans = 0  # plans saturated at the torque limits
         # friction cone: in-contact plans whose predicted force (nodes 1..N) leaves the round cone of mu_c by more
         # than CONE_TOL_N, and the largest |lambda_perp| - mu_c lambda_par seen [N]
         self.cone_violations = 0
@@ -219,7 +216,7 @@ class ForceFeedbackMPC:
         # the whole step in one native call (None: the Python path below, the tested reference)
         self._native_step = self.ocp.controller_step(TORQUE_REJECT_RATIO) if s.native_step else None
         self._node_offsets = np.arange(self.N + 1) * s.dt  # [s] node k at t + k dt
-        self._no_weights = np.zeros((0, 8))
+        self._no_weights = np.zeros((0, len(WEIGHT_COLUMNS)))
 
     # ------------------------------------------------------------------------------------------
     def select_pairs(self, q: np.ndarray, hole: str | None) -> list[int | None]:
@@ -313,7 +310,8 @@ class ForceFeedbackMPC:
         key = (refs.prev_phase.tobytes(), refs.phase.tobytes(), refs.blend.tobytes())
         W = self._no_weights
         if key != self._weights_key:  # weights change only while phases blend: skip the update otherwise
-            W = node_weight_matrix(refs.prev_phase, refs.phase, refs.blend)
+            # the force-rate column scaled to this controller's force rate, as _set_references scales the blend
+            W = node_weight_matrix(refs.prev_phase, refs.phase, refs.blend, self.settings.force_rate / FORCE_RATE)
             self._weights_key = key
         step = self._native_step
         try:
@@ -338,8 +336,16 @@ class ForceFeedbackMPC:
             return StepOutput(None, res, f"torque plan at {excess:.2f} x the limits", refs)
         self._last = (t, res)
         self.clipped_plans += int(excess > 1.0)
+        if self.ocp.cone_constraints and refs.in_contact[0]:
+            self._count_cone(xs, n / np.linalg.norm(n))
         lim = self.robot.torque_limit
         return StepOutput(TorquePlan(t, self.settings.dt, np.clip(us, -lim, lim)), res, "", refs)
+
+    def _count_cone(self, xs: np.ndarray, n: np.ndarray | None = None) -> None:
+        """The friction cone's statistics of an accepted in-contact plan (its predicted forces, nodes 1..N)."""
+        margin = self.ocp.predicted_cone_margin(xs, n)
+        self.cone_margin_max = max(self.cone_margin_max, margin)
+        self.cone_violations += int(margin > CONE_TOL_N)
 
     def compute(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task) -> StepOutput:
         """Solve from the measured state at time t; return the torque plan, or None with a reason."""
@@ -354,7 +360,5 @@ class ForceFeedbackMPC:
         xs, us = self._warm_start(t, x0)
         out = checked_plan(self, t, lambda: self.ocp.solve(x0, xs, us), refs)
         if out.plan is not None and self.ocp.cone_constraints and refs[0].in_contact:
-            margin = self.ocp.predicted_cone_margin(out.result.xs)
-            self.cone_margin_max = max(self.cone_margin_max, margin)
-            self.cone_violations += int(margin > CONE_TOL_N)
+            self._count_cone(out.result.xs)
         return out

@@ -233,6 +233,8 @@ class OCP:
         self._set_rho(config.rho)
         self.solver.with_callbacks = False
         self._step = None  # the native controller step, built on first use (controller_step())
+        # whole-body slots handed to the native step and not yet written into the Python constraints: (slots, eps)
+        self._pending_slots: tuple | None = None
         self.last: SolveResult | None = None
         x_ref = np.tile(x0, (self.N + 1, 1))
         self.set_references(x_ref=x_ref)
@@ -247,10 +249,11 @@ class OCP:
 
     def controller_step(self, reject_ratio: float = float("inf")):
         """The native :class:`ControllerStep` of this problem (native backend only; None otherwise): one call per
-        controller step sets the contact, references and weights in the native models and solves. It then owns
-        the parameters: the Python node terms keep the values they had (use set_references / set_phase_weights
-        to write all parameters from Python again). A solution whose torque exceeds ``reject_ratio`` x the limits is
-        rejected (not kept for the next warm start)."""
+        controller step sets the contact, references, weights and the friction cone's rows in the native models and
+        solves; :meth:`set_collision_slots` then hands the whole-body slots to it as arrays. It owns the parameters:
+        the Python node terms keep the values they had (use set_references / set_phase_weights to write all
+        parameters from Python again). A solution whose torque exceeds ``reject_ratio`` x the limits is rejected:
+        the next step warm-starts from the last accepted one."""
         if self.native_models is None:
             return None
         if self._step is None:
@@ -260,6 +263,8 @@ class OCP:
                                                    np.asarray(self.robot.torque_limit, float), float(reject_ratio))
             self._step.dual_warm_start = {"keep": native_ext.DUALS_KEEP, "shift": native_ext.DUALS_SHIFT,
                                           "reset": native_ext.DUALS_RESET}[self.config.dual_warm_start]
+            if self.cone_constraints:
+                self._step.set_friction_cone(float(self.config.friction_cone_mu))
         return self._step
 
     # ---------------------------------------------------------------------------------------------
@@ -334,14 +339,15 @@ class OCP:
                 if self.native_models is not None:
                     self._native.push_params(models[k], self.native_models[k])
 
-    def predicted_cone_margin(self, xs: np.ndarray | None = None) -> float:
+    def predicted_cone_margin(self, xs: np.ndarray | None = None, n: np.ndarray | None = None) -> float:
         """max over nodes 1..N of |lambda_perp| - mu_c lambda_par [N] of the predicted forces (``xs``, default the
-        last solve): <= 0 when every predicted force is inside the round cone of mu_c; nan without a cone."""
+        last solve) about the unit contact direction ``n`` (default the dynamics' normal): <= 0 when every predicted
+        force is inside the round cone of mu_c; nan without a cone."""
         if not self.cone_constraints:
             return float("nan")
         xs = self.last.xs if xs is None else np.asarray(xs)
         lam = xs[1:, self.nx - self.m:]
-        n = self.dyn.n
+        n = self.dyn.n if n is None else np.asarray(n, dtype=float)
         par = lam @ n
         perp = np.linalg.norm(lam - par[:, None] * n[None, :], axis=1)
         return float(np.max(perp - self.config.friction_cone_mu * par))
@@ -351,21 +357,50 @@ class OCP:
         models (no-op for the Python backend)."""
         if self.native_models is None:
             return
+        self._flush_slots()
         self._native.push_dynamics(self.dyn, self.dyn.native)
         for model, nmodel in zip(self.models(), self.native_models):
             self._native.push_params(model, nmodel)
 
     def collision_slots(self) -> list[int | None]:
         """Pair index (in the collision model's collisionPairs) held by each assignable collision slot."""
+        if self._pending_slots is not None:
+            return list(self._pending_slots[0])
         return self.collision_constraints[0].slot_pairs() if self.collision_constraints else []
 
     def set_collision_slots(self, slots, eps=None) -> None:
         """Put pairs into the assignable collision slots of every node: ``slots`` has one entry per slot, a
         pair index or None (an empty slot: a zero row with infinite bounds); ``eps`` [m] per slot (None: the
-        configured margin). Nothing is rebuilt: the constraint dimension stays the same."""
+        configured margin). Nothing is rebuilt: the constraint dimension stays the same. Once the native
+        controller step exists (:meth:`controller_step`) the slots go to it in one call (pair indices and margins
+        as arrays: its collision sets and the rows' bounds on every node); the Python constraints catch up only
+        when the Python side writes the parameters again (set_references, set_phase_weights, solve)."""
         if not self.collision_constraints or self.collision_constraints[0].n_slots == 0:
             raise ConfigError("set_collision_slots: this OCP has no assignable collision slots (collision_slots=0)")
         slots = list(slots)
+        con0 = self.collision_constraints[0]
+        if len(slots) != con0.n_slots:
+            raise ConfigError(f"set_collision_slots needs {con0.n_slots} entries (pair index or None), got {len(slots)}")
+        if self._step is not None:
+            eps_arr = np.full(len(slots), con0.eps) if eps is None else np.asarray(eps, dtype=float).reshape(-1)
+            n_pairs = len(con0.gm.collisionPairs)
+            idx = np.array([-1 if p is None else int(p) for p in slots], dtype=np.int32)
+            if eps_arr.shape != (len(slots),) or np.any(idx >= n_pairs):
+                raise ConfigError(f"set_collision_slots: {len(slots)} margins and pair indices below {n_pairs} needed")
+            self._step.set_collision_slots(idx, eps_arr)
+            self._pending_slots = (slots, eps_arr.tolist())
+            return
+        self._pending_slots = None
+        self._write_slots(slots, eps)
+
+    def _flush_slots(self) -> None:
+        """Write slots handed only to the native step into the Python constraints (and the native bounds again)."""
+        if self._pending_slots is not None:
+            slots, eps = self._pending_slots
+            self._pending_slots = None
+            self._write_slots(slots, eps)
+
+    def _write_slots(self, slots, eps) -> None:
         for con in self.collision_constraints:
             con.set_slots(slots, eps)
         for model in self.models():
@@ -406,6 +441,7 @@ class OCP:
             raise ConfigError(f"warm start needs {self.N + 1} states and {self.N} controls, "
                               f"got {len(xs_init)} and {len(us_init)}")
         xs_init[0] = x0.copy()
+        self._flush_slots()
         self._sync_cone()
         if self.native_models is not None:
             self._native.push_dynamics(self.dyn, self.dyn.native)  # also catches parameters written directly on self.dyn

@@ -171,22 +171,25 @@ def blend(a: PhaseWeights, b: PhaseWeights, s: float) -> PhaseWeights:
     return replace(a, **{f.name: (1.0 - t) * getattr(a, f.name) + t * getattr(b, f.name) for f in fields(a)})
 
 
-# Columns of the per-node weight matrix (:func:`node_weight_matrix`), the order the native controller step reads:
-# position, orientation, normal force, tangential force, state q, state v, state lambda, control.
+# Columns of the per-node weight matrix (:func:`node_weight_matrix`), the order the native controller step reads
+# (csrc/native_step.hpp, WeightColumn): position, orientation, normal force, tangential force, state q, state v,
+# state lambda, control, force rate.
 WEIGHT_COLUMNS = ("position", "orientation", "normal_force", "tangential_force", "state_q", "state_v",
-                  "state_lambda", "control")
+                  "state_lambda", "control", "force_rate")
 _FIELD_NAMES = tuple(f.name for f in fields(PhaseWeights))
 # (5 phases, fields) table of PHASE_WEIGHTS, in Phase order
 _PHASE_TABLE = np.array([[getattr(PHASE_WEIGHTS[p], name) for name in _FIELD_NAMES] for p in Phase])
 _COL = {name: i for i, name in enumerate(_FIELD_NAMES)}
 
 
-def node_weight_matrix(prev_phase, phase, s) -> np.ndarray:
-    """The weights of N+1 nodes as an (N+1, 8) matrix (columns :data:`WEIGHT_COLUMNS`), vectorised.
+def node_weight_matrix(prev_phase, phase, s, force_rate_scale: float = 1.0) -> np.ndarray:
+    """The weights of N+1 nodes as an (N+1, 9) matrix (columns :data:`WEIGHT_COLUMNS`), vectorised.
 
     Node k uses ``blend(PHASE_WEIGHTS[prev_phase[k]], PHASE_WEIGHTS[phase[k]], s[k])`` as
     :meth:`deburr.ocp.builder.NodeTerms.apply` applies it: the running rates on rows 0..N-1, the terminal
-    weights on row N (state: ``state_terminal_scale`` x the rates; no control term)."""
+    weights on row N (state: ``state_terminal_scale`` x the rates; no control and no force-rate term). The
+    force-rate column is multiplied by ``force_rate_scale`` (a controller's force rate / :data:`FORCE_RATE`, as
+    :class:`deburr.control.mpc.ForceFeedbackMPC` scales the blended weights)."""
     prev_phase, phase = np.asarray(prev_phase, dtype=int), np.asarray(phase, dtype=int)
     s = np.asarray(s, dtype=float)
     if np.any(~np.isfinite(s)) or np.any(s < 0.0) or np.any(s > 1.0):
@@ -200,5 +203,7 @@ def node_weight_matrix(prev_phase, phase, s) -> np.ndarray:
     scale = last[_COL["state_terminal_scale"]]
     W[-1] = [last[_COL["position_terminal"]], last[_COL["orientation_terminal"]], last[_COL["normal_force_terminal"]],
              last[_COL["tangential_force_terminal"]], scale * last[_COL["state_q"]], scale * last[_COL["state_v"]],
-             scale * last[_COL["state_lambda"]], 0.0]
+             scale * last[_COL["state_lambda"]], 0.0, 0.0]
+    if force_rate_scale != 1.0:
+        W[:-1, -1] *= force_rate_scale
     return W
