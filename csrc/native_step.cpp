@@ -292,6 +292,16 @@ void ControllerStep::warm_start(double t, const VectorXd& x0) {
   }
 }
 
+void ControllerStep::restore_duals() {
+  std::vector<VectorXd>& y = solver_->y_;
+  if (has_prev_ && y_prev_.size() == y.size()) {
+    for (std::size_t k = 0; k < y.size(); ++k)
+      if (y[k].size() == y_prev_[k].size()) y[k] = y_prev_[k];
+  } else {
+    for (VectorXd& yk : y) yk.setZero();  // the solver's own start
+  }
+}
+
 bool ControllerStep::solve(const VectorXd& x0, std::size_t max_iters) {
   solver_->get_problem()->set_x0(x0);
   xs_init_[0] = x0;
@@ -341,20 +351,21 @@ int ControllerStep::step(double t, const VectorXd& x_meas, bool contact, const M
   if (dual_warm_start == DUALS_RESET)
     for (VectorXd& y : solver_->y_) y.setZero();
   warm_start(t, x0);
+  // a rejected solution is not kept: the next step starts again from the last accepted one and its duals
   try {
     solve(x0, max_iters);
   } catch (...) {
-    has_prev_ = false;
+    restore_duals();
     throw;
   }
   if (!(xs.allFinite() && us.allFinite())) {
-    has_prev_ = false;
+    restore_duals();
     excess = std::numeric_limits<double>::quiet_NaN();
     return STEP_NON_FINITE;
   }
   excess = (us.array().abs().rowwise() / torque_limit.transpose().array()).maxCoeff();
   if (excess > reject_ratio) {
-    has_prev_ = false;
+    restore_duals();
     return STEP_TORQUE_EXCESS;
   }
   has_prev_ = true;

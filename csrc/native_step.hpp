@@ -3,9 +3,11 @@
 //   the contact on/off and its anchor from the measured state, the per-node references (the tip
 //   reference moved along the axis to f_ref / K beyond the anchor), the phase weights (only when
 //   given), the friction cone's rows about the normal (on in contact, off in free motion), the warm
-//   start shifted by the time since the last kept solution, the CSQP solve and the verdict on its
+//   start shifted by the time since the last accepted solution, the CSQP solve and the verdict on its
 //   result (finite, torque within reject_ratio x the limits). The whole-body collision slots are set
 //   apart (set_collision_slots), when the controller's choice of pairs changes.
+// A rejected solution leaves no trace: the next step warm-starts from the last accepted one (shifted by
+// the time since it) and the solver's ADMM duals go back to that solve's.
 // The parameters live in the native models; Python passes arrays and reads the solution back.
 #pragma once
 
@@ -102,6 +104,7 @@ class ControllerStep {
  private:
   void warm_start(double t, const VectorXd& x0);
   void update_cone(bool contact, const Vector3d& n);
+  void restore_duals();  // the duals of the last accepted solve (zero before the first)
   struct Rows {  // one node's constraint: model index, constraint index, its first row of g, its rows
     std::size_t model;
     std::size_t index;

@@ -9,6 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+import deburr.control.mpc as mpc_module
 from deburr.bench.replay import deburring_pass
 from deburr.control.mpc import ForceFeedbackMPC
 from deburr.models.geometry import build_collision_model
@@ -219,6 +220,46 @@ def test_native_step_equals_the_python_path_with_wholebody_slots(robot, cm, dpas
     assert native_slots == [None if e is None else (e[2], e[3], e[5]) for e in con.slots]
     for m, lb in zip(fast.ocp.models(), lb_native):
         np.testing.assert_array_equal(np.concatenate([c.lb for c in m.constraints]), lb)
+
+
+@pytest.mark.parametrize("native_step", [True, False])
+def test_a_rejected_plan_leaves_no_trace(robot, cm, dpass, native_step, monkeypatch):
+    """After a rejected plan the next step warm-starts from the last accepted one, shifted, with its duals (the
+    cone binds, so they are not zero): it solves exactly as if the rejected step had not happened, not from a
+    cold start (which used to cascade into rejections with a small QP cap)."""
+    kw = {"force_rate": SCENARIO2_FORCE_RATE, "friction_cone": True, "friction_cone_mu": 0.2}
+    steps = _switch_steps(dpass, tangential=0.5)[2:5]  # three contact steps, the cone binding
+    rejecting, _ = _mpcs(robot, cm, dpass, "3d", **kw)
+    clean, _ = _mpcs(robot, cm, dpass, "3d", **kw)
+    cold, _ = _mpcs(robot, cm, dpass, "3d", **kw)
+    if not native_step:
+        rejecting, clean, cold = (ForceFeedbackMPC(robot, cm, replace(m.settings, native_step=False),
+                                                   dpass.spline(dpass.t_start)) for m in (rejecting, clean, cold))
+    (t0, q0, v0, f0), (t1, q1, v1, f1), (t2, q2, v2, f2) = steps
+    assert rejecting.compute(t0, q0, v0, f0, dpass.task).plan is not None
+    duals = [np.array(y) for y in rejecting.ocp.solver.y]
+    assert max(np.max(np.abs(y)) for y in duals if y.size) > 1e-6
+    # a rejection of step 1 (every plan counts as beyond the torque limits)
+    if native_step:
+        rejecting._native_step.reject_ratio = 0.0
+    else:
+        monkeypatch.setattr(mpc_module, "TORQUE_REJECT_RATIO", 0.0)
+    out = rejecting.compute(t1, q1, v1, f1, dpass.task)
+    assert out.plan is None and "torque plan" in out.reason
+    if native_step:
+        rejecting._native_step.reject_ratio = mpc_module.TORQUE_REJECT_RATIO
+    else:
+        monkeypatch.undo()
+    assert rejecting._last[0] == t0  # the last accepted plan is kept
+    a = rejecting.compute(t2, q2, v2, f2, dpass.task)
+    assert clean.compute(t0, q0, v0, f0, dpass.task).plan is not None
+    b = clean.compute(t2, q2, v2, f2, dpass.task)
+    assert a.plan is not None and b.plan is not None
+    np.testing.assert_allclose(a.result.xs, b.result.xs, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.result.us, b.result.us, rtol=0, atol=1e-12)
+    # which is not what a cold start gives
+    c = cold.compute(t2, q2, v2, f2, dpass.task)
+    assert np.max(np.abs(c.result.us - b.result.us)) > 1e-6
 
 
 def test_node_weight_matrix_equals_the_blend():

@@ -259,7 +259,8 @@ class ClassicalMPC:
                                     running_scale=self.running_scale)
         self.ocp.configure_solver(s.max_qp_iters,
                                   max_solve_time=s.solve_budget * s.period if s.solve_budget > 0 else float("inf"))
-        self._last: tuple[float, SolveResult] | None = None
+        self._last: tuple[float, SolveResult] | None = None  # the last accepted solve (the next warm start)
+        self._last_duals: list | None = None  # its ADMM duals
         self._weights_key: tuple | None = None
         self.clipped_plans = 0
         self.cone_violations = 0  # no force prediction: nothing to count (interface of ForceFeedbackMPC)
@@ -303,7 +304,8 @@ class ClassicalMPC:
         else:
             t_prev, res = self._last
             xs, us = shifted_warm_start(t, t_prev, res.xs, res.us, self.settings.dt, x0)
-        return checked_plan(self, t, lambda: self.ocp.solve(x0, xs, us, self.settings.max_sqp_iters), refs)
+        return checked_plan(self, t, lambda: self.ocp.solve(x0, xs, us, self.settings.max_sqp_iters), refs,
+                            self.ocp.solver)
 
 
 CONTROLLERS = ("ffmpc", "classical")

@@ -148,27 +148,46 @@ class StepOutput:
     refs: list = field(default_factory=list)
 
 
-def checked_plan(ctrl, t: float, solve, refs) -> StepOutput:
+def checked_plan(ctrl, t: float, solve, refs, solver=None) -> StepOutput:
     """The verdict on a solve, shared by the controllers: ``solve()`` (-> SolveResult) raising, a non-finite
-    solution or a plan beyond :data:`TORQUE_REJECT_RATIO` x the torque limits gives no plan (and no warm start for
-    the next step: ``ctrl._last = None``); otherwise ``ctrl._last = (t, result)`` and the plan, saturated at the limits
-    (an iterate stopped by the time budget may overshoot them a little; counted in ``ctrl.clipped_plans``)."""
+    solution or a plan beyond :data:`TORQUE_REJECT_RATIO` x the torque limits gives no plan; otherwise
+    ``ctrl._last = (t, result)`` and the plan, saturated at the limits (an iterate stopped by the time budget may
+    overshoot them a little; counted in ``ctrl.clipped_plans``).
+
+    A rejected solve leaves no trace: ``ctrl._last`` keeps the last accepted (t, result), so the next step
+    warm-starts from that solution shifted by the time since it (not from a cold start, from which a small QP cap
+    did not recover: one rejection cascaded into thousands), and the ADMM duals of ``solver`` (a CSQP, when given)
+    go back to those of the accepted solve (zero before the first), where mim-solvers would keep the rejected
+    solve's."""
     try:
         res = solve()
     except (RuntimeError, ValueError, ArithmeticError) as exc:
-        ctrl._last = None
+        _restore_duals(ctrl, solver)
         return StepOutput(None, None, f"solver error: {exc}", refs)
     if not res.ok:
-        ctrl._last = None
+        _restore_duals(ctrl, solver)
         return StepOutput(None, res, "non-finite solution", refs)
     lim = ctrl.robot.torque_limit
     excess = float(np.max(np.abs(res.us) / lim))
     if excess > TORQUE_REJECT_RATIO:
-        ctrl._last = None
+        _restore_duals(ctrl, solver)
         return StepOutput(None, res, f"torque plan at {excess:.2f} x the limits", refs)
     ctrl._last = (t, res)
+    if solver is not None:
+        ctrl._last_duals = [np.array(y) for y in solver.y]
     ctrl.clipped_plans += int(excess > 1.0)
     return StepOutput(TorquePlan(t, ctrl.settings.dt, np.clip(res.us, -lim, lim)), res, "", refs)
+
+
+def _restore_duals(ctrl, solver) -> None:
+    """The ADMM duals of ``solver`` back to those of ``ctrl``'s last accepted solve (zero before the first)."""
+    if solver is None:
+        return
+    kept = getattr(ctrl, "_last_duals", None) if ctrl._last is not None else None
+    current = [np.asarray(y) for y in solver.y]
+    if kept is None or [y.shape for y in kept] != [y.shape for y in current]:
+        kept = [np.zeros_like(y) for y in current]
+    solver.y = kept
 
 
 class ForceFeedbackMPC:
@@ -197,7 +216,8 @@ class ForceFeedbackMPC:
         x0 = np.concatenate([q0, np.zeros(7), np.zeros(self.m)])
         self.ocp = build_ocp(robot, collision_model, cfg, x0)
         self.N = s.n_nodes
-        self._last: tuple[float, SolveResult] | None = None
+        self._last: tuple[float, SolveResult] | None = None  # the last accepted solve (the next warm start)
+        self._last_duals: list | None = None  # its ADMM duals (Python path)
         self._weights_key: tuple | None = None  # (prev_phase, phase, blend) per node of the weights in place
         self.clipped_plans = 0  # plans saturated at the torque limits
         # friction cone: in-contact plans whose predicted force (nodes 1..N) leaves the round cone of mu_c by more
@@ -319,7 +339,8 @@ class ForceFeedbackMPC:
                                refs.R_ref.reshape(self.N + 1, 9), refs.f_ref, x_ref, n, W,
                                int(self.settings.max_sqp_iters))
         except (RuntimeError, ValueError, ArithmeticError) as exc:
-            self._last = None
+            # as checked_plan: the last accepted solution and its duals stay the next warm start (the native step
+            # restored them); the weights are written again
             self._weights_key = None
             return StepOutput(None, None, f"solver error: {exc}", refs)
         xs, us = step.xs, step.us
@@ -327,12 +348,12 @@ class ForceFeedbackMPC:
                           cost=float(step.cost), ok=status != self._step_non_finite, converged=bool(step.converged),
                           time_ms=float(step.time_ms))
         self.ocp.last = res
+        # a rejected solution: self._last (and, in the native step, the warm start and the duals) stay those of the
+        # last accepted one, as in checked_plan
         if status == self._step_non_finite:
-            self._last = None
             return StepOutput(None, res, "non-finite solution", refs)
         excess = float(step.excess)
         if status != self._step_ok:
-            self._last = None
             return StepOutput(None, res, f"torque plan at {excess:.2f} x the limits", refs)
         self._last = (t, res)
         self.clipped_plans += int(excess > 1.0)
@@ -358,7 +379,7 @@ class ForceFeedbackMPC:
         refs = self._set_references(t, q, v, force_world, task)
         x0 = self.x0(q, v, force_world if refs[0].in_contact else np.zeros(3))
         xs, us = self._warm_start(t, x0)
-        out = checked_plan(self, t, lambda: self.ocp.solve(x0, xs, us), refs)
+        out = checked_plan(self, t, lambda: self.ocp.solve(x0, xs, us), refs, self.ocp.solver)
         if out.plan is not None and self.ocp.cone_constraints and refs[0].in_contact:
             self._count_cone(out.result.xs)
         return out
