@@ -25,6 +25,11 @@ class TorquePlan:
         if self.us.ndim != 2 or not np.all(np.isfinite(self.us)):
             raise ValueError("a torque plan must be a finite (N, nu) array")
 
+    @property
+    def t_end(self) -> float:
+        """[s] end of the plan's horizon (its last torque spans the last node interval)."""
+        return self.t_solve + len(self.us) * self.dt
+
     def torque(self, t: float) -> np.ndarray:
         s = (t - self.t_solve) / self.dt
         if s <= 0.0:

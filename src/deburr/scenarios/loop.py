@@ -10,8 +10,11 @@ Per physics step (1 ms) (besides the seat, checked every step by :class:`~deburr
    missed and counted, and the next solve starts when this one is done;
 3. apply the active plan, linearly interpolated at 1 kHz, through a torque-rate limiter (1000 N m/s,
    libfranka's limit; the steps it acted on are counted); a failed, non-finite or out-of-limit
-   solve never reaches the motors: the safe hold (gravity compensation + damping) takes over,
-   is counted, and the MPC retries at its next tick.
+   solve never reaches the motors (it is counted as a fallback) and the MPC retries at its next tick:
+   the last accepted plan runs on while its horizon lasts (as it would between two solves), and only
+   beyond it the safe hold (gravity compensation + damping) takes over. (Holding at once stopped the
+   arm while its reference moved on, so the next plans asked for more than the torque limits and were
+   rejected in turn.)
 
 Every ``clearance_every`` steps (10 ms) the loop also measures the world's smallest robot-scene
 clearance and, given a collision model, the signed distance of each of ``clearance_pairs`` (by
@@ -136,12 +139,13 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
             pending = (step + delay, out.plan)
             next_solve = step + max(period_steps, delay)
         if pending is not None and step >= pending[0]:
-            plan = pending[1]
-            pending = None
-            if plan is None:
-                hold.engage(q_good)
-            else:
+            if pending[1] is not None:
+                plan = pending[1]
                 hold.release()
+            pending = None  # a rejected solve: the last accepted plan runs on while its horizon lasts
+        if plan is not None and t >= plan.t_end - 1e-12:
+            plan = None  # no accepted plan covers t: hold where the arm is
+            hold.engage(q_good)
         tau = limiter(plan.torque(t) if plan is not None else hold.torque(q_good, v_good))
         # -- record (state of this step, before it advances) ----------------------------------
         ref = task.at(t)
