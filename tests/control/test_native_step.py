@@ -11,7 +11,7 @@ import pytest
 
 import deburr.control.mpc as mpc_module
 from deburr.bench.replay import deburring_pass
-from deburr.control.mpc import ForceFeedbackMPC
+from deburr.control.mpc import ForceFeedbackMPC, MPCSettings
 from deburr.models.geometry import build_collision_model
 from deburr.models.scene import load_scene
 from deburr.ocp.constraints import BIG, FrictionConeConstraint
@@ -260,6 +260,14 @@ def test_a_rejected_plan_leaves_no_trace(robot, cm, dpass, native_step, monkeypa
     # which is not what a cold start gives
     c = cold.compute(t2, q2, v2, f2, dpass.task)
     assert np.max(np.abs(c.result.us - b.result.us)) > 1e-6
+
+
+def test_native_step_is_the_default_and_takes_every_feature():
+    s = MPCSettings()
+    assert s.native_step
+    assert all(p.native_step for p in MPC_PRESETS.values())
+    # nothing refused any more: the force rate, the cone and the whole-body slots together
+    replace(s, force_rate=1e-3, friction_cone=True, collision="wholebody")
 
 
 def test_node_weight_matrix_equals_the_blend():

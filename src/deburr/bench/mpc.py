@@ -39,7 +39,6 @@ from deburr.models.geometry import build_collision_model
 from deburr.models.mujoco_world import WorldParams
 from deburr.models.robot import FOREARM, Q_HOME, build_robot
 from deburr.models.scene import load_scene
-from deburr.ocp import build_ocp
 from deburr.scenarios.config import MPC_PRESETS
 from deburr.scenarios.loop import run_closed_loop
 from deburr.scenarios.scenario1 import WALL_TAG
@@ -170,14 +169,7 @@ def _mpc(dp: DeburringPass, cm, cfg: BenchConfig, q0: np.ndarray, backend: str,
     """ForceFeedbackMPC of the configuration, its OCP on the requested backend, tolerance per SQP mode."""
     settings = replace(mpc_settings(cfg.settings), contact=cfg.contact,
                        collision_pairs=dp.wall_pairs if cfg.collision else ())
-    if backend == "native":
-        mpc = ForceFeedbackMPC(dp.robot, cm if cfg.collision else None, settings, q0)
-    else:
-        # ForceFeedbackMPC always asks build_ocp for the default (native) backend: rebuild its OCP on Python models
-
-        mpc = ForceFeedbackMPC(dp.robot, cm if cfg.collision else None, settings, q0)
-        mpc.ocp = build_ocp(dp.robot, cm if cfg.collision else None, replace(mpc.ocp.config, backend=backend),
-                            mpc.ocp.problem.x0)
+    mpc = ForceFeedbackMPC(dp.robot, cm if cfg.collision else None, replace(settings, backend=backend), q0)
     mpc.ocp.solver.termination_tolerance = cfg.tolerance
     set_threads(mpc.ocp.problem, threads)
     return mpc

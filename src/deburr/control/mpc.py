@@ -101,10 +101,11 @@ class MPCSettings:
     equality_qp_initial_guess: bool = False  # start each QP from the unconstrained solution (an extra pass)
     dual_warm_start: str = "keep"  # "keep" | "shift" | "reset": the ADMM duals at the start of a step
     backend: str = "native"  # "native": C++ models | "python": the Python reference models
-    # with the native backend: the whole step in one native call (False: the Python path, the tested reference,
-    # which sets every node's references and weights from Python). Both carry the force-rate weights, the
-    # friction cone's switching and the whole-body slots (tests/control/test_native_step.py holds them equal)
-    native_step: bool = False
+    # with the native backend: the whole step in one native call (the default; False: the Python path, the tested
+    # reference, which sets every node's references and weights from Python). Both carry the force-rate weights,
+    # the friction cone's switching and the whole-body slots (tests/control/test_native_step.py holds them equal);
+    # with backend="python" (or without the compiled extension) the Python path serves
+    native_step: bool = True
 
     def __post_init__(self) -> None:
         if self.contact not in ("1d", "3d"):

@@ -45,11 +45,14 @@ from deburr.task.timeline import TaskTiming
 # alone, tip on the plate 8 mm off its seat) diverged at insertion (joint speed 1.8x the limit), at 1e-3 it
 # held 30 N (RMSE 1.18 N), hole 1 1.68 N; five holes in turn (ideal timing): 1.76 / 15.9 / 27.9 / 1.39 /
 # 1.37 N.
+# Both take the whole controller step in one native call (native_step, MPCSettings' default; README, "The controller
+# step in one native call").
 SCENARIO2_FORCE_RATE = 1e-3
 MPC_PRESETS: dict[str, MPCSettings] = {
-    "scenario1": MPCSettings(),
+    "scenario1": MPCSettings(native_step=True),
     "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, max_qp_iters=25, rho_update_interval=25,
-                         equality_qp_initial_guess=True, force_rate=SCENARIO2_FORCE_RATE, collision="wholebody"),
+                         equality_qp_initial_guess=True, force_rate=SCENARIO2_FORCE_RATE, collision="wholebody",
+                         native_step=True),
 }
 
 SECTIONS = ("mpc", "world", "sensor", "timing")
