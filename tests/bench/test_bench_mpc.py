@@ -77,3 +77,12 @@ def test_sixteen_configurations_and_selection():
 def test_bad_flags_exit_cleanly(capsys):
     assert main(["bench", "mpc", "--steps", "0"]) == 2
     assert "steps" in capsys.readouterr().err
+
+
+def test_both_step_paths(tmp_path):
+    path = tmp_path / "paths.json"
+    assert main(["bench", "mpc", "--quick", "--steps", "3", "--configs", "3d-wall-scenario2-fixed3", "--paths",
+                 "native,python", "--json", str(path)]) == 0
+    r = json.loads(path.read_text())
+    assert [c["path"] for c in r["configs"]] == ["native", "python"]
+    assert all(c["sqp_iters_mean"] == 3.0 for c in r["configs"])

@@ -63,3 +63,22 @@ def test_baseline_collision_residual_is_the_signed_distance(robot):
         fd = np.column_stack([(residual(q + h * e)[0] - residual(q - h * e)[0]) / (2 * h) for e in np.eye(7)])
         np.testing.assert_allclose(Rx[:, :7], fd, atol=1e-5)
         assert np.all(Rx[:, 7:] == 0)
+
+
+def test_scaling_measures_both_step_paths_interleaved(tmp_path):
+    path = tmp_path / "paths.json"
+    assert main(["bench", "mpc", "--scaling", "--quick", "--paths", "native,python", "--pairs", "1", "--nodes", "5",
+                 "--json", str(path)]) == 0
+    r = json.loads(path.read_text())
+    assert r["paths"] == ["native", "python"]
+    soft = [c for c in r["configs"] if c["contact"] == "3d"]
+    assert sorted(c["path"] for c in soft) == ["native", "python"]
+    assert all(c["pairs"] == 1 and c["nodes"] == 5 for c in r["configs"])
+    assert len([c for c in r["configs"] if c["contact"] == "rigid"]) == 1
+
+
+@pytest.mark.parametrize("flags", [["--paths", "cuda"], ["--pairs", "a,b"], ["--settings", "scenario9"],
+                                   ["--nodes", "0"]])
+def test_scaling_flags_are_checked(flags, capsys):
+    assert main(["bench", "mpc", "--scaling", "--quick", *flags]) == 2
+    assert flags[0] in capsys.readouterr().err

@@ -6,15 +6,44 @@ import argparse
 import json
 from pathlib import Path
 
+from deburr.models.errors import ConfigError
 from deburr.models.inputs import check_writable_file, nonneg_int, positive_float, positive_int, seed_int
 
 
+def _int_list(text: str, what: str) -> tuple[int, ...]:
+    try:
+        out = tuple(int(p) for p in text.split(",") if p.strip())
+    except ValueError:
+        raise ConfigError(f"{what} must be comma-separated integers, got {text!r}") from None
+    if not out or any(v < 0 for v in out):
+        raise ConfigError(f"{what} must be comma-separated integers >= 0, got {text!r}")
+    return out
+
+
+def _name_list(text: str, allowed, what: str) -> tuple[str, ...]:
+    out = tuple(p.strip() for p in text.split(",") if p.strip())
+    bad = [p for p in out if p not in allowed]
+    if not out or bad:
+        raise ConfigError(f"{what} must be comma-separated names out of {list(allowed)}, got {text!r}")
+    return out
+
+
 def _cmd_bench_scaling(args) -> int:
+    from deburr.bench.mpc import PATHS, SETTINGS
     from deburr.bench.scaling import plot_scaling, run_scaling
 
     steps = args.steps if args.steps is not None else (3 if args.quick else 100)
     kw = {"pairs": (0, 1), "nodes": (10,), "settings": ("scenario2",)} if args.quick else {}
-    result = run_scaling(steps=steps, warmup=2 if args.quick else 10, seed=args.seed, **kw)
+    if args.pairs is not None:
+        kw["pairs"] = _int_list(args.pairs, "--pairs")
+    if args.nodes is not None:
+        kw["nodes"] = _int_list(args.nodes, "--nodes")
+        if 0 in kw["nodes"]:
+            raise ConfigError("--nodes must be >= 1")
+    if args.settings is not None:
+        kw["settings"] = _name_list(args.settings, SETTINGS, "--settings")
+    paths = _name_list(args.paths, PATHS, "--paths")
+    result = run_scaling(steps=steps, warmup=2 if args.quick else 10, seed=args.seed, paths=paths, **kw)
     figure = Path(args.figure) if args.figure else (Path(args.json).with_suffix(".png") if args.json
                                                     else Path("bench_scaling.png"))
     if args.json:
@@ -33,15 +62,18 @@ def _cmd_bench_scaling(args) -> int:
 def _cmd_bench_mpc(args) -> int:
     if args.scaling:
         return _cmd_bench_scaling(args)
-    from deburr.bench.mpc import run_benchmark, select_configs
+    from deburr.bench.mpc import PATHS, run_benchmark, select_configs
 
+    if args.pairs is not None or args.nodes is not None or args.settings is not None:
+        raise ConfigError("--pairs, --nodes and --settings go with --scaling")
+    paths = _name_list(args.paths, PATHS, "--paths")
     if args.json:
         check_writable_file(args.json, "--json")
     steps = args.steps if args.steps is not None else (10 if args.quick else 300)
     warmup = 3 if args.quick else 10
     rtf_duration = args.loop_duration if args.loop_duration is not None else (0.05 if args.quick else 2.0)
     result = run_benchmark(steps=steps, warmup=warmup, backend=args.backend, configs=select_configs(args.configs),
-                           rtf_duration=rtf_duration, seed=args.seed, threads=args.threads)
+                           rtf_duration=rtf_duration, seed=args.seed, threads=args.threads, paths=paths)
     if args.json:
         path = Path(args.json)
         if path.parent != Path(""):
@@ -78,6 +110,16 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
                    help="instead: whole-step p50/p99 against collision pairs (0, 1, 4, 8, 16) and nodes (10, 15, 30, "
                         "50), Scenario 1 and 2 settings, 3D, exactly 3 SQP, the rigid baseline with the same pairs "
                         "(default 100 steps per configuration); writes a PNG figure")
+    m.add_argument("--paths", default="native", metavar="LIST",
+                   help="controller step paths, comma-separated: native (the whole step in one native call, the "
+                        "default) and/or python (the per-node Python path); with --scaling, several are interleaved "
+                        "step by step")
+    m.add_argument("--pairs", default=None, metavar="LIST",
+                   help="--scaling: numbers of collision pairs, comma-separated (default 0,1,4,8,16)")
+    m.add_argument("--nodes", default=None, metavar="LIST",
+                   help="--scaling: numbers of nodes, comma-separated (default 10,15,30,50)")
+    m.add_argument("--settings", default=None, metavar="LIST",
+                   help="--scaling: controller presets, comma-separated (default scenario1,scenario2)")
     m.add_argument("--figure", metavar="PNG", default=None,
                    help="figure of --scaling (default: the --json FILE with .png, else bench_scaling.png)")
     m.set_defaults(handler=_cmd_bench_mpc)

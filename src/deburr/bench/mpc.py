@@ -13,6 +13,9 @@ Each configuration's steps are interleaved one by one with steps of the rigid ba
 settings (:mod:`deburr.bench.baseline`), so that a change in the machine's load hits both; the baseline's
 steps of the four configurations sharing its settings are pooled, and ``ratio_to_baseline`` is the
 configuration's p50 over that pool's p50. The baseline carries no collision pair.
+
+``paths`` names the controller step paths measured, each configuration once per path: ``native`` (the whole step
+in one native call, the controller's default) and ``python`` (the per-node Python path, the reference).
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ from deburr.sim.world import SensorNoise, World
 
 SETTINGS = tuple(MPC_PRESETS)  # "scenario1", "scenario2"
 SQP_MODES = ("fixed3", "tolerance")
+PATHS = ("native", "python")  # controller step paths: MPCSettings.native_step True / False
 TOLERANCE = 1e-4  # KKT termination tolerance of the "tolerance" mode (OCPConfig's default)
 
 
@@ -165,10 +169,11 @@ class _Steps:
 
 
 def _mpc(dp: DeburringPass, cm, cfg: BenchConfig, q0: np.ndarray, backend: str,
-         threads: int) -> ForceFeedbackMPC:
-    """ForceFeedbackMPC of the configuration, its OCP on the requested backend, tolerance per SQP mode."""
+         threads: int, path: str = "native") -> ForceFeedbackMPC:
+    """ForceFeedbackMPC of the configuration, its OCP on the requested backend and step path, tolerance per SQP
+    mode."""
     settings = replace(mpc_settings(cfg.settings), contact=cfg.contact,
-                       collision_pairs=dp.wall_pairs if cfg.collision else ())
+                       collision_pairs=dp.wall_pairs if cfg.collision else (), native_step=path == "native")
     mpc = ForceFeedbackMPC(dp.robot, cm if cfg.collision else None, replace(settings, backend=backend), q0)
     mpc.ocp.solver.termination_tolerance = cfg.tolerance
     set_threads(mpc.ocp.problem, threads)
@@ -291,8 +296,11 @@ HEADER = (f"{'config':<40} {'p50':>7} {'p90':>7} {'p99':>7} {'max':>7}  {'sqp':>
 
 
 def run_benchmark(steps: int = 300, warmup: int = 10, backend: str = "native", configs: list | None = None,
-                  rtf_duration: float = 2.0, seed: int = 0, threads: int = 1, log=print) -> dict:
+                  rtf_duration: float = 2.0, seed: int = 0, threads: int = 1, paths=("native",), log=print) -> dict:
     """Run the benchmark; returns the JSON-ready result (see the module docstring)."""
+    paths = tuple(paths)
+    if not paths or any(p not in PATHS for p in paths):
+        raise ConfigError(f"--paths must name some of {list(PATHS)}, got {list(paths)}")
     if steps < 1 or warmup < 0:
         raise ConfigError("--steps must be >= 1 (and the warm-up >= 0)")
     if backend not in ("native", "python"):
@@ -317,7 +325,8 @@ def run_benchmark(steps: int = 300, warmup: int = 10, backend: str = "native", c
     results = []
     n_threads: dict[str, int] = {}
     log(HEADER)
-    for k, cfg in enumerate(configs):
+    runs = [(cfg, path) for cfg in configs for path in paths]
+    for k, (cfg, path) in enumerate(runs):
         st = mpc_settings(cfg.settings)
         if cfg.settings not in replays:
             replays[cfg.settings] = dp.replay(st.period, n, seed=seed)
@@ -328,11 +337,13 @@ def run_benchmark(steps: int = 300, warmup: int = 10, backend: str = "native", c
                               _Steps.empty())
             set_threads(baselines[key][0].problem, threads)
         base, base_steps = baselines[key]
-        mpc = _mpc(dp, cm, cfg, replays[cfg.settings].q[0], backend, threads)
+        mpc = _mpc(dp, cm, cfg, replays[cfg.settings].q[0], backend, threads, path)
         s = _drive(mpc, cfg, replays[cfg.settings], warmup, dp.task, base, base_steps).summary()
+        s["path"] = "native" if mpc._native_step is not None else "python"
         results.append((cfg, s, key))
         n_threads[cfg.name] = int(mpc.ocp.problem.nthreads)
-        log(_row(f"[{k + 1:2d}/{len(configs)}] {cfg.name}", s))
+        label = cfg.name if len(paths) == 1 else f"{cfg.name} {s['path']}"
+        log(_row(f"[{k + 1:2d}/{len(runs)}] {label}", s))
         sys.stdout.flush()
     base_out = {}
     for (sname, sqp), (_, bs) in baselines.items():
@@ -351,8 +362,8 @@ def run_benchmark(steps: int = 300, warmup: int = 10, backend: str = "native", c
     log("\nsummary (ratio = step p50 / p50 of the rigid baseline with the same settings and SQP mode):")
     log(HEADER)
     for entry in cfg_out:
-        log(_row(f"{entry['contact']}-{'wall' if entry['collision'] else 'nowall'}-{entry['settings']}-{entry['sqp']}",
-                 entry))
+        name = f"{entry['contact']}-{'wall' if entry['collision'] else 'nowall'}-{entry['settings']}-{entry['sqp']}"
+        log(_row(name if len(paths) == 1 else f"{name} {entry['path']}", entry))
     log("baseline (Crocoddyl rigid free dynamics, torque limits only, no collision pair; steps pooled over the "
         "configurations it was interleaved with):")
     for (sname, sqp), b in base_out.items():

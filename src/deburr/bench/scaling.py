@@ -8,7 +8,10 @@ rigid Crocoddyl baseline (:mod:`deburr.bench.baseline`) built with the same node
 collision model, in its order.
 
 ``step_ms`` is the whole step (measurement in, torque plan out: references, weights, warm start, solve, checks;
-for the baseline: its per-node references, warm start and solve), ``solve_ms`` the solver call alone.
+for the baseline: its per-node references, warm start and solve), ``solve_ms`` the solver call alone. ``paths``
+names the controller step paths measured (``native``: the whole step in one native call, the default;
+``python``: the per-node Python path); with several, each configuration's paths and its baseline are interleaved
+step by step.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from dataclasses import replace
 import numpy as np
 
 from deburr.bench.baseline import RigidBaselineMPC
-from deburr.bench.mpc import machine_info, mpc_settings, set_threads
+from deburr.bench.mpc import PATHS, machine_info, mpc_settings, set_threads
 from deburr.bench.replay import deburring_pass
 from deburr.control.mpc import ForceFeedbackMPC
 from deburr.eval.metrics import percentiles
@@ -50,10 +53,13 @@ def _summary(step, solve, kkt) -> dict:
 
 
 def run_scaling(steps: int = 100, warmup: int = 10, pairs=PAIRS, nodes=NODES, settings=("scenario1", "scenario2"),
-                seed: int = 0, log=print) -> dict:
+                seed: int = 0, paths=("native",), log=print) -> dict:
     """Run the scaling benchmark; returns the JSON-ready result (``configs``, ``machine``, ``note``)."""
     if steps < 1 or warmup < 0:
         raise ConfigError("--steps must be >= 1 (and the warm-up >= 0)")
+    paths = tuple(paths)
+    if not paths or any(p not in PATHS for p in paths):
+        raise ConfigError(f"--paths must name some of {list(PATHS)}, got {list(paths)}")
     robot = build_robot()
     scene = load_scene(SCENE)
     cm = build_collision_model(robot, scene)
@@ -61,7 +67,7 @@ def run_scaling(steps: int = 100, warmup: int = 10, pairs=PAIRS, nodes=NODES, se
     period_max = max(mpc_settings(s).period for s in settings)
     dp = deburring_pass(robot, scene, window_s=n * period_max + 1e-6)
     out = []
-    log(f"{'config':<28} {'step p50':>8} {'p99':>7} {'solve p50':>9} {'p99':>7} | {'rigid step p50':>14} {'p99':>7} "
+    log(f"{'config':<36} {'step p50':>8} {'p99':>7} {'solve p50':>9} {'p99':>7} | {'rigid step p50':>14} {'p99':>7} "
         f"{'ratio p50':>9} {'p99':>6}")
     for sname in settings:
         base_settings = mpc_settings(sname)
@@ -70,22 +76,35 @@ def run_scaling(steps: int = 100, warmup: int = 10, pairs=PAIRS, nodes=NODES, se
             for k in pairs:
                 kp = scene_pairs(cm, k)
                 st = replace(base_settings, contact="3d", n_nodes=int(nn), collision_pairs=kp)
-                mpc = ForceFeedbackMPC(robot, cm if k else None, st, rep.q[0])
-                mpc.ocp.solver.termination_tolerance = 0.0  # exactly max_sqp_iters
-                set_threads(mpc.ocp.problem, 1)
+                mpcs = {}
+                for path in paths:
+                    mpc = ForceFeedbackMPC(robot, cm if k else None, replace(st, native_step=path == "native"),
+                                           rep.q[0])
+                    if (mpc._native_step is not None) != (path == "native"):
+                        raise RuntimeError(f"the {path} step path is not available (native extension missing?)")
+                    mpc.ocp.solver.termination_tolerance = 0.0  # exactly max_sqp_iters
+                    set_threads(mpc.ocp.problem, 1)
+                    mpcs[path] = mpc
                 base = RigidBaselineMPC(robot, st.n_nodes, st.dt, st.max_qp_iters, 0.0, max_sqp_iters=st.max_sqp_iters,
                                         q0=rep.q[0], collision_model=cm if k else None, collision_pairs=kp)
                 base.solver.rho_update_interval = st.rho_update_interval  # the same CSQP settings as the controller
                 base.solver.equality_qp_initial_guess = st.equality_qp_initial_guess
                 set_threads(base.problem, 1)
-                s_step, s_solve, s_kkt, b_step, b_solve, b_kkt = [], [], [], [], [], []
+                soft_t = {p: ([], [], []) for p in paths}  # step, solve, kkt
+                b_step, b_solve, b_kkt = [], [], []
                 for i in range(n):
                     t, q, v, f = float(rep.t[i]), rep.q[i], rep.v[i], rep.force_world[i]
-                    c0 = time.perf_counter()
-                    o = mpc.compute(t, q, v, f, dp.task)
-                    c1 = time.perf_counter()
-                    if o.result is None:
-                        raise RuntimeError(f"{sname} N={nn} k={k}: step failed: {o.reason}")
+                    for path, mpc in mpcs.items():
+                        c0 = time.perf_counter()
+                        o = mpc.compute(t, q, v, f, dp.task)
+                        c1 = time.perf_counter()
+                        if o.result is None:
+                            raise RuntimeError(f"{sname} N={nn} k={k} {path}: step failed: {o.reason}")
+                        if i >= warmup:
+                            s_step, s_solve, s_kkt = soft_t[path]
+                            s_step.append((c1 - c0) * 1e3)
+                            s_solve.append(o.result.time_ms)
+                            s_kkt.append(o.result.kkt)
                     x0 = np.concatenate([q, v])
                     c2 = time.perf_counter()
                     base.set_references(t, dp.task)
@@ -93,26 +112,26 @@ def run_scaling(steps: int = 100, warmup: int = 10, pairs=PAIRS, nodes=NODES, se
                     b = base.solve(t, x0, xs_ws, us_ws)
                     c3 = time.perf_counter()
                     if i >= warmup:
-                        s_step.append((c1 - c0) * 1e3)
-                        s_solve.append(o.result.time_ms)
-                        s_kkt.append(o.result.kkt)
                         b_step.append((c3 - c2) * 1e3)
                         b_solve.append(b["time_ms"])
                         b_kkt.append(b["kkt"])
                 common = {"pairs": int(k), "nodes": int(nn), "settings": sname, "sqp": "fixed3",
                           "max_qp_iters": int(st.max_qp_iters), "rho_update_interval": int(st.rho_update_interval)}
-                soft = {"contact": "3d", **common, **_summary(s_step, s_solve, s_kkt)}
                 rigid = {"contact": "rigid", **common, **_summary(b_step, b_solve, b_kkt)}
-                soft["ratio_to_baseline"] = {p: soft["step_ms"][p] / rigid["step_ms"][p] for p in ("p50", "p99")}
-                out += [soft, rigid]
-                log(f"{sname}-N{nn}-k{k:<2}{'':<10} {soft['step_ms']['p50']:8.2f} {soft['step_ms']['p99']:7.2f} "
-                    f"{soft['solve_ms']['p50']:9.2f} {soft['solve_ms']['p99']:7.2f} | {rigid['step_ms']['p50']:14.2f} "
-                    f"{rigid['step_ms']['p99']:7.2f} {soft['ratio_to_baseline']['p50']:9.2f} "
-                    f"{soft['ratio_to_baseline']['p99']:6.2f}")
+                for path in paths:
+                    soft = {"contact": "3d", "path": path, **common, **_summary(*soft_t[path])}
+                    soft["ratio_to_baseline"] = {p: soft["step_ms"][p] / rigid["step_ms"][p] for p in ("p50", "p99")}
+                    out.append(soft)
+                    log(f"{sname}-N{nn}-k{k:<2} {path:<8}{'':<10} {soft['step_ms']['p50']:8.2f} "
+                        f"{soft['step_ms']['p99']:7.2f} {soft['solve_ms']['p50']:9.2f} {soft['solve_ms']['p99']:7.2f} | "
+                        f"{rigid['step_ms']['p50']:14.2f} {rigid['step_ms']['p99']:7.2f} "
+                        f"{soft['ratio_to_baseline']['p50']:9.2f} {soft['ratio_to_baseline']['p99']:6.2f}")
+                out.append(rigid)
     return {"configs": out, "machine": machine_info()["text"], "scene": SCENE,
+            "paths": list(paths),
             "note": "pairs: the first k robot-scene pairs of the scene's collision model; the rigid baseline carries "
                     "the same pairs as signed-distance residual constraints; one thread; exactly 3 SQP iterations; "
-                    "each configuration's steps interleaved with its baseline's"}
+                    "each configuration's steps (of every step path) interleaved with its baseline's"}
 
 
 def plot_scaling(result: dict, path) -> None:
@@ -129,15 +148,17 @@ def plot_scaling(result: dict, path) -> None:
         preset_n = MPC_PRESETS[sname].n_nodes
         for col, (xkey, fixed_key, fixed) in enumerate((("pairs", "nodes", preset_n), ("nodes", "pairs", 0))):
             ax = axes[r][col]
-            for contact, style in (("3d", "-"), ("rigid", "--")):
+            lines = [("3d", p, "-" if p == "native" else "-.") for p in result.get("paths", ["native"])]
+            for contact, step_path, style in lines + [("rigid", None, "--")]:
                 rows = sorted((c for c in cfgs if c["settings"] == sname and c["contact"] == contact
-                               and c[fixed_key] == fixed), key=lambda c: c[xkey])
+                               and c.get("path", "native") == (step_path or "native") and c[fixed_key] == fixed),
+                              key=lambda c: c[xkey])
                 if not rows:
                     continue
                 xs = [c[xkey] for c in rows]
+                name = "rigid" if contact == "rigid" else f"soft 3D ({step_path} step)"
                 for pct, marker in (("p50", "o"), ("p99", "^")):
-                    ax.plot(xs, [c["step_ms"][pct] for c in rows], style, marker=marker,
-                            label=f"{'soft 3D' if contact == '3d' else 'rigid'} {pct}")
+                    ax.plot(xs, [c["step_ms"][pct] for c in rows], style, marker=marker, label=f"{name} {pct}")
             ax.axhline(MPC_PRESETS[sname].period * 1e3, color="k", lw=0.8, ls=":", label="MPC period")
             ax.set_xlabel("collision pairs" if xkey == "pairs" else "nodes")
             ax.set_ylabel("whole step [ms]")
