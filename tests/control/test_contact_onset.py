@@ -127,7 +127,7 @@ def test_pair_inside_its_margin_gets_bounds_the_plan_can_meet(robot, workpiece):
     inside = [i for i, k in enumerate(slots) if k is not None and d0[k] < eps]
     assert inside and mpc.recovery_steps == 1
     exact = mpc.ranker.exact(q)
-    lbs = np.array([c.lb[c.n_fixed:] for c in mpc.ocp.collision_constraints])  # (N+1, slots)
+    lbs = _bounds(mpc)
     for i, k in enumerate(slots):
         if k is None:
             continue
@@ -140,17 +140,24 @@ def test_pair_inside_its_margin_gets_bounds_the_plan_can_meet(robot, workpiece):
             assert np.all(lbs[:, i] == eps)
     # out of the margin again: the plain margin on every node
     far = mpc.select_pairs(load_scene("workpiece").start_q, "hole1")
-    lbs = np.array([c.lb[c.n_fixed:] for c in mpc.ocp.collision_constraints])
+    lbs = _bounds(mpc)
     for i, k in enumerate(far):
         if k is not None:
             assert np.all(lbs[:, i] == eps)
     assert mpc.recovery_steps == 1
 
 
+def _bounds(mpc) -> np.ndarray:
+    """(N+1, slots) lower bounds of the collision slots (handed to the native step, written to the Python
+    constraints when the Python side next writes parameters: written here)."""
+    mpc.ocp._flush_slots()
+    return np.array([c.lb[c.n_fixed:] for c in mpc.ocp.collision_constraints])
+
+
 def _worst_violation(mpc, res) -> float:
     """[m] the most a planned state's distance lies below its slot's bound, over nodes and slots."""
     slots = mpc.ocp.collision_slots()
-    lbs = np.array([c.lb[c.n_fixed:] for c in mpc.ocp.collision_constraints])
+    lbs = _bounds(mpc)
     d = np.array([mpc.ranker.exact(x[:7]) for x in res.xs])
     return max(float(np.max(lbs[:, i] - d[:, k])) for i, k in enumerate(slots) if k is not None)
 
@@ -191,3 +198,36 @@ def test_recovery_floor_only_rises_while_inside(robot, workpiece):
     assert node0(0.0045) == pytest.approx(0.0045 - tol)
     assert node0(0.006) is None and mpc._recovery_floor == {}  # out of the margin: plain bounds, floor forgotten
     assert node0(0.003) == pytest.approx(0.003 - tol)
+
+
+def test_trajectory_reference_starts_at_the_measured_configuration(robot, workpiece):
+    scene, cm = workpiece
+    mpc = _mpc(robot, cm, scene.start_q)
+    qa = np.array(scene.start_q, dtype=float)
+    qb = qa + 0.3
+    task = HoleTask(scene.holes[0], robot.tool.tip_radius, np.array([qa, qb]), np.array([0.0, 2.0]), TaskTiming())
+    T = mpc.settings.reference_blend_s
+    q_meas = qa + np.linspace(-0.05, 0.05, 7)
+    refs = mpc._anchored(0.0, q_meas, task, mpc._refs_at(0.0, task))
+    np.testing.assert_allclose(refs.q_ref[0], q_meas, atol=1e-12)  # node 0: where the arm is
+    # later steps: the offset measured at the start fades (smoothstep over T), whatever the arm does meanwhile
+    t = 0.5 * T
+    nominal = mpc._refs_at(t, task)
+    refs = mpc._anchored(t, qb, task, nominal)
+    np.testing.assert_allclose(refs.q_ref[0] - nominal.q_ref[0], 0.5 * (q_meas - qa), atol=1e-12)
+    # v_ref carries the fade's rate: the difference of consecutive nodes over dt
+    dt = mpc.settings.dt
+    fd = (refs.q_ref[2] - refs.q_ref[0]) / (2 * dt)
+    np.testing.assert_allclose(refs.v_ref[1], fd, atol=1e-6)
+    assert mpc._anchored(T + 0.01, qb, task, nominal) is nominal  # faded out
+    # leaving the phase forgets the anchor; a new task is anchored again
+    t_pre = task.t0 + task.bounds[Phase.PRE_CONTACT]
+    mpc._anchored(t_pre, qb, task, mpc._refs_at(t_pre, task))
+    assert mpc._anchor is None
+    task2 = HoleTask(scene.holes[1], robot.tool.tip_radius, np.array([qb, qa]), np.array([0.0, 2.0]), TaskTiming())
+    refs = mpc._anchored(0.0, q_meas, task2, mpc._refs_at(0.0, task2))
+    np.testing.assert_allclose(refs.q_ref[0], q_meas, atol=1e-12)
+    # off: the path as it is
+    mpc0 = _mpc(robot, cm, scene.start_q, reference_blend_s=0.0)
+    nominal = mpc0._refs_at(0.0, task)
+    assert mpc0._anchored(0.0, q_meas, task, nominal) is nominal

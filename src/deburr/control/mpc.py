@@ -19,7 +19,7 @@ from deburr.models.errors import ConfigError
 from deburr.models.proximity import NearPair, PairRanker, assign_slots
 from deburr.models.robot import RobotModel
 from deburr.ocp import PHASE_WEIGHTS, OCPConfig, SolveResult, blend, build_ocp
-from deburr.ocp.phases import DEBURRING_WEIGHTS, FORCE_RATE, Phase, node_weight_matrix
+from deburr.ocp.phases import DEBURRING_WEIGHTS, FORCE_RATE, WEIGHT_COLUMNS, Phase, node_weight_matrix
 from deburr.task.timeline import TaskRef, TaskRefs
 
 
@@ -93,6 +93,9 @@ class MPCSettings:
     # ramp starts at the touch. (Switched on with the phase, a spring anchored at a tip still in the air is pressed by
     # moving: the damping term B v gives the wanted force at v = f / B, and the tip met the seat at 53 mm/s and
     # bounced: hole 2 of the workpiece.) 0: the contact model switches on with the phase.
+    # [s] the joint reference of a trajectory-following phase starts at the measured configuration and blends into
+    # the task's path over this time (see ForceFeedbackMPC._anchored); 0: the path as it is
+    reference_blend_s: float = 1.0
     contact_onset_N: float = 2.0
     guard_speed: float = 0.01
     guard_depth: float = 0.01
@@ -115,10 +118,11 @@ class MPCSettings:
     equality_qp_initial_guess: bool = False  # start each QP from the unconstrained solution (an extra pass)
     dual_warm_start: str = "keep"  # "keep" | "shift" | "reset": the ADMM duals at the start of a step
     backend: str = "native"  # "native": C++ models | "python": the Python reference models
-    # with the native backend: the whole step in one native call (else the Python path, the default). The native
-    # step does not yet carry the force-rate weights, the friction cone's switching or the whole-body slots' choice
-    # of margins, so it is refused with any of them (see __post_init__)
-    native_step: bool = False
+    # with the native backend: the whole step in one native call (the default; False: the Python path, the tested
+    # reference, which sets every node's references and weights from Python). Both carry the force-rate weights,
+    # the friction cone's switching and the whole-body slots (tests/control/test_native_step.py holds them equal);
+    # with backend="python" (or without the compiled extension) the Python path serves
+    native_step: bool = True
 
     def __post_init__(self) -> None:
         if self.contact not in ("1d", "3d"):
@@ -137,13 +141,12 @@ class MPCSettings:
             raise ConfigError(f"rho_update_interval must be an integer >= 1, got {self.rho_update_interval!r}")
         if not (self.rho > 0 and self.eps_abs >= 0):
             raise ConfigError(f"rho must be > 0 and eps_abs >= 0, got {self.rho!r}, {self.eps_abs!r}")
-        if self.native_step and (self.force_rate > 0 or self.friction_cone or self.collision == "wholebody"):
-            raise ConfigError("native_step does not support force_rate > 0, the friction cone or whole-body collision "
-                              "yet; use native_step: false (the default)")
         if not (self.rate_hz > 0 and self.horizon_s > 0 and self.n_nodes >= 1):
             raise ConfigError("MPC rate_hz, horizon_s and n_nodes must be positive")
         if self.friction_cone and self.contact != "3d":
             raise ConfigError("the friction cone needs the 3D contact model (contact='3d')")
+        if not (np.isfinite(self.reference_blend_s) and self.reference_blend_s >= 0):
+            raise ConfigError(f"MPC reference_blend_s must be a number >= 0 [s], got {self.reference_blend_s!r}")
         if not all(np.isfinite(x) and x >= 0 for x in (self.contact_onset_N, self.guard_speed, self.guard_depth)):
             raise ConfigError("MPC contact_onset_N, guard_speed and guard_depth must be numbers >= 0, got "
                               f"{self.contact_onset_N!r}, {self.guard_speed!r}, {self.guard_depth!r}")
@@ -170,27 +173,46 @@ class StepOutput:
     refs: list = field(default_factory=list)
 
 
-def checked_plan(ctrl, t: float, solve, refs) -> StepOutput:
+def checked_plan(ctrl, t: float, solve, refs, solver=None) -> StepOutput:
     """The verdict on a solve, shared by the controllers: ``solve()`` (-> SolveResult) raising, a non-finite
-    solution or a plan beyond :data:`TORQUE_REJECT_RATIO` x the torque limits gives no plan (and no warm start for
-    the next step: ``ctrl._last = None``); otherwise ``ctrl._last = (t, result)`` and the plan, saturated at the limits
-    (an iterate stopped by the time budget may overshoot them a little; counted in ``ctrl.clipped_plans``)."""
+    solution or a plan beyond :data:`TORQUE_REJECT_RATIO` x the torque limits gives no plan; otherwise
+    ``ctrl._last = (t, result)`` and the plan, saturated at the limits (an iterate stopped by the time budget may
+    overshoot them a little; counted in ``ctrl.clipped_plans``).
+
+    A rejected solve leaves no trace: ``ctrl._last`` keeps the last accepted (t, result), so the next step
+    warm-starts from that solution shifted by the time since it (not from a cold start, from which a small QP cap
+    did not recover: one rejection cascaded into thousands), and the ADMM duals of ``solver`` (a CSQP, when given)
+    go back to those of the accepted solve (zero before the first), where mim-solvers would keep the rejected
+    solve's."""
     try:
         res = solve()
     except (RuntimeError, ValueError, ArithmeticError) as exc:
-        ctrl._last = None
+        _restore_duals(ctrl, solver)
         return StepOutput(None, None, f"solver error: {exc}", refs)
     if not res.ok:
-        ctrl._last = None
+        _restore_duals(ctrl, solver)
         return StepOutput(None, res, "non-finite solution", refs)
     lim = ctrl.robot.torque_limit
     excess = float(np.max(np.abs(res.us) / lim))
     if excess > TORQUE_REJECT_RATIO:
-        ctrl._last = None
+        _restore_duals(ctrl, solver)
         return StepOutput(None, res, f"torque plan at {excess:.2f} x the limits", refs)
     ctrl._last = (t, res)
+    if solver is not None:
+        ctrl._last_duals = [np.array(y) for y in solver.y]
     ctrl.clipped_plans += int(excess > 1.0)
     return StepOutput(TorquePlan(t, ctrl.settings.dt, np.clip(res.us, -lim, lim)), res, "", refs)
+
+
+def _restore_duals(ctrl, solver) -> None:
+    """The ADMM duals of ``solver`` back to those of ``ctrl``'s last accepted solve (zero before the first)."""
+    if solver is None:
+        return
+    kept = getattr(ctrl, "_last_duals", None) if ctrl._last is not None else None
+    current = [np.asarray(y) for y in solver.y]
+    if kept is None or [y.shape for y in kept] != [y.shape for y in current]:
+        kept = [np.zeros_like(y) for y in current]
+    solver.y = kept
 
 
 class ForceFeedbackMPC:
@@ -219,9 +241,10 @@ class ForceFeedbackMPC:
         x0 = np.concatenate([q0, np.zeros(7), np.zeros(self.m)])
         self.ocp = build_ocp(robot, collision_model, cfg, x0)
         self.N = s.n_nodes
-        self._last: tuple[float, SolveResult] | None = None
-        self._weights_key: tuple | None = None
-        self.clipped_plans = 0  # plans saturated at the torque limits  # (prev_phase, phase, blend) per node of the weights in place
+        self._last: tuple[float, SolveResult] | None = None  # the last accepted solve (the next warm start)
+        self._last_duals: list | None = None  # its ADMM duals (Python path)
+        self._weights_key: tuple | None = None  # (prev_phase, phase, blend) per node of the weights in place
+        self.clipped_plans = 0  # plans saturated at the torque limits
         # friction cone: in-contact plans whose predicted force (nodes 1..N) leaves the round cone of mu_c by more
         # than CONE_TOL_N, and the largest |lambda_perp| - mu_c lambda_par seen [N]
         self.cone_violations = 0
@@ -231,6 +254,7 @@ class ForceFeedbackMPC:
         self.ranker = PairRanker(robot, collision_model, s.collision_activation) if wholebody else None
         self.near: list[NearPair] = []  # the pairs of the last step's selection, nearest first
         self.slot_changes = 0  # steps whose selection changed the slots
+        self._anchor: tuple | None = None  # (task, t, q - q_ref) at the start of its trajectory-following phase
         self.guarded_steps = 0  # contact-phase steps before the touch (guarded onset)
         self._contact_t0: float | None = None  # start of the current contact phase [s] (None: not in one)
         self._touch_t: float | None = None  # when the measured normal force reached contact_onset_N [s]
@@ -244,7 +268,7 @@ class ForceFeedbackMPC:
         # the whole step in one native call (None: the Python path below, the tested reference)
         self._native_step = self.ocp.controller_step(TORQUE_REJECT_RATIO) if s.native_step else None
         self._node_offsets = np.arange(self.N + 1) * s.dt  # [s] node k at t + k dt
-        self._no_weights = np.zeros((0, 8))
+        self._no_weights = np.zeros((0, len(WEIGHT_COLUMNS)))
 
     # ------------------------------------------------------------------------------------------
     def select_pairs(self, q: np.ndarray, hole: str | None) -> list[int | None]:
@@ -306,6 +330,27 @@ class ForceFeedbackMPC:
         lam = np.array([self.n @ force_world]) if self.m == 1 else np.asarray(force_world, float)
         return np.concatenate([q, v, lam])
 
+    def _anchored(self, t: float, q: np.ndarray, task, refs: TaskRefs) -> TaskRefs:
+        """The task's joint reference in a trajectory-following phase, starting at the measured configuration: the
+        offset q - q_ref measured at the phase's first step fades out over ``reference_blend_s`` (a smoothstep, its
+        rate added to v_ref). A hole's approach starts where the previous hole left the arm, which the path only
+        approximates (the contact phases do not hold the posture): from the path as it was, the posture weight
+        switched on at once pulled the arm at 4-18 x the joint speed limits (Scenario 2, the starts of holes 3 and 5)."""
+        T = self.settings.reference_blend_s
+        if refs.phase[0] != Phase.TRAJECTORY:
+            self._anchor = None
+            return refs
+        if self._anchor is None or self._anchor[0] is not task:
+            self._anchor = (task, t, np.asarray(q, dtype=float) - refs.q_ref[0])
+        _, t_a, dq = self._anchor
+        if T <= 0 or t - t_a >= T:
+            return refs
+        s = np.clip((t + self._node_offsets - t_a) / T, 0.0, 1.0)
+        w = 1.0 - s * s * (3.0 - 2.0 * s)
+        dw = -6.0 * s * (1.0 - s) / T
+        on = (refs.phase == Phase.TRAJECTORY)[:, None]
+        return replace(refs, q_ref=refs.q_ref + on * w[:, None] * dq, v_ref=refs.v_ref + on * dw[:, None] * dq)
+
     def _guarded(self, t: float, force_world: np.ndarray, task, refs: TaskRefs) -> TaskRefs:
         """The task's references with the guarded contact onset applied (see MPCSettings.contact_onset_N)."""
         s = self.settings
@@ -341,7 +386,7 @@ class ForceFeedbackMPC:
 
     def _set_references(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task) -> list[TaskRef]:
         N = self.N
-        arr = self._guarded(t, force_world, task, self._refs_at(t, task))
+        arr = self._guarded(t, force_world, task, self._anchored(t, q, task, self._refs_at(t, task)))
         refs = [arr.row(k) for k in range(N + 1)]
         n = task.n
         self.n = n
@@ -392,7 +437,7 @@ class ForceFeedbackMPC:
 
     def _compute_native(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task) -> StepOutput:
         """The step of :meth:`compute` in one native call: same references, weights, warm start and verdict."""
-        refs = self._guarded(t, force_world, task, self._refs_at(t, task))
+        refs = self._guarded(t, force_world, task, self._anchored(t, q, task, self._refs_at(t, task)))
         n = np.asarray(task.n, dtype=float)
         self.n = n
         x_ref = np.empty((self.N + 1, 14 + self.m))
@@ -402,15 +447,19 @@ class ForceFeedbackMPC:
         key = (refs.prev_phase.tobytes(), refs.phase.tobytes(), refs.blend.tobytes())
         W = self._no_weights
         if key != self._weights_key:  # weights change only while phases blend: skip the update otherwise
-            W = node_weight_matrix(refs.prev_phase, refs.phase, refs.blend)
+            # the force-rate column scaled to this controller's force rate, as _set_references scales the blend
+            W = node_weight_matrix(refs.prev_phase, refs.phase, refs.blend, self.settings.force_rate / FORCE_RATE)
             self._weights_key = key
         step = self._native_step
         try:
-            status = step.step(t, self.x0(q, v, force_world), bool(refs.in_contact[0]), refs.p_ref,
+            # out of contact (the guarded onset included) the force state starts at zero, as on the Python path
+            x0 = self.x0(q, v, force_world if refs.in_contact[0] else np.zeros(3))
+            status = step.step(t, x0, bool(refs.in_contact[0]), refs.p_ref,
                                refs.R_ref.reshape(self.N + 1, 9), refs.f_ref, x_ref, n, W,
                                int(self.settings.max_sqp_iters))
         except (RuntimeError, ValueError, ArithmeticError) as exc:
-            self._last = None
+            # as checked_plan: the last accepted solution and its duals stay the next warm start (the native step
+            # restored them); the weights are written again
             self._weights_key = None
             return StepOutput(None, None, f"solver error: {exc}", refs)
         xs, us = step.xs, step.us
@@ -418,17 +467,25 @@ class ForceFeedbackMPC:
                           cost=float(step.cost), ok=status != self._step_non_finite, converged=bool(step.converged),
                           time_ms=float(step.time_ms))
         self.ocp.last = res
+        # a rejected solution: self._last (and, in the native step, the warm start and the duals) stay those of the
+        # last accepted one, as in checked_plan
         if status == self._step_non_finite:
-            self._last = None
             return StepOutput(None, res, "non-finite solution", refs)
         excess = float(step.excess)
         if status != self._step_ok:
-            self._last = None
             return StepOutput(None, res, f"torque plan at {excess:.2f} x the limits", refs)
         self._last = (t, res)
         self.clipped_plans += int(excess > 1.0)
+        if self.ocp.cone_constraints and refs.in_contact[0]:
+            self._count_cone(xs, n / np.linalg.norm(n))
         lim = self.robot.torque_limit
         return StepOutput(TorquePlan(t, self.settings.dt, np.clip(us, -lim, lim)), res, "", refs)
+
+    def _count_cone(self, xs: np.ndarray, n: np.ndarray | None = None) -> None:
+        """The friction cone's statistics of an accepted in-contact plan (its predicted forces, nodes 1..N)."""
+        margin = self.ocp.predicted_cone_margin(xs, n)
+        self.cone_margin_max = max(self.cone_margin_max, margin)
+        self.cone_violations += int(margin > CONE_TOL_N)
 
     def compute(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task) -> StepOutput:
         """Solve from the measured state at time t; return the torque plan, or None with a reason."""
@@ -441,9 +498,7 @@ class ForceFeedbackMPC:
         refs = self._set_references(t, q, v, force_world, task)
         x0 = self.x0(q, v, force_world if refs[0].in_contact else np.zeros(3))
         xs, us = self._warm_start(t, x0)
-        out = checked_plan(self, t, lambda: self.ocp.solve(x0, xs, us), refs)
+        out = checked_plan(self, t, lambda: self.ocp.solve(x0, xs, us), refs, self.ocp.solver)
         if out.plan is not None and self.ocp.cone_constraints and refs[0].in_contact:
-            margin = self.ocp.predicted_cone_margin(out.result.xs)
-            self.cone_margin_max = max(self.cone_margin_max, margin)
-            self.cone_violations += int(margin > CONE_TOL_N)
+            self._count_cone(out.result.xs)
         return out
