@@ -146,20 +146,22 @@ class RejectingController(SlowConstantController):
         return out if len(self.plans) == 1 else StepOutput(None, None, "torque plan at 2.00 x the limits")
 
 
-def test_a_rejected_plan_lets_the_last_accepted_one_run_on_until_its_horizon_ends():
+@pytest.mark.parametrize("horizon_s", [0.05, 0.3])
+def test_a_rejected_plan_lets_the_last_accepted_one_run_on_until_its_horizon_ends(horizon_s):
     """A rejected solve does not stop the arm at once: the last accepted plan keeps its torques while its horizon
-    lasts (it would between two solves as well); beyond it the safe hold takes over."""
+    lasts (it would between two solves as well), at most STALE_PLAN_MAX_S (50 ms); beyond it the safe hold takes
+    over."""
     robot = build_robot()
     scene = load_scene("scenario1").without_tag("wall")
     task = plan_hole(robot, scene, 0, Q_HOME, TaskTiming())
     world = World(robot, scene, noise=SensorNoise.none())
     world.reset(Q_HOME)
-    settings = replace(MPCSettings(solve_timing="ideal"), horizon_s=0.05, n_nodes=5)  # a 50 ms plan
+    settings = replace(MPCSettings(solve_timing="ideal"), horizon_s=horizon_s, n_nodes=5)  # a 50 or 300 ms plan
     ctrl = RejectingController(robot, settings, sleep_s=0.0)
     rec = RunLogRecorder()
     run_closed_loop(world, ctrl, [task], rec, duration=0.08, progress=False)
     log = rec.finish()
     assert log.n_solves >= 10 and np.all(log.fallback[1:]) and not log.fallback[0]
     follows = np.abs(log.tau[:, 6] - ctrl.plans[0][6]) < 1e-6
-    assert np.all(follows[:50])  # through the rejections, within the plan's 50 ms
+    assert np.all(follows[:50])  # through the rejections, for 50 ms
     assert not np.any(follows[60:])  # then the hold (the rate limiter smooths the switch)

@@ -11,8 +11,8 @@ Per physics step (1 ms) (besides the seat, checked every step by :class:`~deburr
 3. apply the active plan, linearly interpolated at 1 kHz, through a torque-rate limiter (1000 N m/s,
    libfranka's limit; the steps it acted on are counted); a failed, non-finite or out-of-limit
    solve never reaches the motors (it is counted as a fallback) and the MPC retries at its next tick:
-   the last accepted plan runs on while its horizon lasts (as it would between two solves), and only
-   beyond it the safe hold (gravity compensation + damping) takes over. (Holding at once stopped the
+   the last accepted plan runs on while its horizon lasts (as it would between two solves), for at most
+   ``STALE_PLAN_MAX_S``, and only beyond that the safe hold (gravity compensation + damping) takes over. (Holding at once stopped the
    arm while its reference moved on, so the next plans asked for more than the torque limits and were
    rejected in turn.)
 
@@ -69,6 +69,10 @@ class LoopStats:
     def realtime_factor(self) -> float:
         return self.wall_s / self.sim_s if self.sim_s > 0 else float("nan")
 
+
+# [s] the longest a plan's torques run on after its solve when the next solves fail (Scenario 1's plans span
+# 300 ms: that long open loop is not a fallback)
+STALE_PLAN_MAX_S = 0.05
 
 def _overlay(t: float, ref, task: HoleTask, f_normal: float) -> tuple[str, str]:
     """The video's text overlay: (labels, values), one line each."""
@@ -143,7 +147,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
                 plan = pending[1]
                 hold.release()
             pending = None  # a rejected solve: the last accepted plan runs on while its horizon lasts
-        if plan is not None and t >= plan.t_end - 1e-12:
+        if plan is not None and t >= min(plan.t_end, plan.t_solve + STALE_PLAN_MAX_S) - 1e-12:
             plan = None  # no accepted plan covers t: hold where the arm is
             hold.engage(q_good)
         tau = limiter(plan.torque(t) if plan is not None else hold.torque(q_good, v_good))
