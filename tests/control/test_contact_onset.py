@@ -231,3 +231,32 @@ def test_trajectory_reference_starts_at_the_measured_configuration(robot, workpi
     mpc0 = _mpc(robot, cm, scene.start_q, reference_blend_s=0.0)
     nominal = mpc0._refs_at(0.0, task)
     assert mpc0._anchored(0.0, q_meas, task, nominal) is nominal
+
+
+def test_a_pair_still_closing_in_may_brake(robot, workpiece):
+    """Inside the margin and closing in at 20 mm/s (from the last step's distance), the bounds let the distance
+    brake at COLLISION_BRAKE_ACC from that speed: a flat bound would be infeasible on the next nodes."""
+    from deburr.control.mpc import COLLISION_BRAKE_ACC
+
+    scene, cm = workpiece
+    mpc = _mpc(robot, cm, scene.start_q, collision="wholebody", collision_slots=2)
+    eps, tol, slots = [0.005, 0.005], COLLISION_RECOVERY_TOL, [7, None]
+    dt = mpc.settings.period
+    mpc.ranker.first_distances = {7: 0.003}
+    flat = mpc._recovery_bounds(slots, eps, 0.0)[:, 0]
+    mpc.ranker.first_distances = {7: 0.003 - 0.02 * dt}
+    b = mpc._recovery_bounds(slots, eps, dt)[:, 0]
+    tk = np.arange(mpc.N + 1) * mpc.settings.dt
+    t_stop = 0.02 / COLLISION_BRAKE_ACC
+    tb = np.minimum(tk, t_stop)
+    brake = 0.003 - 0.02 * dt - tol - 0.02 * tb + 0.5 * COLLISION_BRAKE_ACC * tb**2
+    np.testing.assert_allclose(b, np.minimum(flat, brake), atol=1e-12)
+    assert b[0] == pytest.approx(0.003 - 0.02 * dt - tol)  # met at node 0 by the measured distance
+    assert np.all(np.diff(b[tk <= t_stop]) < 0)  # going on closing in while it brakes
+    # moving away: no braking allowance
+    mpc.ranker.first_distances = {7: 0.0035}
+    b = mpc._recovery_bounds(slots, eps, 2 * dt)[:, 0]
+    assert np.all(np.diff(b) >= 0)
+    # no time given: no rate
+    mpc.ranker.first_distances = {7: 0.0030}
+    assert np.all(np.diff(mpc._recovery_bounds(slots, eps)[:, 0]) >= 0)

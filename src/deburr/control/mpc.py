@@ -59,6 +59,8 @@ TORQUE_REJECT_RATIO = 1.5
 CONE_TOL_N = 1e-3
 # [m] a pair inside its margin may come this much closer at node 0 than measured (see _recovery_bounds)
 COLLISION_RECOVERY_TOL = 5e-4
+# [m/s^2] deceleration of the distance a pair inside its margin that is still closing in is allowed (see _recovery_bounds)
+COLLISION_BRAKE_ACC = 1.0
 # mu_c of the friction cone = this factor times the friction coefficient the controller is told (the paper's 0.6)
 CONE_SAFETY_FACTOR = 0.8
 
@@ -260,6 +262,7 @@ class ForceFeedbackMPC:
         self._touch_t: float | None = None  # when the measured normal force reached contact_onset_N [s]
         self.recovery_steps = 0  # steps with a pair inside its margin at the measured q (recovery bounds)
         self._recovering = False
+        self._pair_d_prev: dict[int, tuple] = {}  # pair index -> (t, measured distance) of the last step, inside
         self._recovery_floor: dict[int, float] = {}  # pair index -> its recovery floor [m] (see _recovery_bounds)
         if self.ranker is not None:
             names = self.ranker.robot_names
@@ -271,11 +274,12 @@ class ForceFeedbackMPC:
         self._no_weights = np.zeros((0, len(WEIGHT_COLUMNS)))
 
     # ------------------------------------------------------------------------------------------
-    def select_pairs(self, q: np.ndarray, hole: str | None) -> list[int | None]:
+    def select_pairs(self, q: np.ndarray, hole: str | None, t: float | None = None) -> list[int | None]:
         """Rank every robot-scene pair at the measured q (and, with ``collision_lookahead``, at the middle and
         last states of the previous plan: the arm may be fast) and put the nearest ones (within the
         activation distance, the tip against ``hole``'s plate exempt) into the OCP's collision slots;
-        returns the slots."""
+        returns the slots. ``t`` [s], the measurement's time: with it, a pair inside its margin also gets the
+        distance rate since the last step (see :meth:`_recovery_bounds`)."""
         n = self.settings.collision_slots
         qs = [np.asarray(q, dtype=float)]
         if self.settings.collision_lookahead and self._last is not None:
@@ -285,7 +289,7 @@ class ForceFeedbackMPC:
         slots = assign_slots(self.ocp.collision_slots(), [p.pair_index for p in self.near])
         changed = slots != self.ocp.collision_slots()
         eps = [self.settings.collision_eps_body if k is None else float(self._pair_eps[k]) for k in slots]
-        bounds = self._recovery_bounds(slots, eps)
+        bounds = self._recovery_bounds(slots, eps, t)
         if bounds is not None or changed or self._recovering:
             self.ocp.set_collision_slots(slots, eps if bounds is None else bounds)
             self.slot_changes += int(changed)
@@ -293,7 +297,7 @@ class ForceFeedbackMPC:
         self.recovery_steps += int(self._recovering)
         return slots
 
-    def _recovery_bounds(self, slots: list[int | None], eps: list[float]) -> np.ndarray | None:
+    def _recovery_bounds(self, slots: list[int | None], eps: list[float], t: float | None = None) -> np.ndarray | None:
         """Per-node lower bounds (N+1, slots) when a slot's pair is already inside its margin at the measured q
         (None otherwise). The node-0 state is the measurement and the next few nodes barely depend on the torques
         (2 ms nodes), so a bound eps on every node makes the QP infeasible there (measured: ADMM stops converging,
@@ -317,12 +321,24 @@ class ForceFeedbackMPC:
             prev = self._recovery_floor.get(k)
             floors[k] = d - COLLISION_RECOVERY_TOL if prev is None else min(d, max(prev, d - COLLISION_RECOVERY_TOL))
         self._recovery_floor = floors
+        prev, self._pair_d_prev = self._pair_d_prev, {k: (t, d) for _, k, d in inside} if t is not None else {}
         if not inside:
             return None
         bounds = np.tile(np.asarray(eps, dtype=float), (self.N + 1, 1))
-        decay = np.exp(-((self._node_offsets / tau) ** 2))
-        for i, k, _ in inside:
+        tk = self._node_offsets
+        decay = np.exp(-((tk / tau) ** 2))
+        for i, k, d in inside:
             bounds[:, i] = eps[i] - (eps[i] - floors[k]) * decay
+            # still closing in (rate from the last step's distance): the plan cannot stop at once; allow braking at
+            # COLLISION_BRAKE_ACC (a flat bound against a closing speed is infeasible again: link 5 went on into
+            # rib_left at 20 mm/s, the QP unconverged, the floor following it down)
+            if t is not None and k in prev and 0.0 < t - prev[k][0] <= 3.0 * self.settings.period:
+                rate = (d - prev[k][1]) / (t - prev[k][0])
+                if rate < 0.0:
+                    t_stop = -rate / COLLISION_BRAKE_ACC
+                    tb = np.minimum(tk, t_stop)
+                    brake = d - COLLISION_RECOVERY_TOL + rate * tb + 0.5 * COLLISION_BRAKE_ACC * tb * tb
+                    bounds[:, i] = np.minimum(bounds[:, i], brake)
         return bounds
 
     # ------------------------------------------------------------------------------------------
@@ -492,7 +508,7 @@ class ForceFeedbackMPC:
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(np.isfinite(force_world))):
             return StepOutput(None, None, "non-finite measurement")
         if self.ranker is not None:
-            self.select_pairs(q, task.hole.name)
+            self.select_pairs(q, task.hole.name, t)
         if self._native_step is not None:
             return self._compute_native(t, q, v, force_world, task)
         refs = self._set_references(t, q, v, force_world, task)
