@@ -9,6 +9,7 @@ It knows nothing about the simulator, so the same object can be wrapped for a re
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -57,6 +58,8 @@ def shifted_warm_start(t: float, t_prev: float, xs_prev: np.ndarray, us_prev: np
 TORQUE_REJECT_RATIO = 1.5
 # [N] a predicted force farther than this outside the friction cone of mu_c counts as a violated plan
 CONE_TOL_N = 1e-3
+# [-] the solver's time is at least this share of the MPC period, whatever the step spent before it
+MIN_SOLVE_SHARE = 0.2
 # [m] a pair inside its margin may come this much closer at node 0 than measured (see _recovery_bounds)
 COLLISION_RECOVERY_TOL = 5e-4
 # [m/s^2] deceleration of the distance a pair inside its margin that is still closing in is allowed (see _recovery_bounds)
@@ -102,7 +105,9 @@ class MPCSettings:
     guard_speed: float = 0.01
     guard_depth: float = 0.01
     solve_timing: str = "measured"  # "measured": a plan reaches the motors after its solve time; "ideal": at once
-    solve_budget: float = 0.6  # [-] share of the MPC period the solver may use (it stops there); 0: no budget
+    # [-] share of the MPC period the whole controller step may use: the solver stops at what the step has left of it
+    # when it starts (at least MIN_SOLVE_SHARE of the period); 0: no budget
+    solve_budget: float = 0.6
     friction_cone: bool = False  # friction pyramid on the predicted force (3D model only)
     friction_cone_mu: float = CONE_SAFETY_FACTOR * 0.6  # [-] mu_c: the friction 0.6 times the safety factor 0.8
     # [s/N^2] force-rate weight of the contact phases (deburr.ocp.phases.FORCE_RATE, the published value,
@@ -260,6 +265,7 @@ class ForceFeedbackMPC:
         self.guarded_steps = 0  # contact-phase steps before the touch (guarded onset)
         self._contact_t0: float | None = None  # start of the current contact phase [s] (None: not in one)
         self._touch_t: float | None = None  # when the measured normal force reached contact_onset_N [s]
+        self._q_touch: np.ndarray | None = None  # the measured configuration then [rad]
         self.recovery_steps = 0  # steps with a pair inside its margin at the measured q (recovery bounds)
         self._recovering = False
         self._pair_d_prev: dict[int, tuple] = {}  # pair index -> (t, measured distance) of the last step, inside
@@ -367,11 +373,11 @@ class ForceFeedbackMPC:
         on = (refs.phase == Phase.TRAJECTORY)[:, None]
         return replace(refs, q_ref=refs.q_ref + on * w[:, None] * dq, v_ref=refs.v_ref + on * dw[:, None] * dq)
 
-    def _guarded(self, t: float, force_world: np.ndarray, task, refs: TaskRefs) -> TaskRefs:
+    def _guarded(self, t: float, force_world: np.ndarray, task, refs: TaskRefs, q: np.ndarray | None = None) -> TaskRefs:
         """The task's references with the guarded contact onset applied (see MPCSettings.contact_onset_N)."""
         s = self.settings
         if not refs.in_contact[0]:
-            self._contact_t0 = self._touch_t = None
+            self._contact_t0 = self._touch_t = self._q_touch = None
             return refs
         n = np.asarray(task.n, dtype=float)
         if self._contact_t0 is None:
@@ -382,6 +388,11 @@ class ForceFeedbackMPC:
             self._touch_t = t
         ts = t + self._node_offsets
         if self._touch_t is not None:
+            if self._q_touch is None and q is not None:
+                self._q_touch = np.asarray(q, dtype=float).copy()
+            if self._q_touch is not None:  # the posture of the touch, held (weakly: CONTACT_POSTURE) while in contact
+                on = refs.in_contact[:, None]
+                refs = replace(refs, q_ref=np.where(on, self._q_touch, refs.q_ref), v_ref=np.where(on, 0.0, refs.v_ref))
             rate = getattr(getattr(task, "timing", None), "force_rate", None)
             if rate is None or self._touch_t <= self._contact_t0:
                 return refs
@@ -402,7 +413,7 @@ class ForceFeedbackMPC:
 
     def _set_references(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task) -> list[TaskRef]:
         N = self.N
-        arr = self._guarded(t, force_world, task, self._anchored(t, q, task, self._refs_at(t, task)))
+        arr = self._guarded(t, force_world, task, self._anchored(t, q, task, self._refs_at(t, task)), q)
         refs = [arr.row(k) for k in range(N + 1)]
         n = task.n
         self.n = n
@@ -451,9 +462,10 @@ class ForceFeedbackMPC:
             return task.at_many(ts)
         return stack_refs([task.at(float(tk)) for tk in ts])
 
-    def _compute_native(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task) -> StepOutput:
+    def _compute_native(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task,
+                        t_in: float | None = None) -> StepOutput:
         """The step of :meth:`compute` in one native call: same references, weights, warm start and verdict."""
-        refs = self._guarded(t, force_world, task, self._anchored(t, q, task, self._refs_at(t, task)))
+        refs = self._guarded(t, force_world, task, self._anchored(t, q, task, self._refs_at(t, task)), q)
         n = np.asarray(task.n, dtype=float)
         self.n = n
         x_ref = np.empty((self.N + 1, 14 + self.m))
@@ -467,6 +479,7 @@ class ForceFeedbackMPC:
             W = node_weight_matrix(refs.prev_phase, refs.phase, refs.blend, self.settings.force_rate / FORCE_RATE)
             self._weights_key = key
         step = self._native_step
+        self._budget_solver(time.perf_counter() if t_in is None else t_in)
         try:
             # out of contact (the guarded onset included) the force state starts at zero, as on the Python path
             x0 = self.x0(q, v, force_world if refs.in_contact[0] else np.zeros(3))
@@ -503,17 +516,26 @@ class ForceFeedbackMPC:
         self.cone_margin_max = max(self.cone_margin_max, margin)
         self.cone_violations += int(margin > CONE_TOL_N)
 
+    def _budget_solver(self, t_in: float) -> None:
+        """Give the solver what the step started at ``t_in`` (perf_counter) has left of its budget."""
+        s = self.settings
+        if s.solve_budget > 0:
+            left = s.solve_budget * s.period - (time.perf_counter() - t_in)
+            self.ocp.solver.max_solve_time = max(left, MIN_SOLVE_SHARE * s.period)
+
     def compute(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task) -> StepOutput:
         """Solve from the measured state at time t; return the torque plan, or None with a reason."""
+        t_in = time.perf_counter()
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(np.isfinite(force_world))):
             return StepOutput(None, None, "non-finite measurement")
         if self.ranker is not None:
             self.select_pairs(q, task.hole.name, t)
         if self._native_step is not None:
-            return self._compute_native(t, q, v, force_world, task)
+            return self._compute_native(t, q, v, force_world, task, t_in)
         refs = self._set_references(t, q, v, force_world, task)
         x0 = self.x0(q, v, force_world if refs[0].in_contact else np.zeros(3))
         xs, us = self._warm_start(t, x0)
+        self._budget_solver(t_in)
         out = checked_plan(self, t, lambda: self.ocp.solve(x0, xs, us), refs, self.ocp.solver)
         if out.plan is not None and self.ocp.cone_constraints and refs[0].in_contact:
             self._count_cone(out.result.xs)

@@ -131,8 +131,9 @@ class PairRanker:
     def rank(self, q, hole: str | None = None, n: int | None = None) -> list[NearPair]:
         """The pairs within the activation distance, nearest first (at most ``n``), the tip against
         ``hole``'s plate left out, one pair per (robot body, scene part). ``q``: one configuration, or
-        several (rows; e.g. the measured one and states of the last plan): a pair's distance is then its
-        smallest over them."""
+        several (rows; e.g. the measured one and states of the last plan): a pair near at the first is ranked by its
+        distance there, any other by its smallest over the rest (the exact distances of one step: 65 instead of 195
+        at a seated posture, 0.44 -> 0.2 ms)."""
         qs = np.atleast_2d(np.asarray(q, dtype=float))
         exempt = self.exempt_mask(hole)
         best: dict[int, float] = {}
@@ -140,7 +141,10 @@ class PairRanker:
         self.first_distances = {}
         for i, qk in enumerate(qs):
             lb = self.lower_bounds(qk)
-            cand = np.flatnonzero((lb < self.activation) & ~exempt)
+            near_bound = (lb < self.activation) & ~exempt
+            if i > 0 and best:  # a pair already near at the measured q keeps that distance (its rank barely moves)
+                near_bound[list(best)] = False
+            cand = np.flatnonzero(near_bound)
             for gid, go in enumerate(self.gm.geometryObjects):
                 if go.parentJoint == 0:
                     self.gdata.oMg[gid] = go.placement

@@ -48,11 +48,15 @@ from deburr.task.timeline import TaskTiming
 # Both take the whole controller step in one native call (native_step, MPCSettings' default; README, "The controller
 # step in one native call").
 SCENARIO2_FORCE_RATE = 1e-3
+# Share of the 2 ms period the whole Scenario 2 step may use (the solver stops at what is left after ranking the pairs
+# and building the references): with 0.6 of the period for the solver alone the step took 2.1-2.3 ms at the median
+# (native step, idle machine) and 4055-4696 of about 5000 steps per hole missed the deadline.
+SCENARIO2_STEP_BUDGET = 0.8
 MPC_PRESETS: dict[str, MPCSettings] = {
     "scenario1": MPCSettings(native_step=True),
     "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, max_qp_iters=25, rho_update_interval=25,
                          equality_qp_initial_guess=True, force_rate=SCENARIO2_FORCE_RATE, collision="wholebody",
-                         native_step=True),
+                         native_step=True, solve_budget=SCENARIO2_STEP_BUDGET),
 }
 
 SECTIONS = ("mpc", "world", "sensor", "timing")
