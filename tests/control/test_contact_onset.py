@@ -260,26 +260,3 @@ def test_a_pair_still_closing_in_may_brake(robot, workpiece):
     # no time given: no rate
     mpc.ranker.first_distances = {7: 0.0030}
     assert np.all(np.diff(mpc._recovery_bounds(slots, eps)[:, 0]) >= 0)
-
-
-def test_contact_phases_hold_the_posture_of_the_touch(robot, workpiece, task):
-    scene, cm = workpiece
-    mpc = _mpc(robot, cm, scene.start_q)
-    t_ins = task.t0 + task.bounds[Phase.INSERTION]
-    q_touch = np.array(scene.start_q, dtype=float) + 0.01
-    n = task.n
-    refs = mpc._guarded(t_ins, np.zeros(3), task, mpc._refs_at(t_ins, task), q_touch - 0.02)  # in the air
-    assert mpc._q_touch is None and not refs.in_contact.any()
-    t = t_ins + 0.1
-    refs = mpc._guarded(t, 3.0 * n, task, mpc._refs_at(t, task), q_touch)
-    assert refs.in_contact.all()
-    np.testing.assert_allclose(refs.q_ref, np.tile(q_touch, (mpc.N + 1, 1)))
-    assert np.all(refs.v_ref == 0.0)
-    # later steps keep the touch's posture, whatever the arm does
-    t = t_ins + 1.0
-    refs = mpc._guarded(t, 30.0 * n, task, mpc._refs_at(t, task), q_touch + 0.3)
-    np.testing.assert_allclose(refs.q_ref[0], q_touch)
-    # out of contact: forgotten
-    t_out = task.t0 + task.duration - 0.01
-    mpc._guarded(t_out, np.zeros(3), task, mpc._refs_at(t_out, task), q_touch)
-    assert mpc._q_touch is None

@@ -33,14 +33,13 @@ def test_pre_contact_raises_pose_and_lowers_state_reference():
     assert PRE_CONTACT_WEIGHTS.force_rate == 0  # no contact yet: the force-rate cost is a contact-phase term
 
 
-def test_insertion_builds_force_keeps_orientation_and_holds_the_posture_weakly():
+def test_insertion_builds_force_keeps_orientation_and_drops_configuration():
     assert changed(PRE_CONTACT_WEIGHTS, INSERTION_WEIGHTS) == {
         "normal_force", "normal_force_terminal", "tangential_force", "tangential_force_terminal", "state_q",
         "position", "position_terminal", "orientation_terminal", "force_rate"}
     assert INSERTION_WEIGHTS.normal_force > 0 and INSERTION_WEIGHTS.tangential_force > 0
     assert INSERTION_WEIGHTS.orientation == PRE_CONTACT_WEIGHTS.orientation > 0
-    # the posture of the touch, weakly (the redundant degree of freedom must not drift; see CONTACT_POSTURE)
-    assert INSERTION_WEIGHTS.state_q == phases.CONTACT_POSTURE > 0
+    assert INSERTION_WEIGHTS.state_q == 0.0
 
 
 def test_deburring_tracks_circle_with_force_and_tangential_suppression():
@@ -48,7 +47,7 @@ def test_deburring_tracks_circle_with_force_and_tangential_suppression():
                                              "tangential_force_terminal"}
     assert DEBURRING_WEIGHTS.position > INSERTION_WEIGHTS.position
     assert DEBURRING_WEIGHTS.normal_force > 0 and DEBURRING_WEIGHTS.tangential_force > 0 and DEBURRING_WEIGHTS.orientation > 0
-    assert DEBURRING_WEIGHTS.state_q == phases.CONTACT_POSTURE
+    assert DEBURRING_WEIGHTS.state_q == 0.0
 
 
 def test_published_starting_values():

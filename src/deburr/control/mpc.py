@@ -265,7 +265,6 @@ class ForceFeedbackMPC:
         self.guarded_steps = 0  # contact-phase steps before the touch (guarded onset)
         self._contact_t0: float | None = None  # start of the current contact phase [s] (None: not in one)
         self._touch_t: float | None = None  # when the measured normal force reached contact_onset_N [s]
-        self._q_touch: np.ndarray | None = None  # the measured configuration then [rad]
         self.recovery_steps = 0  # steps with a pair inside its margin at the measured q (recovery bounds)
         self._recovering = False
         self._pair_d_prev: dict[int, tuple] = {}  # pair index -> (t, measured distance) of the last step, inside
@@ -373,11 +372,11 @@ class ForceFeedbackMPC:
         on = (refs.phase == Phase.TRAJECTORY)[:, None]
         return replace(refs, q_ref=refs.q_ref + on * w[:, None] * dq, v_ref=refs.v_ref + on * dw[:, None] * dq)
 
-    def _guarded(self, t: float, force_world: np.ndarray, task, refs: TaskRefs, q: np.ndarray | None = None) -> TaskRefs:
+    def _guarded(self, t: float, force_world: np.ndarray, task, refs: TaskRefs) -> TaskRefs:
         """The task's references with the guarded contact onset applied (see MPCSettings.contact_onset_N)."""
         s = self.settings
         if not refs.in_contact[0]:
-            self._contact_t0 = self._touch_t = self._q_touch = None
+            self._contact_t0 = self._touch_t = None
             return refs
         n = np.asarray(task.n, dtype=float)
         if self._contact_t0 is None:
@@ -388,11 +387,6 @@ class ForceFeedbackMPC:
             self._touch_t = t
         ts = t + self._node_offsets
         if self._touch_t is not None:
-            if self._q_touch is None and q is not None:
-                self._q_touch = np.asarray(q, dtype=float).copy()
-            if self._q_touch is not None:  # the posture of the touch, held (weakly: CONTACT_POSTURE) while in contact
-                on = refs.in_contact[:, None]
-                refs = replace(refs, q_ref=np.where(on, self._q_touch, refs.q_ref), v_ref=np.where(on, 0.0, refs.v_ref))
             rate = getattr(getattr(task, "timing", None), "force_rate", None)
             if rate is None or self._touch_t <= self._contact_t0:
                 return refs
@@ -413,7 +407,7 @@ class ForceFeedbackMPC:
 
     def _set_references(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task) -> list[TaskRef]:
         N = self.N
-        arr = self._guarded(t, force_world, task, self._anchored(t, q, task, self._refs_at(t, task)), q)
+        arr = self._guarded(t, force_world, task, self._anchored(t, q, task, self._refs_at(t, task)))
         refs = [arr.row(k) for k in range(N + 1)]
         n = task.n
         self.n = n
@@ -465,7 +459,7 @@ class ForceFeedbackMPC:
     def _compute_native(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task,
                         t_in: float | None = None) -> StepOutput:
         """The step of :meth:`compute` in one native call: same references, weights, warm start and verdict."""
-        refs = self._guarded(t, force_world, task, self._anchored(t, q, task, self._refs_at(t, task)), q)
+        refs = self._guarded(t, force_world, task, self._anchored(t, q, task, self._refs_at(t, task)))
         n = np.asarray(task.n, dtype=float)
         self.n = n
         x_ref = np.empty((self.N + 1, 14 + self.m))

@@ -140,24 +140,17 @@ PRE_CONTACT_WEIGHTS = PhaseWeights(
 # diverged at insertion with 3e-5 (joint speed 1.8x the limit) and held 30 N with 1e-3 (1.18 N). The published value here costs Scenario 1 least; each
 # controller scales it to its own (MPCSettings.force_rate, the presets in deburr.scenarios.config).
 FORCE_RATE = 6e-7 / _TUNED_DT  # the published value: 3e-5 s/N^2
-# Posture in contact [1/(rad^2 s)]: the insertion, the passes and the retract keep the posture the arm touched the
-# seat in (ForceFeedbackMPC holds q_ref there from the touch), weakly, so that the one redundant degree of freedom
-# does not drift. Without it (0, the published value) the arm's posture drifted 0.2-0.6 rad per joint over a hole's
-# two passes (Scenario 2, ideal timing), links came down onto the ribs and the base plane, and the next approach
-# started 0.35-0.9 rad from its path. 1 (0.02 per 20 ms node) gives the null space a time constant of about
-# state_v / state_q = 1 s; in task space it weighs 0.07 rad of joint error like 0.1 mm of tip error.
-CONTACT_POSTURE = 1.0
 INSERTION_WEIGHTS = PhaseWeights(
     position=30.0 / _TUNED_DT, position_terminal=30.0, orientation=20.0 / _TUNED_DT, orientation_terminal=20.0,
     normal_force=0.01 / _TUNED_DT, normal_force_terminal=0.05,
     tangential_force=0.1 / _TUNED_DT, tangential_force_terminal=0.1,
-    state_q=CONTACT_POSTURE, state_v=0.02 / _TUNED_DT, control=1e-4 / _TUNED_DT, force_rate=FORCE_RATE,
+    state_q=0.0, state_v=0.02 / _TUNED_DT, control=1e-4 / _TUNED_DT, force_rate=FORCE_RATE,
 )
 DEBURRING_WEIGHTS = PhaseWeights(
     position=65.0 / _TUNED_DT, position_terminal=100.0, orientation=20.0 / _TUNED_DT, orientation_terminal=20.0,
     normal_force=0.01 / _TUNED_DT, normal_force_terminal=0.05,
     tangential_force=0.05 / _TUNED_DT, tangential_force_terminal=0.05,
-    state_q=CONTACT_POSTURE, state_v=0.02 / _TUNED_DT, control=1e-4 / _TUNED_DT, force_rate=FORCE_RATE,
+    state_q=0.0, state_v=0.02 / _TUNED_DT, control=1e-4 / _TUNED_DT, force_rate=FORCE_RATE,
 )
 
 # The retract: the insertion weights (the force ramping down), with the pre-contact terminal pose weights for the
