@@ -387,11 +387,21 @@ class ForceFeedbackMPC:
             self._touch_t = t
         ts = t + self._node_offsets
         if self._touch_t is not None:
-            rate = getattr(getattr(task, "timing", None), "force_rate", None)
-            if rate is None or self._touch_t <= self._contact_t0:
+            timing = getattr(task, "timing", None)
+            if timing is None or self._touch_t <= self._contact_t0:
                 return refs
-            f_ref = np.minimum(refs.f_ref, rate * np.maximum(ts - self._touch_t, 0.0))  # the ramp from the touch
-            return replace(refs, f_ref=f_ref)
+            # from the touch: the force ramp, and the weights blending from the pre-contact ones (as the timeline
+            # blends them at the phase start; switched at once, they kicked the tip: Scenario 1, 3D, wall, ideal
+            # timing, true |Ft|/Fn up to 1.36 against 0.27 without the guard)
+            since = ts - self._touch_t
+            f_ref = np.minimum(refs.f_ref, timing.force_rate * np.maximum(since, 0.0))
+            blending = refs.in_contact & (since < timing.blend)
+            if not blending.any():
+                return replace(refs, f_ref=f_ref)
+            x = np.clip(since / timing.blend, 0.0, 1.0)
+            return replace(refs, f_ref=f_ref,
+                           prev_phase=np.where(blending, int(Phase.PRE_CONTACT), refs.prev_phase),
+                           blend=np.where(blending, x * x * (3.0 - 2.0 * x), refs.blend))
         self.guarded_steps += 1
         depth = np.minimum(s.guard_speed * (ts - self._contact_t0), s.guard_depth)
         pre = np.full_like(refs.phase, int(Phase.PRE_CONTACT))
