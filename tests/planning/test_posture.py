@@ -126,3 +126,30 @@ def test_run_task_plans_to_the_chosen_posture(monkeypatch, tiny_scene, tmp_path)
     rec = ds.run_task({"task_id": 0, "seed": 0, "scene": tiny_scene, "out": str(tmp_path),
                        "config": asdict(GenConfig(ik_min_clearance=0.05))})
     assert rec["stage"] == "ik" and "0.02" in rec["error"]
+
+
+def test_choose_solution_prefers_postures_whose_passes_keep_clear():
+    from dataclasses import replace
+
+    sols = [replace(_sol(0, 0.50, 0.020), pass_clearance=-0.030), replace(_sol(1, 0.40, 0.020), pass_clearance=0.010),
+            replace(_sol(2, 0.45, 0.020), pass_clearance=0.002), replace(_sol(3, 0.30, 0.020), pass_clearance=0.012)]
+    # the best authority among those whose passes keep 8 mm: sols[1] (sols[0] is better, its passes collide)
+    assert choose_solution(sols, 0.003, min_pass_clearance=0.008) is sols[1]
+    # no posture's passes keep 20 mm: the one coming closest
+    assert choose_solution(sols, 0.003, min_pass_clearance=0.020) is sols[3]
+    assert choose_solution(sols, 0.003) is sols[0]  # no pass rule: authority alone
+
+
+def test_pass_poses_follow_the_timeline_tilts(robot):
+    from deburr.models.scene import load_scene
+    from deburr.planning.ik import pass_poses
+    from deburr.task.timeline import TaskTiming
+
+    hole = load_scene("workpiece").holes[3]
+    rot = np.eye(3)
+    poses = pass_poses(hole, robot.tool.tip_radius, rot, TaskTiming(), n=40)
+    seat = hole.seated_tip_center(robot.tool.tip_radius)
+    assert len(poses) == 40 and all(np.allclose(p.translation, seat) for p in poses)
+    tilt = [np.degrees(np.arccos(np.clip(-p.rotation[:, 2] @ hole.axis, -1, 1))) for p in poses]
+    assert tilt[0] == pytest.approx(0.0, abs=1e-6)
+    assert max(tilt[:20]) == pytest.approx(7.5, abs=0.01) and max(tilt[20:]) == pytest.approx(15.0, abs=0.01)

@@ -92,6 +92,9 @@ class GenConfig:
     ik_choice: str = "authority"
     ik_min_clearance: float = 0.003
     ik_tolerance: float = 0.05
+    # [m] the links' clearance the deburring passes must keep from the seated posture (the MPC's 5 mm link margin and
+    # 3 mm): among the postures that do, the best authority; when none does, the one coming closest
+    ik_min_pass_clearance: float = 0.008
 
     def __post_init__(self) -> None:
         if self.ik_choice not in IK_CHOICES:
@@ -212,7 +215,7 @@ def run_task(spec: dict) -> dict:
     if cfg.ik_choice == "random":
         sol = sols[int(rng.integers(len(sols)))]
     else:
-        sol = choose_solution(sols, cfg.ik_min_clearance, cfg.ik_tolerance, rng)
+        sol = choose_solution(sols, cfg.ik_min_clearance, cfg.ik_tolerance, rng, cfg.ik_min_pass_clearance)
         if sol is None:
             near = max(sols, key=lambda s: s.insertion_clearance)
             return fail("ik", f"none of the {len(sols)} IK postures keeps the links {cfg.ik_min_clearance} m from "
@@ -220,6 +223,7 @@ def run_task(spec: dict) -> dict:
                               f"{'/'.join(near.insertion_pair)})")
     rec["ik"] = {"mobility": sol.mobility, "w_f": sol.w_f, "sigma_min": sol.sigma_min,
                  "insertion_clearance": sol.insertion_clearance, "insertion_pair": list(sol.insertion_pair),
+                 "pass_clearance": sol.pass_clearance,
                  "mobility_max_all": max(s.mobility for s in sols)}
 
     # -- planning
@@ -279,6 +283,7 @@ def run_task(spec: dict) -> dict:
         "ik_roll": np.float64(sol.roll), "ik_q_seated": sol.q_seated.copy(),
         "ik_mobility": np.float64(sol.mobility), "ik_w_f": np.float64(sol.w_f),
         "ik_clearance": np.float64(sol.insertion_clearance),
+        "ik_pass_clearance": np.float64(sol.pass_clearance),
     }
     problems = check_arrays(robot, strict, arrays, cfg.check_resolution)
     tm["validation"] = time.perf_counter() - t0

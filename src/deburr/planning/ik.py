@@ -121,6 +121,9 @@ class IKSolution:
     # (link, scene solid) pair: the tool's capsules lie on the tool axis, placed by the hole alone
     insertion_clearance: float = float("nan")
     insertion_pair: tuple = ("", "")
+    # [m] the same over the deburring passes from the seated posture (IK continuation along the timeline's tilt
+    # circles; -inf when a pose of them is out of reach)
+    pass_clearance: float = float("nan")
 
 
 def seated_authority(robot: RobotModel, q: np.ndarray, axis: np.ndarray, data: pin.Data | None = None):
@@ -142,9 +145,14 @@ def seated_authority(robot: RobotModel, q: np.ndarray, axis: np.ndarray, data: p
 
 
 def choose_solution(sols: list[IKSolution], min_clearance: float = 0.0, tolerance: float = 0.0,
-                    rng: np.random.Generator | None = None) -> IKSolution | None:
+                    rng: np.random.Generator | None = None,
+                    min_pass_clearance: float = float("-inf")) -> IKSolution | None:
     """The solution of best force authority (largest ``mobility``) among those whose insertion keeps
-    the arm's links at least ``min_clearance`` [m] from the scene; None when no solution does.
+    the arm's links at least ``min_clearance`` [m] from the scene and whose passes keep them
+    ``min_pass_clearance`` [m] from it; when no posture's passes do, the one whose passes come closest (the
+    controller then truncates them); None when no insertion keeps ``min_clearance``. (By authority alone the
+    choice took holes 4 and 5 to postures 17-28 mm from the base plane instead of 34-46, and their 15 deg
+    passes then brought links 5 and 6 down onto it: slips and contacts in Scenario 2.)
 
     ``tolerance`` [-] > 0 (with ``rng``): one drawn uniformly among the admissible solutions whose
     mobility is within that fraction of the best, for a dataset that needs several postures per hole
@@ -152,6 +160,8 @@ def choose_solution(sols: list[IKSolution], min_clearance: float = 0.0, toleranc
     ok = [s for s in sols if s.insertion_clearance >= min_clearance]
     if not ok:
         return None
+    passing = [s for s in ok if not s.pass_clearance < min_pass_clearance]  # (nan: passes not evaluated)
+    ok = passing or [max(ok, key=lambda s: s.pass_clearance)]
     best = max(ok, key=lambda s: s.mobility)
     if tolerance <= 0.0 or rng is None:
         return best
@@ -167,6 +177,17 @@ class IKReport:
     n_collision_free: int
     n_seatable: int
     n_distinct: int
+
+
+def pass_poses(hole: Hole, tip_radius: float, rot_seated: np.ndarray, timing=None, n: int = 40) -> list[pin.SE3]:
+    """``n`` tip poses along the deburring passes of ``timing`` (default TaskTiming()): the seated tip, the tool
+    tilted as the task's timeline tilts it (:meth:`deburr.task.timeline.HoleTask.tilt_rotation`), its roll that of
+    ``rot_seated``."""
+    from deburr.task.timeline import HoleTask, TaskTiming
+
+    tm = timing or TaskTiming()
+    task = HoleTask(hole, tip_radius, np.zeros((2, 7)), np.array([0.0, 1.0]), tm, tool_x=rot_seated[:, 0])
+    return [pin.SE3(task.tilt_rotation(x), task.seat) for x in np.linspace(0.0, tm.deburring, n, endpoint=False)]
 
 
 def insertion_poses(hole: Hole, tip_radius: float, standoff: float, rot: np.ndarray, step: float = 0.005):
@@ -226,7 +247,10 @@ def ik_many(robot: RobotModel, checker: CollisionChecker, hole: Hole, n_seeds: i
         x0 = z_rot0[:, 0]
         roll = float(np.arctan2(rot[:, 0] @ z_rot0[:, 1], rot[:, 0] @ x0))
         mob, w_f, s_min = seated_authority(robot, path[-1], hole.axis, data)
-        sols.append(IKSolution(q, path[-1], checker.min_distance(q)[0], roll, mob, w_f, s_min, d_ins, pair_ins))
+        sweep = straight_line_ik(robot, path[-1], pass_poses(hole, robot.tool.tip_radius, robot.tip_pose(path[-1], data).rotation),
+                                 False, data)
+        d_pass = -np.inf if sweep is None else float(np.array([checker.distances(p) for p in sweep])[:, arm].min())
+        sols.append(IKSolution(q, path[-1], checker.min_distance(q)[0], roll, mob, w_f, s_min, d_ins, pair_ins, d_pass))
     rep.n_distinct = len(sols)
     if not sols:
         raise UnreachableHoleError(
