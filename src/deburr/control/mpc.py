@@ -310,9 +310,10 @@ class ForceFeedbackMPC:
         arm off its seat). Such a pair gets eps - (eps - floor) exp(-(t_k / tau)^2), floor = d0 - tol when it enters
         the margin (then rising with d0 - tol, lowered only to d0): met at node 0, flat over the
         first nodes (which the torques can hardly move), reaching the margin over about tau = ``collision_recovery_s``.
-        Measured at the seated hole-1 posture, 2 mm inside the margin, Scenario 2 settings: tau = 0 (the margin on every
-        node): not converged, the plan 1.9 mm below its bounds; 0.02 s: 1.7 mm; 0.05 s: 0.24 mm; 0.1 s: converged, the
-        bounds met (a 30 ms horizon then asks for 9 % of the gap back: the next steps go on from there)."""
+        Measured at a seated hole-1 posture (the library before the pass-aware IK choice), 2 mm inside the margin,
+        Scenario 2 settings: tau = 0 (the margin on every node): not converged, the plan 1.9 mm below its bounds;
+        0.02 s: 1.7 mm; 0.05 s: 0.24 mm; 0.1 s: converged, the bounds met (a 30 ms horizon then asks for 9 % of the gap
+        back: the next steps go on from there). tests/control/test_contact_onset.py holds the bounds met."""
         tau = self.settings.collision_recovery_s
         if tau <= 0:
             return None
