@@ -3,7 +3,8 @@
 Guarded onset: in a contact phase the soft-contact model takes over only once the measured normal force reaches
 ``contact_onset_N``; before, the references are the pre-contact ones, going on past the seat at ``guard_speed``,
 and the force ramp starts at the touch. Recovery: a collision pair already inside its margin at the measured q
-gets per-node bounds the QP can meet, instead of the margin on the (fixed) first node.
+gets per-node bounds the QP can meet, instead of the margin on the (fixed) first node. Anchoring: the joint reference
+of a trajectory-following phase starts at the measured configuration and fades into the task's path.
 """
 
 import numpy as np
@@ -95,7 +96,7 @@ def test_onset_zero_switches_with_the_phase(robot, workpiece, task):
 
 def _inside_configuration():
     """The seated configuration of the shipped hole-1 motion (its pull-out starts there): the wrist and the tool
-    work 5-10 mm from the ribs and the plate."""
+    work a few mm from the ribs and the plate."""
     from deburr.scenarios.scenario2 import load_motions, shipped_motions
 
     scene = load_scene("workpiece")
