@@ -41,25 +41,38 @@ def _run_local(fn, todo, make_spec, workers, need, on_result) -> None:
             on_result(fn(make_spec(tid)))
         return
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-        running = set()
-        exhausted = False
+        running: set = set()
+
+        def finished():
+            nonlocal running
+            done, running = wait(running, return_when=FIRST_COMPLETED)
+            return [f.result() for f in done]
+
         try:
-            while True:
-                while not exhausted and len(running) < workers and len(running) < need():
-                    tid = next(todo, None)
-                    if tid is None:
-                        exhausted = True
-                        break
-                    running.add(pool.submit(fn, make_spec(tid)))
-                if not running:
-                    return
-                done, running = wait(running, return_when=FIRST_COMPLETED)
-                for f in done:
-                    on_result(f.result())
+            _schedule(todo, make_spec, workers, need, on_result, lambda spec: running.add(pool.submit(fn, spec)),
+                      lambda: len(running), finished)
         except BaseException:
             for f in running:
                 f.cancel()
             raise
+
+
+def _schedule(todo, make_spec, workers, need, on_result, submit, n_running, finished) -> None:
+    """The scheduling loop of both backends: keep up to ``workers`` tasks running (and no more than ``need()``),
+    hand each result to ``on_result`` as it comes (``finished()`` waits for at least one), stop when the ids run out
+    and nothing is running."""
+    exhausted = False
+    while True:
+        while not exhausted and n_running() < workers and n_running() < need():
+            tid = next(todo, None)
+            if tid is None:
+                exhausted = True
+                break
+            submit(make_spec(tid))
+        if not n_running():
+            return
+        for result in finished():
+            on_result(result)
 
 
 def import_ray():
@@ -83,20 +96,15 @@ def _run_ray(fn, todo, make_spec, workers, need, on_result, address) -> None:
         started = True
     try:
         remote = ray.remote(num_cpus=1)(fn)
-        running = []
-        exhausted = False
-        while True:
-            while not exhausted and len(running) < workers and len(running) < need():
-                tid = next(todo, None)
-                if tid is None:
-                    exhausted = True
-                    break
-                running.append(remote.remote(make_spec(tid)))
-            if not running:
-                return
+        running: list = []
+
+        def finished():
+            nonlocal running
             done, running = ray.wait(running, num_returns=1)
-            for ref in done:
-                on_result(ray.get(ref))
+            return [ray.get(ref) for ref in done]
+
+        _schedule(todo, make_spec, workers, need, on_result, lambda spec: running.append(remote.remote(spec)),
+                  lambda: len(running), finished)
     finally:
         if started:
             ray.shutdown()
