@@ -28,6 +28,14 @@ def _name_list(text: str, allowed, what: str) -> tuple[str, ...]:
     return out
 
 
+def _write_json(path: Path, result: dict) -> None:
+    """The benchmark's result as JSON at ``path`` (its folder made), said on stdout."""
+    if path.parent != Path(""):
+        path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"deburr bench: wrote {path}")
+
+
 def _cmd_bench_scaling(args) -> int:
     from deburr.bench.mpc import PATHS, SETTINGS
     from deburr.bench.scaling import plot_scaling, run_scaling
@@ -47,11 +55,7 @@ def _cmd_bench_scaling(args) -> int:
     figure = Path(args.figure) if args.figure else (Path(args.json).with_suffix(".png") if args.json
                                                     else Path("bench_scaling.png"))
     if args.json:
-        path = Path(args.json)
-        if path.parent != Path(""):
-            path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(result, indent=2) + "\n")
-        print(f"deburr bench: wrote {path}")
+        _write_json(Path(args.json), result)
     if figure.parent != Path(""):
         figure.parent.mkdir(parents=True, exist_ok=True)
     plot_scaling(result, figure)
@@ -75,11 +79,7 @@ def _cmd_bench_mpc(args) -> int:
     result = run_benchmark(steps=steps, warmup=warmup, backend=args.backend, configs=select_configs(args.configs),
                            rtf_duration=rtf_duration, seed=args.seed, threads=args.threads, paths=paths)
     if args.json:
-        path = Path(args.json)
-        if path.parent != Path(""):
-            path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(result, indent=2) + "\n")
-        print(f"deburr bench: wrote {path}")
+        _write_json(Path(args.json), result)
     return 0
 
 
