@@ -16,34 +16,14 @@ from deburr.ocp.builder import OCPConfig, build_ocp  # noqa: E402
 from deburr.ocp.constraints import FrictionConeConstraint, JointLimitConstraint, TorqueLimitConstraint  # noqa: E402
 from deburr.ocp.phases import DEBURRING_WEIGHTS  # noqa: E402
 from deburr.ocp.residuals import NormalForceResidual, StateResidual, TangentialForceResidual  # noqa: E402
+from native_compare import assert_equal, evaluate  # noqa: E402
 
 MU_C = 0.48
-TOL = 1e-9
 
 
 @pytest.fixture(scope="module")
 def robot():
     return build_robot()
-
-
-def evaluate(model, x, u):
-    data = model.createData()
-    if u is None:
-        model.calc(data, x)
-        model.calcDiff(data, x)
-    else:
-        model.calc(data, x, u)
-        model.calcDiff(data, x, u)
-    keys = ["xnext", "Fx", "Fu", "Lx", "Lu", "Lxx", "Lxu", "Luu", "g", "Gx", "Gu"]
-    return {k: np.array(getattr(data, k), dtype=float).copy() for k in keys}
-
-
-def assert_equal(py, nat, label):
-    for key in py:
-        ref, val = py[key], nat[key]
-        assert ref.shape == val.shape, (label, key, ref.shape, val.shape)
-        scale = max(1.0, float(np.abs(ref).max(initial=0.0)))
-        assert float(np.abs(ref - val).max(initial=0.0)) <= TOL * scale, (label, key)
 
 
 def make_model(robot, dyn, terminal, faces):

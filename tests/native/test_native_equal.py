@@ -27,7 +27,7 @@ from deburr.ocp.residuals import (  # noqa: E402
 
 from deburr.ocp.verify import CHECK_SCENE as SCENE  # noqa: E402  (one solid of every kind)
 from deburr.ocp.verify import CHECK_PAIRS as PAIRS  # noqa: E402
-TOL = 1e-9
+from native_compare import assert_equal, evaluate  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -63,29 +63,6 @@ def make_model(robot, cm, dyn, rng, terminal):
 def sample(rng, m):
     x = np.concatenate([Q_HOME + rng.normal(0, 0.3, 7), rng.normal(0, 1, 7), rng.normal(0, 20, m)])
     return x, rng.normal(0, 5, 7)
-
-
-def evaluate(model, x, u):
-    data = model.createData()
-    if u is None:
-        model.calc(data, x)
-        model.calcDiff(data, x)
-    else:
-        model.calc(data, x, u)
-        model.calcDiff(data, x, u)
-    keys = ["xnext", "Fx", "Fu", "Lx", "Lu", "Lxx", "Lxu", "Luu", "g", "Gx", "Gu"]
-    out = {k: np.array(getattr(data, k), dtype=float).copy() for k in keys}
-    out["cost"] = np.array([data.cost])
-    return out
-
-
-def assert_equal(py, nat, label):
-    for key in py:
-        ref, val = py[key], nat[key]
-        assert ref.shape == val.shape, (label, key, ref.shape, val.shape)
-        scale = max(1.0, float(np.abs(ref).max(initial=0.0)))
-        err = float(np.abs(ref - val).max(initial=0.0))
-        assert err <= TOL * scale, (label, key, err)
 
 
 @pytest.mark.parametrize("kind", ["1d", "3d"])
