@@ -10,18 +10,11 @@
 #include <pinocchio/algorithm/jacobian.hpp>
 #include <pinocchio/algorithm/kinematics.hpp>
 #include <pinocchio/collision/distance.hpp>
+#include <pinocchio/spatial.hpp>
 
 #include "soft_contact.hpp"
 
 namespace deburr {
-
-namespace {
-inline Matrix3d skew3(const Vector3d& w) {
-  Matrix3d S;
-  S << 0.0, -w[2], w[1], w[2], 0.0, -w[0], -w[1], w[0], 0.0;
-  return S;
-}
-}  // namespace
 
 class SignedDistanceResidual;
 
@@ -80,7 +73,7 @@ class SignedDistanceResidual : public crocoddyl::ResidualModelAbstractTpl<double
       const CollisionSet::Pair& pr = collision_->pairs[j];
       d->Jj.setZero();
       pinocchio::getJointJacobian(model_, d->pd, pr.joint, pinocchio::WORLD, d->Jj);
-      const Matrix3x Jp = d->Jj.topRows<3>() - skew3(d->witness_p[j]) * d->Jj.bottomRows<3>();
+      const Matrix3x Jp = d->Jj.topRows<3>() - pinocchio::skew(d->witness_p[j]) * d->Jj.bottomRows<3>();
       d->Rx.block(static_cast<long>(j), 0, 1, model_.nv) = -(d->witness_n[j].transpose() * Jp);
     }
   }

@@ -14,15 +14,12 @@
 #include <pinocchio/algorithm/rnea.hpp>
 #include <pinocchio/algorithm/rnea-derivatives.hpp>
 #include <pinocchio/collision/distance.hpp>
+#include <pinocchio/spatial.hpp>
 
 namespace deburr {
 
 namespace {
-inline Matrix3d skew(const Vector3d& w) {
-  Matrix3d S;
-  S << 0.0, -w[2], w[1], w[2], 0.0, -w[0], -w[1], w[0], 0.0;
-  return S;
-}
+using pinocchio::skew;
 const pinocchio::ReferenceFrame LWA = pinocchio::LOCAL_WORLD_ALIGNED;
 
 int cost_nr(int kind, const SoftContactDynamics& dyn) {
