@@ -87,6 +87,10 @@ class HoleTask:
     timing: TaskTiming = field(default_factory=TaskTiming)
     t0: float = 0.0
     tool_x: np.ndarray | None = None  # tool x axis at pre-contact (fixes the free rotation about n)
+    # (passes, M) [deg]: the planned tilt of each pass at M azimuths evenly spaced over the circle from e1
+    # (:func:`deburr.planning.passes.plan_passes`: what the posture reaches with its links clear of the scene);
+    # the reference tilt is the smaller of it and the pass's nominal tilt. None: the nominal circles.
+    tilt_limit_deg: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.n = np.asarray(self.hole.axis, float)
@@ -101,6 +105,39 @@ class HoleTask:
         self.e1, self.e2 = r0[:, 0], r0[:, 1]  # in-plane directions of the hole
         tm = self.timing
         self.bounds = np.cumsum([0.0, tm.approach, tm.precontact, tm.insertion, tm.deburring, tm.retract])
+        if self.tilt_limit_deg is not None:
+            lim = np.asarray(self.tilt_limit_deg, dtype=float)
+            if lim.ndim != 2 or lim.shape[0] != len(tm.tilts_deg) or lim.shape[1] < 2 or not np.all(np.isfinite(lim)):
+                raise ValueError(f"tilt_limit_deg must be a finite ({len(tm.tilts_deg)}, M >= 2) array, got shape "
+                                 f"{lim.shape}")
+            self.tilt_limit_deg = lim
+
+    def pass_tilts(self, k: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        """[deg] The tilt of pass ``k`` (int array, -1: before the first pass, 0 deg) at azimuth ``phi`` [rad]: the
+        nominal tilt, truncated by ``tilt_limit_deg`` (periodic linear interpolation over the azimuth)."""
+        k, phi = np.asarray(k, dtype=int), np.asarray(phi, dtype=float)
+        nominal = np.concatenate([[0.0], np.asarray(self.timing.tilts_deg, dtype=float)])[k + 1]
+        if self.tilt_limit_deg is None:
+            return nominal
+        lim = self.tilt_limit_deg
+        m = lim.shape[1]
+        x = np.mod(phi, 2.0 * math.pi) / (2.0 * math.pi) * m
+        j = np.floor(x).astype(int) % m
+        a = x - np.floor(x)
+        kk = np.maximum(k, 0)
+        planned = (1.0 - a) * lim[kk, j] + a * lim[kk, (j + 1) % m]
+        return np.where(k < 0, 0.0, np.minimum(nominal, planned))
+
+    def _tilt_deg(self, s_deb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(tilt [deg], azimuth [rad]) of the tool, ``s_deb`` [s] into the deburring phase: each pass ramps from the
+        previous pass's tilt (at the same azimuth) to its own over ``tilt_ramp`` and precesses once around n."""
+        tm = self.timing
+        s_deb = np.asarray(s_deb, dtype=float)
+        k = np.minimum((s_deb // tm.pass_duration).astype(int), len(tm.tilts_deg) - 1)
+        s_pass = s_deb - k * tm.pass_duration
+        phi = 2.0 * math.pi * s_pass / tm.pass_duration
+        prev, cur = self.pass_tilts(k - 1, phi), self.pass_tilts(k, phi)
+        return prev + (cur - prev) * _smoothstep_v(s_pass / tm.tilt_ramp), phi
 
     @property
     def duration(self) -> float:
@@ -126,12 +163,8 @@ class HoleTask:
 
     def tilt_rotation(self, s_deb: float) -> np.ndarray:
         """tool_to_world during deburring, ``s_deb`` seconds into the deburring phase."""
-        tm = self.timing
-        k = min(int(s_deb // tm.pass_duration), len(tm.tilts_deg) - 1)
-        s_pass = s_deb - k * tm.pass_duration
-        prev = 0.0 if k == 0 else tm.tilts_deg[k - 1]
-        tilt = math.radians(prev + (tm.tilts_deg[k] - prev) * smoothstep(s_pass / tm.tilt_ramp))
-        phi = 2.0 * math.pi * s_pass / tm.pass_duration
+        tilt_deg, phi = self._tilt_deg(np.array([s_deb]))
+        tilt, phi = math.radians(float(tilt_deg[0])), float(phi[0])
         k_axis = math.cos(phi) * self.e1 + math.sin(phi) * self.e2  # horizontal tilt axis, no spin
         return pin.exp3(tilt * k_axis) @ self.R0  # rotation of `tilt` about the horizontal axis
 
@@ -244,12 +277,8 @@ def _at_many(self: "HoleTask", ts) -> TaskRefs:
             p[sel] = self.seat
             f[sel] = tm.force
             in_contact[sel] = True
-            k = np.minimum((sp // tm.pass_duration).astype(int), len(tm.tilts_deg) - 1)
-            s_pass = sp - k * tm.pass_duration
-            tilts = np.asarray(tm.tilts_deg, dtype=float)
-            prev_tilt = np.where(k == 0, 0.0, tilts[np.maximum(k - 1, 0)])
-            tilt = np.radians(prev_tilt + (tilts[k] - prev_tilt) * _smoothstep_v(s_pass / tm.tilt_ramp))
-            phi = 2.0 * math.pi * s_pass / tm.pass_duration
+            tilt_deg, phi = self._tilt_deg(sp)
+            tilt = np.radians(tilt_deg)
             # unit horizontal axis u: exp3(tilt u) = cos I + sin [u]x + (1 - cos) u u^T (Rodrigues)
             u = np.cos(phi)[:, None] * self.e1 + np.sin(phi)[:, None] * self.e2
             c, sn = np.cos(tilt)[:, None, None], np.sin(tilt)[:, None, None]

@@ -1,0 +1,158 @@
+"""The deburring passes a posture can make with the arm clear of the scene: the tilt of each circular pass,
+truncated where the nominal tilt would take a link into its margin (paper, Scenario 2: "the avoidance constraint
+truncated the path").
+
+Near the workpiece's base plane and ribs, the nominal 15 deg circle of some holes is out of reach for this arm and
+tool with the links kept clear (README, "Why Scenario 2's short horizon lost the arm in contact"). Left to the
+MPC's hard constraint, the tracking costs pull the arm into the margin on every step and the short-horizon QP,
+stopped after 25 iterations, lets the links in by millimetres (hole 1: link 5 8.5 mm inside its 5 mm margin from
+rib_left in the controller's collision model, a contact in the simulator). :func:`plan_passes` plans the truncation
+instead: at each azimuth of each pass, the largest tilt up to the nominal one that an IK posture reaches with the
+arm's links at least ``margin`` from the scene, the null space of the 7-joint arm used for clearance (the tilt is
+one more unknown of the IK, with a weak pull towards the nominal value; the clearance and the pose are strong
+terms). The timeline (:class:`deburr.task.timeline.HoleTask`, ``tilt_limit_deg``) takes the smaller of that and
+the nominal tilt.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+from scipy.optimize import least_squares
+
+from deburr.models.robot import RobotModel
+from deburr.models.scene import Hole
+from deburr.planning.collision import CollisionChecker
+from deburr.planning.ik import TOOL_PREFIX
+
+POS_SCALE = 5e-4  # [m] pose residual unit: 0.5 mm of tip position ...
+AXIS_SCALE = 5e-3  # [-] ... 5 mrad of rotation-matrix column ...
+CLEAR_SCALE = 5e-4  # [m] ... 0.5 mm of clearance below the target weigh as much as ...
+TILT_SCALE = math.radians(15.0)  # [rad] ... the whole nominal tilt: tilt is given up before pose or clearance
+POSE_TOL = 1e-3  # [m] a planned posture is accepted with its tip within this of the seat ...
+AXIS_TOL = math.radians(1.0)  # [rad] ... and its tool rotation within this of the planned one
+CLEAR_TOL = 5e-4  # [m] ... and its links at most this inside ``margin``
+
+
+@dataclass
+class PassPlan:
+    """The planned passes of one hole from one seated posture."""
+
+    azimuth: np.ndarray  # (M,) [rad] evenly spaced over [0, 2 pi), from the task's e1 towards e2
+    tilt_deg: np.ndarray  # (passes, M) planned tilt [deg] (at most the nominal one)
+    nominal_deg: np.ndarray  # (passes,) the nominal tilts
+    q: np.ndarray  # (passes, M, 7) the postures
+    clearance: np.ndarray  # (passes, M) [m] the arm links' smallest distance to the scene at q
+    margin: float  # [m] the clearance kept: the asked margin, or less where the seated posture itself has less
+
+    @property
+    def truncated(self) -> np.ndarray:
+        """(passes,) share of the azimuths at which a pass is below its nominal tilt by more than 0.1 deg."""
+        return (self.tilt_deg < self.nominal_deg[:, None] - 0.1).mean(axis=1)
+
+    def to_arrays(self, prefix: str = "pass_") -> dict[str, np.ndarray]:
+        """The plan as arrays for an npz (keys ``prefix`` + field name); :meth:`from_arrays` reads them back."""
+        return {prefix + "azimuth": self.azimuth, prefix + "tilt_deg": self.tilt_deg,
+                prefix + "nominal_deg": self.nominal_deg, prefix + "q": self.q, prefix + "clearance": self.clearance,
+                prefix + "margin": np.float64(self.margin)}
+
+    @classmethod
+    def from_arrays(cls, d, prefix: str = "pass_") -> "PassPlan | None":
+        if prefix + "tilt_deg" not in d:
+            return None
+        return cls(np.asarray(d[prefix + "azimuth"]), np.asarray(d[prefix + "tilt_deg"]),
+                   np.asarray(d[prefix + "nominal_deg"]), np.asarray(d[prefix + "q"]),
+                   np.asarray(d[prefix + "clearance"]), float(d[prefix + "margin"]))
+
+
+def _smooth_limit(tilt: np.ndarray, erode: int, average: int) -> np.ndarray:
+    """A periodic lower envelope of ``tilt`` (M,): the minimum over +-``erode`` samples (the reference lowers
+    its tilt before it reaches the place that needs it), then a moving average over +-``average`` samples."""
+    m = tilt.shape[0]
+    idx = np.arange(m)
+    low = np.min([tilt[(idx + d) % m] for d in range(-erode, erode + 1)], axis=0)
+    return np.mean([low[(idx + d) % m] for d in range(-average, average + 1)], axis=0)
+
+
+def plan_passes(robot: RobotModel, checker: CollisionChecker, hole: Hole, q_seated: np.ndarray, timing=None,
+                margin: float = 0.007, n_azimuth: int = 48, tool_x: np.ndarray | None = None,
+                smooth_deg: float = 15.0) -> PassPlan:
+    """Plan the passes of ``timing`` (default TaskTiming()) from the seated posture ``q_seated`` of ``hole``.
+
+    ``checker``'s collision model is the controller's (capsules); the arm's links (not the tool, whose place
+    the hole fixes) are kept ``margin`` [m] clear. Azimuths are followed in order (IK continuation), pass after
+    pass. The tool's rotation about its axis is that of ``tool_x`` (default: the seated posture's), as the
+    timeline sets it. ``smooth_deg``: the planned tilt is lowered ``smooth_deg`` of azimuth ahead of where it must
+    be and averaged over as much (:func:`_smooth_limit`), so that the reference changes slowly."""
+    from deburr.task.timeline import HoleTask, TaskTiming
+
+    tm = timing or TaskTiming()
+    data = robot.model.createData()
+    q_seated = np.asarray(q_seated, dtype=float)
+    if tool_x is None:
+        tool_x = robot.tip_pose(q_seated, data).rotation[:, 0]
+    task = HoleTask(hole, robot.tool.tip_radius, np.zeros((2, 7)), np.array([0.0, 1.0]), tm, tool_x=tool_x)
+    arm = np.array([k for k in range(len(checker.gm.collisionPairs))
+                    if not checker.pair_names(k)[0].startswith(TOOL_PREFIX)])
+    lo, hi = robot.q_lower, robot.q_upper
+    frame = robot.tip_frame
+
+    def rotation(tilt: float, phi: float) -> np.ndarray:
+        u = math.cos(phi) * task.e1 + math.sin(phi) * task.e2
+        return pin.exp3(tilt * u) @ task.R0
+
+    def residual(z: np.ndarray, phi: float, nominal: float, need: float) -> np.ndarray:
+        q, tilt = z[:7], (z[7] if z.shape[0] > 7 else 0.0)
+        pin.framesForwardKinematics(robot.model, data, q)
+        cur = data.oMf[frame]
+        R = rotation(tilt, phi)
+        d = checker.distances(q)[arm]
+        return np.concatenate([
+            (cur.translation - task.seat) / POS_SCALE,
+            (cur.rotation[:, 2] - R[:, 2]) / AXIS_SCALE, (cur.rotation[:, 0] - R[:, 0]) / AXIS_SCALE,
+            np.maximum(0.0, need - d) / CLEAR_SCALE,
+            [(nominal - tilt) / TILT_SCALE],
+        ])
+
+    def accepted(q: np.ndarray, tilt: float, phi: float, need: float) -> tuple[bool, float]:
+        pin.framesForwardKinematics(robot.model, data, q)
+        cur = data.oMf[frame]
+        e_rot = float(np.linalg.norm(pin.log3(cur.rotation.T @ rotation(tilt, phi))))
+        d = float(checker.distances(q)[arm].min())
+        return bool(np.linalg.norm(cur.translation - task.seat) < POSE_TOL and e_rot < AXIS_TOL
+                    and d >= need - CLEAR_TOL), d
+
+    # The seated posture made as clear as the null space allows (tilt 0). Where even that stays inside the margin
+    # (hole 1 of the workpiece sits between two ribs), the passes must keep that clearance instead.
+    res = least_squares(residual, np.clip(q_seated, lo + 1e-9, hi - 1e-9), args=(0.0, 0.0, margin),
+                        bounds=(lo, hi), method="trf", diff_step=1e-6, xtol=1e-8, ftol=1e-10, max_nfev=100)
+    ok0, d0 = accepted(np.clip(res.x, lo, hi), 0.0, 0.0, -np.inf)
+    q_start = np.clip(res.x, lo, hi) if ok0 else q_seated
+    if not ok0:
+        d0 = float(checker.distances(q_seated)[arm].min())
+    need = min(margin, d0)  # [m] the clearance every planned posture keeps
+    azimuth = np.linspace(0.0, 2.0 * math.pi, n_azimuth, endpoint=False)
+    nominal = np.asarray(tm.tilts_deg, dtype=float)
+    P = len(nominal)
+    tilts, qs, clear = np.zeros((P, n_azimuth)), np.zeros((P, n_azimuth, 7)), np.zeros((P, n_azimuth))
+    q_prev, tilt_prev = q_start.copy(), 0.0
+    for k in range(P):
+        nom = math.radians(nominal[k])
+        for j, phi in enumerate(azimuth):
+            z0 = np.concatenate([np.clip(q_prev, lo + 1e-9, hi - 1e-9), [min(max(tilt_prev, 0.0), nom)]])
+            res = least_squares(residual, z0, args=(phi, nom, need), bounds=(np.r_[lo, 0.0], np.r_[hi, nom]),
+                                method="trf", diff_step=1e-6, xtol=1e-8, ftol=1e-10, max_nfev=60)
+            q, tilt = np.clip(res.x[:7], lo, hi), float(res.x[7])
+            ok, d = accepted(q, tilt, phi, need)
+            if not ok:  # no clear posture at any tilt from here: the reference stays upright at this azimuth
+                q, tilt = q_start, 0.0
+                d = float(checker.distances(q)[arm].min())
+            tilts[k, j], qs[k, j], clear[k, j] = math.degrees(tilt), q, d
+            q_prev, tilt_prev = q, tilt
+    step = 2.0 * math.pi / n_azimuth
+    w = max(0, int(round(math.radians(smooth_deg) / step)))
+    planned = np.array([np.minimum(_smooth_limit(tilts[k], w, w), nominal[k]) for k in range(P)])
+    return PassPlan(azimuth, planned, nominal, qs, clear, float(need))
