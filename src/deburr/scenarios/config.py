@@ -48,12 +48,22 @@ from deburr.task.timeline import TaskTiming
 # Both take the whole controller step in one native call (native_step, MPCSettings' default; README, "The controller
 # step in one native call").
 SCENARIO2_FORCE_RATE = 1e-3
+# Scenario 1's soft-contact stiffness [N/m] in the controller's model. The seat the tip presses is far stiffer than
+# any of these (about 1e7 N/m in the simulator), so K sets how fast the MPC believes its torques change the force.
+# Robustness campaign, 20 trials (seed 0, ideal timing), 3D with wall: K = 3000 (the default) 13 / 20 succeeded, the
+# slips without a strong push were the tip chattering off its seat (true force 0-115 N at 20-30 Hz, in worlds with a
+# stiffer contact or the workpiece 1.8-2.9 mm from the model); K = 6000: 19 / 20, normal-force RMSE p50 / p90 1.54 /
+# 2.18 N (K = 3000: 1.59 / 5.53); K = 1e4: 19 / 20, 1.51 / 2.43. Nominal world, ideal timing, RMSE [N] at 3000 /
+# 6000 / 1e4: 3D with wall 1.16 / 1.14 / 1.43, 3D without 1.06 / 1.13 / 1.28; the 1D model with the wall, which
+# does not regulate the tangential force, slips at 6000 and 1e4 (as in the paper) and not at 3000. Scenario 2 keeps
+# 3000: with 1e4 hole 4 diverged (ideal timing, joint speed 30 x the limit).
+SCENARIO1_STIFFNESS = 6000.0
 # Share of the 2 ms period the whole Scenario 2 step may use (the solver stops at what is left after ranking the pairs
 # and building the references): with 0.6 of the period for the solver alone the step took 2.1-2.3 ms at the median
 # (native step, idle machine) and 4055-4696 of about 5000 steps per hole missed the deadline.
 SCENARIO2_STEP_BUDGET = 0.8
 MPC_PRESETS: dict[str, MPCSettings] = {
-    "scenario1": MPCSettings(native_step=True),
+    "scenario1": MPCSettings(native_step=True, stiffness=SCENARIO1_STIFFNESS),
     "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, max_qp_iters=25, rho_update_interval=25,
                          equality_qp_initial_guess=True, force_rate=SCENARIO2_FORCE_RATE, collision="wholebody",
                          native_step=True, solve_budget=SCENARIO2_STEP_BUDGET),

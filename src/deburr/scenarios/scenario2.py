@@ -26,12 +26,18 @@ from deburr.models.errors import ConfigError
 from deburr.models.robot import FOREARM, Q_HOME, build_robot
 from deburr.models.scene import Scene, load_scene
 from deburr.planning.collision import CollisionChecker
+from deburr.planning.passes import plan_passes
 from deburr.scenarios.config import RunConfig
 from deburr.scenarios.perturb import WorldPerturbation
 from deburr.scenarios.runner import run_episode
 from deburr.task.timeline import HoleTask, TaskTiming, smoothstep
 
 BASE_PLANE_TAG = "base_plane"
+
+
+# [m] the passes are planned this much beyond the MPC's whole-body margin of the links, so that the reference does not
+# lead the arm to the constraint's edge
+PASS_BUFFER = 0.002
 
 
 def shipped_motions() -> Path:
@@ -51,6 +57,8 @@ def load_motions(path: str | Path, scene: Scene, q_start: np.ndarray) -> list[di
         try:
             with np.load(f) as d:
                 rec = {k: d[k] for k in ("q", "t", "q0", "hole_id", "q_retract", "t_retract")}
+                if "ik_q_seated" in d:  # the planner's seated posture (libraries made before it lack it)
+                    rec["q_seated"] = d["ik_q_seated"]
             rec["source"] = str(f)
         except (OSError, KeyError, ValueError) as exc:
             raise ConfigError(f"motion file '{f}' is unreadable or lacks a key ({exc})") from None
@@ -94,11 +102,15 @@ def rest_transfer(checker, qa: np.ndarray, qb: np.ndarray, duration: float = 1.0
     return qa + s[:, None] * (qb - qa), np.linspace(0.0, duration, n)
 
 
-def sequence_tasks(robot, scene: Scene, motions: list[dict], order: list[int], timing: TaskTiming) -> list[HoleTask]:
+def sequence_tasks(robot, scene: Scene, motions: list[dict], order: list[int], timing: TaskTiming,
+                   pass_margin: float | None = None) -> list[HoleTask]:
     """Chain the holes. The first approach is the first motion; each later approach is the previous
     motion's return (from its pre-contact configuration) to its rest configuration, a checked transfer to the next motion's rest
-    configuration, and the next motion's approach."""
+    configuration, and the next motion's approach. ``pass_margin`` [m]: each hole's passes are truncated to the tilt
+    its seated posture reaches with the arm's links that far from the scene (:func:`deburr.planning.passes.plan_passes`;
+    the task's ``tilt_limit_deg``); None: the nominal circles."""
     checker = CollisionChecker(robot, scene, margin=0.01)
+    pass_checker = CollisionChecker(robot, scene, margin=0.0) if pass_margin is not None else None
     tasks, t0, prev = [], 0.0, None
     for i in order:
         m = motions[i]
@@ -116,7 +128,15 @@ def sequence_tasks(robot, scene: Scene, motions: list[dict], order: list[int], t
             t_path = np.concatenate([t_path, t_path[-1] + t_p[1:]])
         tm = replace(timing, approach=float(t_path[-1]) + 0.5)
         tool_x = robot.tip_pose(q_path[-1]).rotation[:, 0]
-        task = HoleTask(scene.holes[i], robot.tool.tip_radius, q_path, t_path, tm, t0=t0, tool_x=tool_x)
+        plan = None
+        if pass_checker is not None:
+            q_seated = m.get("q_seated")
+            if q_seated is None:
+                raise ConfigError(f"motion '{m.get('source', i)}' has no seated posture (ik_q_seated) to plan the passes "
+                                  "from; make the library again with `deburr dataset`")
+            plan = plan_passes(robot, pass_checker, scene.holes[i], q_seated, tm, margin=pass_margin, tool_x=tool_x)
+        task = HoleTask(scene.holes[i], robot.tool.tip_radius, q_path, t_path, tm, t0=t0, tool_x=tool_x,
+                        tilt_limit_deg=None if plan is None else plan.tilt_deg)
         tasks.append(task)
         t0 += task.duration
         prev = m
@@ -141,13 +161,17 @@ def run_scenario2(out: Path, dataset: str | Path | None = None, scene: Scene | s
     if not order or bad:
         raise ConfigError(f"scene '{scene.name}' has holes 1-{len(scene.holes)}; asked for {[h + 1 for h in bad] or 'none'}")
     config = config or RunConfig.preset("scenario2")
-    tasks = sequence_tasks(robot, scene, motions, order, config.timing)
+    pass_margin = config.mpc.collision_eps_body + PASS_BUFFER if config.mpc.collision == "wholebody" else None
+    tasks = sequence_tasks(robot, scene, motions, order, config.timing, pass_margin)
     q_start = motions[order[0]]["q0"]  # the robot starts at rest where the first motion starts
     pairs = tuple((FOREARM, o.name) for o in scene.obstacles if o.tag == BASE_PLANE_TAG)
     config = replace(config, mpc=replace(config.mpc, collision_pairs=pairs))
     settings = config.mpc
     meta = {"scenario": 2, "condition": f"workpiece, five holes, MPC {settings.rate_hz:.0f} Hz / {1e3 * settings.horizon_s:.0f} ms",
             "reference": f"planner motions ({dataset or 'shipped library'})"}
+    if pass_margin is not None:  # the truncated passes: per hole, the planned tilt of each pass at evenly spaced azimuths
+        meta["planned_tilt_deg"] = {t.hole.name: np.round(t.tilt_limit_deg, 2).tolist() for t in tasks}
+        meta["pass_margin_m"] = pass_margin
     world_scene, dist, drop = scene, (), ()
     if perturbation is not None:
         world_scene = perturbation.world_scene(scene, np.mean([h.center for h in scene.holes], axis=0))
