@@ -165,7 +165,8 @@ def _worst_violation(mpc, res) -> float:
 
 def test_recovery_bounds_keep_the_qp_feasible(robot, workpiece):
     """Measured 2 mm inside the margin: with the margin on every node the QP is infeasible (the plan stays 2 mm
-    below its bounds); with the recovery bounds the plan meets them on every node."""
+    below its bounds); with the recovery bounds the plan loses no ground on any node (at least the measured distance
+    beyond node 1) and lags their rise by at most 0.25 mm (one cold-started solve, 25 ADMM iterations)."""
     pytest.importorskip("deburr.ocp.native_twin", reason="native extension not built")
     _, cm = workpiece
     q = _inside_configuration()
@@ -175,29 +176,33 @@ def test_recovery_bounds_keep_the_qp_feasible(robot, workpiece):
         res = mpc.compute(0.5, q, np.zeros(7), np.zeros(3), task).result
         out[tau] = _worst_violation(mpc, res)
     assert out[0.0] > 1e-3  # the margin on node 0 is out of reach: the plan stays below its bounds
-    assert out[MPCSettings.collision_recovery_s] < 1e-5  # every node's bound met
+    assert out[MPCSettings.collision_recovery_s] < 2.5e-4
+    d0 = mpc.ranker.first_distances
+    d = np.array([mpc.ranker.exact(x[:7]) for x in res.xs])
+    for k in mpc.ocp.collision_slots():
+        if k is not None and d0[k] < mpc.settings.collision_eps_body:
+            assert np.all(d[2:, k] >= d0[k] - 2e-5)
 
 
-def test_recovery_floor_only_rises_while_inside(robot, workpiece):
-    """Re-based on the measured distance minus the tolerance at every step, the bounds would let the plan take the
-    arm that much closer at each step; the floor of a pair rises with it and is lowered only to what is measured."""
+def test_recovery_bounds_never_let_the_arm_creep_in(robot, workpiece):
+    """Re-based on the measured distance at every step, bounds below it anywhere but the first nodes would let each
+    plan end closer than measured, and the arm crept into the scene at that much per horizon (Scenario 2, hole 1:
+    link 5 13 mm into its margin from rib_left in 1.8 s). Beyond node 1 the bounds are at least the measured distance
+    (rising towards the margin), whatever the distance did before; nodes 0 and 1 have the tolerance below it."""
     scene, cm = workpiece
     mpc = _mpc(robot, cm, scene.start_q, collision="wholebody", collision_slots=2)
     eps, tol = [0.005, 0.005], COLLISION_RECOVERY_TOL
     slots = [7, None]
-
-    def node0(d):
-        mpc.ranker.first_distances = {} if d is None else {7: d}
-        b = mpc._recovery_bounds(slots, eps)
-        return None if b is None else b[0, 0]
-
-    assert node0(0.003) == pytest.approx(0.003 - tol)  # enters the margin
-    assert node0(0.0028) == pytest.approx(0.003 - tol)  # closer, but not below the floor: the floor holds
-    assert node0(0.0024) == pytest.approx(0.0024)  # pushed below the floor: down to what is measured, no further
-    assert node0(0.004) == pytest.approx(0.004 - tol)  # moving out: the floor rises
-    assert node0(0.0045) == pytest.approx(0.0045 - tol)
-    assert node0(0.006) is None and mpc._recovery_floor == {}  # out of the margin: plain bounds, floor forgotten
-    assert node0(0.003) == pytest.approx(0.003 - tol)
+    for d in (0.003, 0.0031, 0.0024, 0.004, -0.002):
+        mpc.ranker.first_distances = {7: d}
+        b = mpc._recovery_bounds(slots, eps)[:, 0]
+        tk = np.arange(mpc.N + 1) * mpc.settings.dt
+        recovery = 0.005 - (0.005 - d) * np.exp(-((tk / mpc.settings.collision_recovery_s) ** 2))
+        np.testing.assert_allclose(b[2:], recovery[2:], atol=1e-12)
+        np.testing.assert_allclose(b[:2], recovery[:2] - tol, atol=1e-12)
+        assert np.all(b[2:] >= d) and np.all(np.diff(b[2:]) >= 0) and b[-1] < 0.005
+    mpc.ranker.first_distances = {7: 0.006}
+    assert mpc._recovery_bounds(slots, eps) is None  # out of the margin: plain bounds
 
 
 def test_trajectory_reference_starts_at_the_measured_configuration(robot, workpiece):
@@ -249,10 +254,15 @@ def test_a_pair_still_closing_in_may_brake(robot, workpiece):
     tk = np.arange(mpc.N + 1) * mpc.settings.dt
     t_stop = 0.02 / COLLISION_BRAKE_ACC
     tb = np.minimum(tk, t_stop)
-    brake = 0.003 - 0.02 * dt - tol - 0.02 * tb + 0.5 * COLLISION_BRAKE_ACC * tb**2
-    np.testing.assert_allclose(b, np.minimum(flat, brake), atol=1e-12)
+    d = 0.003 - 0.02 * dt
+    brake = d - 0.02 * tb + 0.5 * COLLISION_BRAKE_ACC * tb**2
+    recovery = 0.005 - (0.005 - d) * np.exp(-((tk / mpc.settings.collision_recovery_s) ** 2))
+    want = np.minimum(recovery, brake)
+    want[:2] -= tol
+    np.testing.assert_allclose(b, want, atol=1e-12)
+    assert np.all(b[2:] >= d - 0.02**2 / (2 * COLLISION_BRAKE_ACC) - 1e-12)  # at most the braking distance closer
     assert b[0] == pytest.approx(0.003 - 0.02 * dt - tol)  # met at node 0 by the measured distance
-    assert np.all(np.diff(b[tk <= t_stop]) < 0)  # going on closing in while it brakes
+    assert np.all(np.diff(b[(tk <= t_stop) & (tk > tk[1])]) < 0)  # going on closing in while it brakes
     # moving away: no braking allowance
     mpc.ranker.first_distances = {7: 0.0035}
     b = mpc._recovery_bounds(slots, eps, 2 * dt)[:, 0]

@@ -37,7 +37,7 @@ def test_force_ramp_and_contact_flag(task):
 def test_passes_tilt_the_tool_without_spin(task):
     t_deb = task.bounds[DEBURRING]
     for k, tilt in enumerate((7.5, 15.0)):
-        for s in (1.0, 2.2, 3.7):  # after the tilt ramp
+        for s in (1.6, 2.2, 3.7):  # after the tilt ramp (TaskTiming.tilt_ramp = 1.5 s)
             ref = task.at(t_deb + k * 5.0 + s)
             z = ref.R_ref[:, 2]
             angle = math.degrees(math.acos(np.clip(z @ -task.n, -1, 1)))

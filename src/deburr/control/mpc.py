@@ -60,7 +60,7 @@ TORQUE_REJECT_RATIO = 1.5
 CONE_TOL_N = 1e-3
 # [-] the solver's time is at least this share of the MPC period, whatever the step spent before it
 MIN_SOLVE_SHARE = 0.2
-# [m] a pair inside its margin may come this much closer at node 0 than measured (see _recovery_bounds)
+# [m] a pair inside its margin may come this much closer at nodes 0 and 1 than measured (see _recovery_bounds)
 COLLISION_RECOVERY_TOL = 5e-4
 # [m/s^2] deceleration of the distance a pair inside its margin that is still closing in is allowed (see _recovery_bounds)
 COLLISION_BRAKE_ACC = 1.0
@@ -268,7 +268,6 @@ class ForceFeedbackMPC:
         self.recovery_steps = 0  # steps with a pair inside its margin at the measured q (recovery bounds)
         self._recovering = False
         self._pair_d_prev: dict[int, tuple] = {}  # pair index -> (t, measured distance) of the last step, inside
-        self._recovery_floor: dict[int, float] = {}  # pair index -> its recovery floor [m] (see _recovery_bounds)
         if self.ranker is not None:
             names = self.ranker.robot_names
             self._pair_eps = np.array([s.collision_eps_tool if names[k] in ("tool_shaft", "tool_tip")
@@ -307,26 +306,24 @@ class ForceFeedbackMPC:
         (None otherwise). The node-0 state is the measurement and the next few nodes barely depend on the torques
         (2 ms nodes), so a bound eps on every node makes the QP infeasible there (measured: ADMM stops converging,
         with 25 or 100 iterations, as soon as the distance crosses the margin, and the unconverged plans shook the
-        arm off its seat). Such a pair gets eps - (eps - floor) exp(-(t_k / tau)^2), floor = d0 - tol when it enters
-        the margin (then rising with d0 - tol, lowered only to d0): met at node 0, flat over the
-        first nodes (which the torques can hardly move), reaching the margin over about tau = ``collision_recovery_s``.
+        arm off its seat). Such a pair gets eps - (eps - d0) exp(-(t_k / tau)^2), d0 its measured distance: flat over
+        the first nodes (which the torques can hardly move), reaching the margin over about tau =
+        ``collision_recovery_s``; nodes 0 and 1 are allowed COLLISION_RECOVERY_TOL below it. A pair still closing in
+        (its rate from the last step's distance) may brake at COLLISION_BRAKE_ACC (a flat bound against a closing
+        speed is infeasible again).
         Measured at a seated hole-1 posture (the library before the pass-aware IK choice), 2 mm inside the margin,
         Scenario 2 settings: tau = 0 (the margin on every node): not converged, the plan 1.9 mm below its bounds;
         0.02 s: 1.7 mm; 0.05 s: 0.24 mm; 0.1 s: converged, the bounds met (a 30 ms horizon then asks for 9 % of the gap
-        back: the next steps go on from there). tests/control/test_contact_onset.py holds the bounds met."""
+        back: the next steps go on from there). No bound beyond node 1 lies below d0 but the braking allowance: with
+        the tolerance on every node (and in the braking allowance), each plan could end the horizon that much closer
+        than measured, and re-based at every step the arm crept on into the scene at tol / horizon (measured: Scenario
+        2, hole 1, link 5 from 3.1 mm to -10 mm of rib_left over the first 1.8 s of the 7.5 deg pass, converged QPs,
+        then a contact in the simulator). tests/control/test_contact_onset.py holds the bounds met."""
         tau = self.settings.collision_recovery_s
         if tau <= 0:
             return None
         d0 = self.ranker.first_distances
         inside = [(i, k, d0[k]) for i, k in enumerate(slots) if k is not None and d0.get(k, np.inf) < eps[i]]
-        # the floor of a pair only rises while it stays inside (max with d0 - tol), and goes down only to what is
-        # measured: re-based at d0 - tol every step, the plan could take the arm tol closer at every step (measured:
-        # link 5 0.2 mm into rib_left at hole 1)
-        floors = {}
-        for _, k, d in inside:
-            prev = self._recovery_floor.get(k)
-            floors[k] = d - COLLISION_RECOVERY_TOL if prev is None else min(d, max(prev, d - COLLISION_RECOVERY_TOL))
-        self._recovery_floor = floors
         prev, self._pair_d_prev = self._pair_d_prev, {k: (t, d) for _, k, d in inside} if t is not None else {}
         if not inside:
             return None
@@ -334,17 +331,14 @@ class ForceFeedbackMPC:
         tk = self._node_offsets
         decay = np.exp(-((tk / tau) ** 2))
         for i, k, d in inside:
-            bounds[:, i] = eps[i] - (eps[i] - floors[k]) * decay
-            # still closing in (rate from the last step's distance): the plan cannot stop at once; allow braking at
-            # COLLISION_BRAKE_ACC (a flat bound against a closing speed is infeasible again: link 5 went on into
-            # rib_left at 20 mm/s, the QP unconverged, the floor following it down)
+            bounds[:, i] = eps[i] - (eps[i] - d) * decay
             if t is not None and k in prev and 0.0 < t - prev[k][0] <= 3.0 * self.settings.period:
                 rate = (d - prev[k][1]) / (t - prev[k][0])
                 if rate < 0.0:
                     t_stop = -rate / COLLISION_BRAKE_ACC
                     tb = np.minimum(tk, t_stop)
-                    brake = d - COLLISION_RECOVERY_TOL + rate * tb + 0.5 * COLLISION_BRAKE_ACC * tb * tb
-                    bounds[:, i] = np.minimum(bounds[:, i], brake)
+                    bounds[:, i] = np.minimum(bounds[:, i], d + rate * tb + 0.5 * COLLISION_BRAKE_ACC * tb * tb)
+            bounds[:2, i] -= COLLISION_RECOVERY_TOL
         return bounds
 
     # ------------------------------------------------------------------------------------------

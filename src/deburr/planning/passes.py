@@ -45,6 +45,7 @@ class PassPlan:
     tilt_deg: np.ndarray  # (passes, M) planned tilt [deg] (at most the nominal one)
     nominal_deg: np.ndarray  # (passes,) the nominal tilts
     q: np.ndarray  # (passes, M, 7) the postures
+    q_seated: np.ndarray  # (7,) the seated posture the passes start from (upright tool, as clear as the null space allows)
     clearance: np.ndarray  # (passes, M) [m] the arm links' smallest distance to the scene at q
     margin: float  # [m] the clearance kept: the asked margin, or less where the seated posture itself has less
 
@@ -52,20 +53,6 @@ class PassPlan:
     def truncated(self) -> np.ndarray:
         """(passes,) share of the azimuths at which a pass is below its nominal tilt by more than 0.1 deg."""
         return (self.tilt_deg < self.nominal_deg[:, None] - 0.1).mean(axis=1)
-
-    def to_arrays(self, prefix: str = "pass_") -> dict[str, np.ndarray]:
-        """The plan as arrays for an npz (keys ``prefix`` + field name); :meth:`from_arrays` reads them back."""
-        return {prefix + "azimuth": self.azimuth, prefix + "tilt_deg": self.tilt_deg,
-                prefix + "nominal_deg": self.nominal_deg, prefix + "q": self.q, prefix + "clearance": self.clearance,
-                prefix + "margin": np.float64(self.margin)}
-
-    @classmethod
-    def from_arrays(cls, d, prefix: str = "pass_") -> "PassPlan | None":
-        if prefix + "tilt_deg" not in d:
-            return None
-        return cls(np.asarray(d[prefix + "azimuth"]), np.asarray(d[prefix + "tilt_deg"]),
-                   np.asarray(d[prefix + "nominal_deg"]), np.asarray(d[prefix + "q"]),
-                   np.asarray(d[prefix + "clearance"]), float(d[prefix + "margin"]))
 
 
 def _smooth_limit(tilt: np.ndarray, erode: int, average: int) -> np.ndarray:
@@ -155,4 +142,4 @@ def plan_passes(robot: RobotModel, checker: CollisionChecker, hole: Hole, q_seat
     step = 2.0 * math.pi / n_azimuth
     w = max(0, int(round(math.radians(smooth_deg) / step)))
     planned = np.array([np.minimum(_smooth_limit(tilts[k], w, w), nominal[k]) for k in range(P)])
-    return PassPlan(azimuth, planned, nominal, qs, clear, float(need))
+    return PassPlan(azimuth, planned, nominal, qs, q_start, clear, float(need))

@@ -42,7 +42,11 @@ class TaskTiming:
     insertion: float = 1.5  # [s]
     pass_duration: float = 5.0  # [s] per circular pass
     tilts_deg: tuple[float, ...] = (7.5, 15.0)  # [deg] tool tilt of each pass
-    tilt_ramp: float = 0.5  # [s] tilt ramps in at the start of each pass
+    # [s] the tilt ramps in at the start of each pass (a smoothstep from the previous pass's tilt). Over 0.5 s the
+    # 7.5 -> 15 deg ramp (peak 22 deg/s while precessing) bounced the tip off its seat at its end in 6 of the 19
+    # failed trials of a Scenario 1 robustness campaign (72 trials, seed 0, ideal timing); over 1.5 s the four of
+    # them rerun all kept their seat.
+    tilt_ramp: float = 1.5
     retract: float = 1.5  # [s]
     blend: float = 0.3  # [s] phase-weight blending
     standoff: float = 0.03  # [m] pre-contact distance of the tip from the seat, along n
