@@ -52,8 +52,13 @@ def _run_local(fn, todo, make_spec, workers, need, on_result) -> None:
             _schedule(todo, make_spec, workers, need, on_result, lambda spec: running.add(pool.submit(fn, spec)),
                       lambda: len(running), finished)
         except BaseException:
+            # interrupted (Ctrl-C, or SIGINT to this process alone): the workers still running a task would finish it
+            # and then wait on a pipe nobody reads, orphaned, for ever; they are stopped with the run
             for f in running:
                 f.cancel()
+            for proc in list(getattr(pool, "_processes", {}).values()):
+                proc.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
             raise
 
 
