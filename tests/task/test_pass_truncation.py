@@ -11,7 +11,7 @@ import pytest
 from deburr.models.scene import load_scene
 from deburr.planning.collision import CollisionChecker
 from deburr.planning.ik import TOOL_PREFIX
-from deburr.planning.passes import plan_passes
+from deburr.planning.passes import plan_passes, seated_posture, truncated_tilts
 from deburr.scenarios.scenario2 import load_motions, shipped_motions
 from deburr.task.timeline import DEBURRING, HoleTask, TaskTiming
 
@@ -84,7 +84,9 @@ def test_planned_passes_keep_the_arm_clear_and_reach_their_poses(robot, workpiec
     tool_x = robot.tip_pose(motions[h]["q"][-1]).rotation[:, 0]
     checker = CollisionChecker(robot, scene, margin=0.0)
     margin = 0.007
-    plan = plan_passes(robot, checker, scene.holes[h], motions[h]["q_seated"], margin=margin, n_azimuth=16,
+    q_seated = seated_posture(robot, scene.holes[h], motions[h]["q"][-1], TaskTiming().standoff)
+    assert np.linalg.norm(robot.tip_pose(q_seated).translation - scene.holes[h].seated_tip_center(robot.tool.tip_radius)) < 1e-4
+    plan = plan_passes(robot, checker, scene.holes[h], q_seated, margin=margin, n_azimuth=16,
                        tool_x=tool_x, smooth_deg=0.0)
     assert plan.tilt_deg.shape == (2, 16) and np.all(plan.tilt_deg <= plan.nominal_deg[:, None] + 1e-9)
     assert plan.truncated[0] == 0.0 and 0.0 < plan.truncated[1] < 0.6
@@ -109,6 +111,6 @@ def test_without_obstacles_nothing_is_truncated(robot, workpiece):
     bare = replace(scene, obstacles=())
     checker = CollisionChecker(robot, bare, margin=0.0)
     tool_x = robot.tip_pose(motions[h]["q"][-1]).rotation[:, 0]
-    plan = plan_passes(robot, checker, bare.holes[h], motions[h]["q_seated"], margin=0.007, n_azimuth=12,
-                       tool_x=tool_x)
-    assert np.allclose(plan.tilt_deg, plan.nominal_deg[:, None], atol=0.1)
+    tilts = truncated_tilts(robot, checker, bare.holes[h], motions[h]["q"][-1], TaskTiming(), 0.007, tool_x)
+    assert np.allclose(tilts, np.array(TaskTiming().tilts_deg)[:, None], atol=0.1)
+    assert truncated_tilts(robot, checker, bare.holes[h], motions[h]["q"][-1], TaskTiming(), None, tool_x) is None

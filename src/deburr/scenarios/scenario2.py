@@ -26,7 +26,7 @@ from deburr.models.errors import ConfigError
 from deburr.models.robot import FOREARM, Q_HOME, build_robot
 from deburr.models.scene import Scene, load_scene
 from deburr.planning.collision import CollisionChecker
-from deburr.planning.passes import plan_passes
+from deburr.planning.passes import truncated_tilts
 from deburr.scenarios.config import RunConfig
 from deburr.scenarios.perturb import WorldPerturbation
 from deburr.scenarios.runner import run_episode
@@ -38,6 +38,21 @@ BASE_PLANE_TAG = "base_plane"
 # [m] the passes are planned this much beyond the MPC's whole-body margin of the links, so that the reference does not
 # lead the arm to the constraint's edge
 PASS_BUFFER = 0.002
+
+
+def pass_margin(settings) -> float | None:
+    """[m] The clearance the passes are planned with under the MPC settings ``settings``: the whole-body margin of the
+    links + PASS_BUFFER; None (the nominal circles) without whole-body collision avoidance."""
+    return settings.collision_eps_body + PASS_BUFFER if settings.collision == "wholebody" else None
+
+
+def planned_passes(tasks: list[HoleTask], margin: float | None) -> dict:
+    """The run meta's record of the truncated passes: per hole, the planned tilt of each pass at its evenly spaced
+    azimuths (``planned_tilt_deg``), and the margin (``pass_margin_m``); empty for the nominal circles."""
+    if margin is None:
+        return {}
+    return {"planned_tilt_deg": {t.hole.name: np.round(t.tilt_limit_deg, 2).tolist() for t in tasks
+                                 if t.tilt_limit_deg is not None}, "pass_margin_m": margin}
 
 
 def shipped_motions() -> Path:
@@ -57,8 +72,6 @@ def load_motions(path: str | Path, scene: Scene, q_start: np.ndarray) -> list[di
         try:
             with np.load(f) as d:
                 rec = {k: d[k] for k in ("q", "t", "q0", "hole_id", "q_retract", "t_retract")}
-                if "ik_q_seated" in d:  # the planner's seated posture (libraries made before it lack it)
-                    rec["q_seated"] = d["ik_q_seated"]
             rec["source"] = str(f)
         except (OSError, KeyError, ValueError) as exc:
             raise ConfigError(f"motion file '{f}' is unreadable or lacks a key ({exc})") from None
@@ -128,15 +141,9 @@ def sequence_tasks(robot, scene: Scene, motions: list[dict], order: list[int], t
             t_path = np.concatenate([t_path, t_path[-1] + t_p[1:]])
         tm = replace(timing, approach=float(t_path[-1]) + 0.5)
         tool_x = robot.tip_pose(q_path[-1]).rotation[:, 0]
-        plan = None
-        if pass_checker is not None:
-            q_seated = m.get("q_seated")
-            if q_seated is None:
-                raise ConfigError(f"motion '{m.get('source', i)}' has no seated posture (ik_q_seated) to plan the passes "
-                                  "from; make the library again with `deburr dataset`")
-            plan = plan_passes(robot, pass_checker, scene.holes[i], q_seated, tm, margin=pass_margin, tool_x=tool_x)
         task = HoleTask(scene.holes[i], robot.tool.tip_radius, q_path, t_path, tm, t0=t0, tool_x=tool_x,
-                        tilt_limit_deg=None if plan is None else plan.tilt_deg)
+                        tilt_limit_deg=truncated_tilts(robot, pass_checker, scene.holes[i], q_path[-1], tm, pass_margin,
+                                                       tool_x))
         tasks.append(task)
         t0 += task.duration
         prev = m
@@ -161,17 +168,15 @@ def run_scenario2(out: Path, dataset: str | Path | None = None, scene: Scene | s
     if not order or bad:
         raise ConfigError(f"scene '{scene.name}' has holes 1-{len(scene.holes)}; asked for {[h + 1 for h in bad] or 'none'}")
     config = config or RunConfig.preset("scenario2")
-    pass_margin = config.mpc.collision_eps_body + PASS_BUFFER if config.mpc.collision == "wholebody" else None
-    tasks = sequence_tasks(robot, scene, motions, order, config.timing, pass_margin)
+    margin = pass_margin(config.mpc)
+    tasks = sequence_tasks(robot, scene, motions, order, config.timing, margin)
     q_start = motions[order[0]]["q0"]  # the robot starts at rest where the first motion starts
     pairs = tuple((FOREARM, o.name) for o in scene.obstacles if o.tag == BASE_PLANE_TAG)
     config = replace(config, mpc=replace(config.mpc, collision_pairs=pairs))
     settings = config.mpc
     meta = {"scenario": 2, "condition": f"workpiece, five holes, MPC {settings.rate_hz:.0f} Hz / {1e3 * settings.horizon_s:.0f} ms",
             "reference": f"planner motions ({dataset or 'shipped library'})"}
-    if pass_margin is not None:  # the truncated passes: per hole, the planned tilt of each pass at evenly spaced azimuths
-        meta["planned_tilt_deg"] = {t.hole.name: np.round(t.tilt_limit_deg, 2).tolist() for t in tasks}
-        meta["pass_margin_m"] = pass_margin
+    meta.update(planned_passes(tasks, margin))
     world_scene, dist, drop = scene, (), ()
     if perturbation is not None:
         world_scene = perturbation.world_scene(scene, np.mean([h.center for h in scene.holes], axis=0))

@@ -31,11 +31,13 @@ from deburr.models.robot import FOREARM, Q_HOME, RobotModel, build_robot
 from deburr.models.scene import Scene, load_scene
 from deburr.planning.collision import CollisionChecker
 from deburr.planning.ik import pose_errors, precontact_pose, solve_ik
+from deburr.planning.passes import truncated_tilts
 from deburr.prior.checkpoint import shipped_checkpoint
 from deburr.prior.sampler import Prior
 from deburr.scenarios.config import RunConfig
 from deburr.scenarios.runner import run_episode
 from deburr.scenarios.scenario1 import plan_hole
+from deburr.scenarios.scenario2 import pass_margin, planned_passes
 from deburr.sim.world import Disturbance
 from deburr.task.timeline import DEBURRING, HoleTask, TaskTiming
 
@@ -113,8 +115,12 @@ def baseline_reference(robot, scene, hole_index, q_rest, timing) -> Reference:
 
 
 def build_sequence(robot, scene: Scene, order: list[int], use_prior: bool, prior, timing: TaskTiming,
-                   q_rest: np.ndarray, seed: int = 0) -> tuple[list[HoleTask], list[Reference]]:
+                   q_rest: np.ndarray, seed: int = 0,
+                   pass_margin: float | None = None) -> tuple[list[HoleTask], list[Reference]]:
+    """The holes of ``order`` in turn, each approached along the prior's reference (or the baseline's) and left along
+    it reversed; ``pass_margin`` [m]: each hole's passes truncated as in Scenario 2 (:func:`truncated_tilts`)."""
     checker = CollisionChecker(robot, scene, margin=0.005)
+    pass_checker = CollisionChecker(robot, scene, margin=0.0) if pass_margin is not None else None
     tasks, refs, t0, back = [], [], 0.0, None
     for j, i in enumerate(order):
         ref = None
@@ -134,7 +140,9 @@ def build_sequence(robot, scene: Scene, order: list[int], use_prior: bool, prior
             t_path = np.concatenate([back[1], back[1][-1] + t_path[1:]])
         tm = replace(timing, approach=float(t_path[-1]) + 0.5)
         tool_x = robot.tip_pose(q_path[-1]).rotation[:, 0]
-        tasks.append(HoleTask(scene.holes[i], robot.tool.tip_radius, q_path, t_path, tm, t0=t0, tool_x=tool_x))
+        tilts = truncated_tilts(robot, pass_checker, scene.holes[i], q_path[-1], tm, pass_margin, tool_x)
+        tasks.append(HoleTask(scene.holes[i], robot.tool.tip_radius, q_path, t_path, tm, t0=t0, tool_x=tool_x,
+                              tilt_limit_deg=tilts))
         t0 += tasks[-1].duration
         back = (ref.q_path[::-1].copy(), ref.t_path[-1] - ref.t_path[::-1])
         refs.append(ref)
@@ -152,7 +160,8 @@ def run_one(out: Path, use_prior: bool, ckpt: str | Path | None, scene: Scene, o
         if not ckpt.is_file():
             raise ConfigError(f"prior checkpoint '{ckpt}' not found (train one with `deburr train`)")
         prior = Prior.load(ckpt)
-    tasks, refs = build_sequence(robot, scene, order, use_prior, prior, timing, q_rest, config.seed)
+    margin = pass_margin(config.mpc)
+    tasks, refs = build_sequence(robot, scene, order, use_prior, prior, timing, q_rest, config.seed, margin)
     centroid = np.mean([h.center for h in scene.holes], axis=0)
     world_scene = scene.transformed(pin.exp3(np.array([0.0, 0.0, math.radians(POSE_ERROR_YAW_DEG)])),
                                     POSE_ERROR_SHIFT, pivot=centroid)
@@ -166,6 +175,7 @@ def run_one(out: Path, use_prior: bool, ckpt: str | Path | None, scene: Scene, o
                       for t, r in zip(tasks, refs)],
         "pose_error": {"shift_m": POSE_ERROR_SHIFT.tolist(), "yaw_deg": POSE_ERROR_YAW_DEG},
         "checkpoint": str(ckpt) if use_prior else None,
+        **planned_passes(tasks, margin),
     }
     run_dir = out / ("prior" if use_prior else "no_prior")
     run_episode(robot, scene, tasks, config, run_dir, meta, q_rest, disturbances=(push,),
