@@ -114,3 +114,14 @@ def test_without_obstacles_nothing_is_truncated(robot, workpiece):
     tilts = truncated_tilts(robot, checker, bare.holes[h], motions[h]["q"][-1], TaskTiming(), 0.007, tool_x)
     assert np.allclose(tilts, np.array(TaskTiming().tilts_deg)[:, None], atol=0.1)
     assert truncated_tilts(robot, checker, bare.holes[h], motions[h]["q"][-1], TaskTiming(), None, tool_x) is None
+
+
+def test_unreachable_seat_leaves_the_nominal_circles(robot, workpiece):
+    """A reference that ends where no seated posture is reached (here a hole moved 3 m out): no plan, the nominal
+    circles (the scenarios then list the hole under ``passes_not_planned``)."""
+    scene, motions = workpiece
+    far = replace(scene.holes[0], center=scene.holes[0].center + np.array([3.0, 0.0, 0.0]))
+    assert seated_posture(robot, far, motions[0]["q"][-1], TaskTiming().standoff) is None
+    checker = CollisionChecker(robot, scene, margin=0.0)
+    tool_x = robot.tip_pose(motions[0]["q"][-1]).rotation[:, 0]
+    assert truncated_tilts(robot, checker, far, motions[0]["q"][-1], TaskTiming(), 0.007, tool_x) is None

@@ -26,7 +26,7 @@ from scipy.optimize import least_squares
 from deburr.models.robot import RobotModel
 from deburr.models.scene import Hole
 from deburr.planning.collision import CollisionChecker
-from deburr.planning.ik import TOOL_PREFIX, insertion_poses, straight_line_ik
+from deburr.planning.ik import TOOL_PREFIX, insertion_poses, solve_ik, straight_line_ik
 
 POS_SCALE = 5e-4  # [m] pose residual unit: 0.5 mm of tip position ...
 AXIS_SCALE = 5e-3  # [-] ... 5 mrad of rotation-matrix column ...
@@ -55,15 +55,17 @@ class PassPlan:
         return (self.tilt_deg < self.nominal_deg[:, None] - 0.1).mean(axis=1)
 
 
-def seated_posture(robot: RobotModel, hole: Hole, q_precontact: np.ndarray, standoff: float) -> np.ndarray:
+def seated_posture(robot: RobotModel, hole: Hole, q_precontact: np.ndarray, standoff: float) -> np.ndarray | None:
     """The configuration with the tip seated in ``hole``, reached from the pre-contact configuration ``q_precontact``
-    (tip ``standoff`` [m] out on the axis) by the straight insertion (IK continuation, tool rotation kept); raises
-    ValueError when the insertion is out of reach."""
+    (tip ``standoff`` [m] out on the axis) by the straight insertion (IK continuation, tool rotation kept), or, when
+    that continuation fails (a reference that ends near, not at, the pre-contact pose), by one IK solve to the seated
+    pose from it; None when neither reaches it."""
     rot = robot.tip_pose(q_precontact).rotation
     path = straight_line_ik(robot, q_precontact, insertion_poses(hole, robot.tool.tip_radius, standoff, rot), False)
-    if path is None:
-        raise ValueError(f"the straight insertion into {hole.name} from the pre-contact configuration is out of reach")
-    return path[-1]
+    if path is not None:
+        return path[-1]
+    q, ok = solve_ik(robot, pin.SE3(rot, hole.seated_tip_center(robot.tool.tip_radius)), q_precontact, free_roll=False)
+    return q if ok else None
 
 
 def _smooth_limit(tilt: np.ndarray, erode: int, average: int) -> np.ndarray:
@@ -160,8 +162,11 @@ def truncated_tilts(robot: RobotModel, checker: CollisionChecker | None, hole: H
                     margin: float | None, tool_x: np.ndarray) -> np.ndarray | None:
     """The planned tilt of each pass (:attr:`PassPlan.tilt_deg`, a timeline's ``tilt_limit_deg``) for a hole approached
     at the pre-contact configuration ``q_precontact``: the passes planned from its straight insertion's seated posture
-    with the links ``margin`` [m] clear in ``checker``'s model; None (the nominal circles) when ``margin`` is None."""
+    with the links ``margin`` [m] clear in ``checker``'s model; None (the nominal circles) when ``margin`` is None or
+    no seated posture is reached from ``q_precontact`` (the run meta then lists no plan for the hole)."""
     if margin is None:
         return None
     q_seated = seated_posture(robot, hole, q_precontact, timing.standoff)
+    if q_seated is None:
+        return None
     return plan_passes(robot, checker, hole, q_seated, timing, margin=margin, tool_x=tool_x).tilt_deg

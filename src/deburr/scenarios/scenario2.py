@@ -48,11 +48,13 @@ def pass_margin(settings) -> float | None:
 
 def planned_passes(tasks: list[HoleTask], margin: float | None) -> dict:
     """The run meta's record of the truncated passes: per hole, the planned tilt of each pass at its evenly spaced
-    azimuths (``planned_tilt_deg``), and the margin (``pass_margin_m``); empty for the nominal circles."""
+    azimuths (``planned_tilt_deg``), the holes left with the nominal circles because no seated posture was reached
+    from their approach's end (``passes_not_planned``), and the margin (``pass_margin_m``); empty without a margin."""
     if margin is None:
         return {}
     return {"planned_tilt_deg": {t.hole.name: np.round(t.tilt_limit_deg, 2).tolist() for t in tasks
-                                 if t.tilt_limit_deg is not None}, "pass_margin_m": margin}
+                                 if t.tilt_limit_deg is not None},
+            "passes_not_planned": [t.hole.name for t in tasks if t.tilt_limit_deg is None], "pass_margin_m": margin}
 
 
 def shipped_motions() -> Path:
