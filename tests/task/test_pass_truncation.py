@@ -125,3 +125,21 @@ def test_unreachable_seat_leaves_the_nominal_circles(robot, workpiece):
     checker = CollisionChecker(robot, scene, margin=0.0)
     tool_x = robot.tip_pose(motions[0]["q"][-1]).rotation[:, 0]
     assert truncated_tilts(robot, checker, far, motions[0]["q"][-1], TaskTiming(), 0.007, tool_x) is None
+
+
+def test_retract_tilts_back_to_upright_without_a_jump():
+    """The last pass ends tilted (at azimuth 0); the retract brings the tool upright over the tilt ramp instead of in
+    one step, with and without a truncation plan; at_many equals at."""
+    tm = TaskTiming()
+    for limit in (None, np.vstack([np.full(12, 20.0), np.full(12, 9.0)])):
+        task = _task(limit)
+        t_ret = task.bounds[-2]
+        ts = t_ret + np.linspace(-0.2, tm.retract - 1e-6, 801)
+        refs = task.at_many(ts)
+        tilt = np.array([_tilt_deg(task, R) for R in refs.R_ref])
+        end = 15.0 if limit is None else 9.0
+        assert tilt[np.searchsorted(ts, t_ret) - 1] == pytest.approx(end, abs=0.2)
+        assert np.max(np.abs(np.diff(tilt))) < 0.2
+        assert tilt[-1] == pytest.approx(0.0, abs=1e-6)
+        for j in (0, 300, 500, 800):
+            assert np.allclose(task.at(float(ts[j])).R_ref, refs.R_ref[j], atol=1e-12)

@@ -172,6 +172,14 @@ class HoleTask:
         k_axis = math.cos(phi) * self.e1 + math.sin(phi) * self.e2  # horizontal tilt axis, no spin
         return pin.exp3(tilt * k_axis) @ self.R0  # rotation of `tilt` about the horizontal axis
 
+    def _retract_tilt_deg(self, s_ret: np.ndarray) -> np.ndarray:
+        """[deg] The tilt ``s_ret`` [s] into the retract: from where the last pass ended (its tilt at azimuth 0, the
+        tilt axis e1) down to upright over ``tilt_ramp`` (a step to upright kicked the arm: Scenario 2, hole 4, joint 4
+        at 1.27 x its speed limit at the start of the retract)."""
+        tm = self.timing
+        last = self.pass_tilts(np.array([len(tm.tilts_deg) - 1]), np.array([0.0]))[0]
+        return last * (1.0 - _smoothstep_v(np.asarray(s_ret, dtype=float) / tm.tilt_ramp))
+
     def pass_index(self, t: float) -> int:
         """Index of the circular pass under way at t (-1 outside the deburring phase)."""
         if self.phase_at(t) != DEBURRING:
@@ -204,6 +212,7 @@ class HoleTask:
             R = self.tilt_rotation(s_phase)
         else:
             f = max(0.0, tm.force - tm.force_rate * s_phase)
+            R = pin.exp3(math.radians(float(self._retract_tilt_deg(np.array([s_phase]))[0])) * self.e1) @ self.R0
             lift = smoothstep((s_phase - tm.force / tm.force_rate) / max(tm.retract - tm.force / tm.force_rate, 1e-3))
             p = self.seat + (standoff_point - self.seat) * lift
         in_contact = phase in (INSERTION, DEBURRING) or (phase == RETRACT and f > 0.0)
@@ -248,6 +257,18 @@ _I = np.eye(3)
 _TRAJ, _PRE, _INS, _DEB, _RET = (int(p) for p in Phase)
 
 
+def _rotations_about(u: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """(M, 3, 3) rotations by ``angle`` (M,) [rad] about the unit axes ``u`` (M, 3) or (3,):
+    exp3(angle u) = cos I + sin [u]x + (1 - cos) u u^T (Rodrigues)."""
+    angle = np.asarray(angle, dtype=float)
+    u = np.broadcast_to(np.asarray(u, dtype=float), (angle.shape[0], 3))
+    c, sn = np.cos(angle)[:, None, None], np.sin(angle)[:, None, None]
+    ux = np.zeros((u.shape[0], 3, 3))
+    ux[:, 0, 1], ux[:, 0, 2], ux[:, 1, 2] = -u[:, 2], u[:, 1], -u[:, 0]
+    ux[:, 1, 0], ux[:, 2, 0], ux[:, 2, 1] = u[:, 2], -u[:, 1], u[:, 0]
+    return c * _I + sn * ux + (1.0 - c) * (u[:, :, None] * u[:, None, :])
+
+
 def _at_many(self: "HoleTask", ts) -> TaskRefs:
     """:meth:`HoleTask.at` at every time of ``ts`` (M,), as arrays (no per-instant Python loop). The times may come
     in any order; each phase's rows are computed at once."""
@@ -283,17 +304,12 @@ def _at_many(self: "HoleTask", ts) -> TaskRefs:
             in_contact[sel] = True
             tilt_deg, phi = self._tilt_deg(sp)
             tilt = np.radians(tilt_deg)
-            # unit horizontal axis u: exp3(tilt u) = cos I + sin [u]x + (1 - cos) u u^T (Rodrigues)
             u = np.cos(phi)[:, None] * self.e1 + np.sin(phi)[:, None] * self.e2
-            c, sn = np.cos(tilt)[:, None, None], np.sin(tilt)[:, None, None]
-            ux = np.zeros((u.shape[0], 3, 3))
-            ux[:, 0, 1], ux[:, 0, 2], ux[:, 1, 2] = -u[:, 2], u[:, 1], -u[:, 0]
-            ux[:, 1, 0], ux[:, 2, 0], ux[:, 2, 1] = u[:, 2], -u[:, 1], u[:, 0]
-            rot = c * _I + sn * ux + (1.0 - c) * (u[:, :, None] * u[:, None, :])
-            R[sel] = rot @ self.R0
+            R[sel] = _rotations_about(u, tilt) @ self.R0
         else:
             fr = np.maximum(0.0, tm.force - tm.force_rate * sp)
             f[sel] = fr
+            R[sel] = _rotations_about(self.e1, np.radians(self._retract_tilt_deg(sp))) @ self.R0
             in_contact[sel] = fr > 0.0
             lift = _smoothstep_v((sp - tm.force / tm.force_rate) / max(tm.retract - tm.force / tm.force_rate, 1e-3))
             p[sel] = self.seat + lift[:, None] * (standoff_point - self.seat)
