@@ -91,3 +91,23 @@ def test_write_library_keeps_one_motion_per_hole_nearest_the_start(tmp_path, set
     assert sorted(p.name for p in out.iterdir()) == sorted([f.name for f in files] + ["meta.json"])
     for i, m in enumerate(load_motions(out, scene, scene.start_q)):
         assert int(m["hole_id"]) == i and np.allclose(m["q0"], motions[i]["q0"])
+
+
+def test_whole_body_runs_truncate_the_passes(robot, setup):
+    """With whole-body collision avoidance the sequence plans each hole's passes (the tilt limit the timeline takes,
+    recorded in the run meta); without it the nominal circles."""
+    from deburr.control.mpc import MPCSettings
+    from deburr.scenarios.config import MPC_PRESETS
+    from deburr.scenarios.scenario2 import planned_pass_margin, planned_passes
+
+    scene, motions = setup
+    margin = planned_pass_margin(MPC_PRESETS["scenario2"])
+    assert margin == pytest.approx(MPC_PRESETS["scenario2"].collision_eps_body + 0.002)
+    assert planned_pass_margin(MPCSettings(collision="paper")) is None
+    tasks = sequence_tasks(robot, scene, motions, [4], TaskTiming(), margin)
+    lim = tasks[0].tilt_limit_deg
+    assert lim.shape == (2, 48) and np.all(lim <= np.array([[7.5], [15.0]]) + 1e-9) and lim[1].min() < 15.0
+    meta = planned_passes(tasks, margin)
+    assert meta["planned_tilt_deg"]["hole5"] == np.round(lim, 2).tolist() and meta["passes_not_planned"] == []
+    assert sequence_tasks(robot, scene, motions, [4], TaskTiming())[0].tilt_limit_deg is None
+    assert planned_passes(tasks, None) == {}

@@ -40,7 +40,7 @@ BASE_PLANE_TAG = "base_plane"
 PASS_BUFFER = 0.002
 
 
-def pass_margin(settings) -> float | None:
+def planned_pass_margin(settings) -> float | None:
     """[m] The clearance the passes are planned with under the MPC settings ``settings``: the whole-body margin of the
     links + PASS_BUFFER; None (the nominal circles) without whole-body collision avoidance."""
     return settings.collision_eps_body + PASS_BUFFER if settings.collision == "wholebody" else None
@@ -170,7 +170,7 @@ def run_scenario2(out: Path, dataset: str | Path | None = None, scene: Scene | s
     if not order or bad:
         raise ConfigError(f"scene '{scene.name}' has holes 1-{len(scene.holes)}; asked for {[h + 1 for h in bad] or 'none'}")
     config = config or RunConfig.preset("scenario2")
-    margin = pass_margin(config.mpc)
+    margin = planned_pass_margin(config.mpc)
     tasks = sequence_tasks(robot, scene, motions, order, config.timing, margin)
     q_start = motions[order[0]]["q0"]  # the robot starts at rest where the first motion starts
     pairs = tuple((FOREARM, o.name) for o in scene.obstacles if o.tag == BASE_PLANE_TAG)

@@ -37,7 +37,7 @@ from deburr.prior.sampler import Prior
 from deburr.scenarios.config import RunConfig
 from deburr.scenarios.runner import run_episode
 from deburr.scenarios.scenario1 import plan_hole
-from deburr.scenarios.scenario2 import pass_margin, planned_passes
+from deburr.scenarios.scenario2 import planned_pass_margin, planned_passes
 from deburr.sim.world import Disturbance
 from deburr.task.timeline import DEBURRING, HoleTask, TaskTiming
 
@@ -160,7 +160,7 @@ def run_one(out: Path, use_prior: bool, ckpt: str | Path | None, scene: Scene, o
         if not ckpt.is_file():
             raise ConfigError(f"prior checkpoint '{ckpt}' not found (train one with `deburr train`)")
         prior = Prior.load(ckpt)
-    margin = pass_margin(config.mpc)
+    margin = planned_pass_margin(config.mpc)
     tasks, refs = build_sequence(robot, scene, order, use_prior, prior, timing, q_rest, config.seed, margin)
     centroid = np.mean([h.center for h in scene.holes], axis=0)
     world_scene = scene.transformed(pin.exp3(np.array([0.0, 0.0, math.radians(POSE_ERROR_YAW_DEG)])),
