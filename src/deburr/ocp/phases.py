@@ -156,12 +156,13 @@ DEBURRING_WEIGHTS = PhaseWeights(
 # The retract: the insertion weights (the force ramping down), with the pre-contact terminal pose weights for the
 # lift that follows (free motion). With the insertion's terminal weights (30 / 20) the 30 ms horizon of Scenario 2
 # had no cost-to-go for the lift: the arm stood still while the reference rose (hole 2 run alone: 26 mm behind
-# after 1 s, joint speeds 0.01 rad/s). Its posture weight (50 1/(rad^2 s), towards the task's joint reference, the
+# after 1 s, joint speeds 0.01 rad/s). Its posture weight (200 1/(rad^2 s), towards the task's joint reference, the
 # pre-contact configuration where the lift ends) brings back the redundant degree of freedom that drifts over the
 # passes, so that the next approach starts on its path: Scenario 2 (ideal timing), approach tracking p99 of holes
-# 2-5 0.089 / 0.096 / 0.061 / 0.017 rad against 0.60 / 0.69 / 0.43 / 0.040 without it, the rest unchanged.
+# 2-5 0.027 / 0.039 / 0.017 / 0.014 rad; with 50: 0.089 / 0.096 / 0.061 / 0.017; without: 0.60 / 0.69 / 0.43 / 0.040;
+# the rest unchanged but hole 2's fastest joint (0.98 of its speed limit with 200, 0.47 without).
 RETRACT_WEIGHTS = replace(INSERTION_WEIGHTS, position_terminal=PRE_CONTACT_WEIGHTS.position_terminal,
-                          orientation_terminal=PRE_CONTACT_WEIGHTS.orientation_terminal, state_q=50.0)
+                          orientation_terminal=PRE_CONTACT_WEIGHTS.orientation_terminal, state_q=200.0)
 
 # The weights of each phase.
 PHASE_WEIGHTS: dict[Phase, PhaseWeights] = {
