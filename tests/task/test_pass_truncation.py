@@ -85,7 +85,8 @@ def test_planned_passes_keep_the_arm_clear_and_reach_their_poses(robot, workpiec
     checker = CollisionChecker(robot, scene, margin=0.0)
     margin = 0.007
     q_seated = seated_posture(robot, scene.holes[h], motions[h]["q"][-1], TaskTiming().standoff)
-    assert np.linalg.norm(robot.tip_pose(q_seated).translation - scene.holes[h].seated_tip_center(robot.tool.tip_radius)) < 1e-4
+    seat = scene.holes[h].seated_tip_center(robot.tool.tip_radius)
+    assert np.linalg.norm(robot.tip_pose(q_seated).translation - seat) < 1e-4
     plan = plan_passes(robot, checker, scene.holes[h], q_seated, margin=margin, n_azimuth=16,
                        tool_x=tool_x, smooth_deg=0.0)
     assert plan.tilt_deg.shape == (2, 16) and np.all(plan.tilt_deg <= plan.nominal_deg[:, None] + 1e-9)

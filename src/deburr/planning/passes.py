@@ -1,16 +1,16 @@
-"""The deburring passes a posture can make with the arm clear of the scene: the tilt of each circular pass,
-truncated where the nominal tilt would take a link into its margin (paper, Scenario 2: "the avoidance constraint
-truncated the path").
+"""The deburring passes a posture can make with the arm clear of the scene: the tilt of each circular pass, truncated
+where the nominal tilt would take a link into its margin (paper, Scenario 2: "the avoidance constraint truncated the
+path").
 
 Near the workpiece's base plane and ribs, the nominal 15 deg circle of some holes is out of reach for this arm and
 tool with the links kept clear (README, "Why Scenario 2's short horizon lost the arm in contact", causes 7-8). Left
 to the MPC's hard constraint alone, the orientation cost presses the arm against the constraint for the whole pass,
 and a 30 ms horizon cannot see the way round: slips of 0.55-0.75 s at holes 2 and 3 (0.07-0.14 s with the planned
-truncation). :func:`plan_passes` plans the truncation instead: at each azimuth of each pass, the largest tilt up to the nominal one that an IK posture reaches with the
-arm's links at least ``margin`` from the scene, the null space of the 7-joint arm used for clearance (the tilt is
-one more unknown of the IK, with a weak pull towards the nominal value; the clearance and the pose are strong
-terms). The timeline (:class:`deburr.task.timeline.HoleTask`, ``tilt_limit_deg``) takes the smaller of that and
-the nominal tilt.
+truncation). :func:`plan_passes` plans the truncation instead: at each azimuth of each pass, the largest tilt up to
+the nominal one that an IK posture reaches with the arm's links at least ``margin`` from the scene, the null space
+of the 7-joint arm used for clearance (the tilt is one more unknown of the IK, with a weak pull towards the nominal
+value; the clearance and the pose are strong terms). The timeline (:class:`deburr.task.timeline.HoleTask`,
+``tilt_limit_deg``) takes the smaller of that and the nominal tilt.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ class PassPlan:
     tilt_deg: np.ndarray  # (passes, M) planned tilt [deg] (at most the nominal one)
     nominal_deg: np.ndarray  # (passes,) the nominal tilts
     q: np.ndarray  # (passes, M, 7) the postures (at the tilt found at each azimuth, before the smoothing of tilt_deg)
-    q_seated: np.ndarray  # (7,) the seated posture the passes start from (upright tool, as clear as the null space allows)
+    q_seated: np.ndarray  # (7,) the seated posture the passes start from (tool upright, as clear as the null space lets)
     clearance: np.ndarray  # (passes, M) [m] the arm links' smallest distance to the scene at q
     margin: float  # [m] the clearance kept: the asked margin, or less where the seated posture itself has less
 

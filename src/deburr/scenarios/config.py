@@ -51,12 +51,12 @@ SCENARIO2_FORCE_RATE = 1e-3
 # Scenario 1's soft-contact stiffness [N/m] in the controller's model. The seat the tip presses is far stiffer than
 # any of these (about 1e7 N/m in the simulator), so K sets how fast the MPC believes its torques change the force.
 # Robustness campaign, 20 trials (seed 0, ideal timing), 3D with wall: K = 3000 (the default) 13 / 20 succeeded; of
-# the 6 slips without a strong push, the 5 looked at were the tip chattering off its seat (true force 0-115 N at
-# 20-30 Hz, in worlds with a stiffer contact or the workpiece 1.8-2.9 mm from the model); K = 6000: 19 / 20, normal-force RMSE p50 / p90 1.54 /
-# 2.18 N (K = 3000: 1.59 / 5.53); K = 1e4: 19 / 20, 1.51 / 2.43. Nominal world, ideal timing, RMSE [N] at 3000 /
-# 6000 / 1e4: 3D with wall 1.16 / 1.14 / 1.43, 3D without 1.06 / 1.13 / 1.28; the 1D model with the wall, which
-# does not regulate the tangential force, slipped at 6000 and 1e4 with the 0.5 s tilt ramp of then, not with
-# TaskTiming's 1.5 s. Scenario 2 keeps 3000: with 1e4 hole 4 diverged (ideal timing, joint speed 30 x the limit).
+# the 6 slips without a strong push, the 5 looked at were the tip chattering off its seat (true force 0-115 N at 20-30
+# Hz, in worlds with a stiffer contact or the workpiece 1.8-2.9 mm from the model); K = 6000: 19 / 20, normal-force
+# RMSE p50 / p90 1.54 / 2.18 N (K = 3000: 1.59 / 5.53); K = 1e4: 19 / 20, 1.51 / 2.43. Nominal world, ideal timing,
+# RMSE [N] at 3000 / 6000 / 1e4: 3D with wall 1.16 / 1.14 / 1.43, 3D without 1.06 / 1.13 / 1.28; the 1D model with the
+# wall, which does not regulate the tangential force, slipped at 6000 and 1e4 with the 0.5 s tilt ramp of then, not
+# with TaskTiming's 1.5 s. Scenario 2 keeps 3000: with 1e4 hole 4 diverged (ideal timing, joint speed 30 x the limit).
 SCENARIO1_STIFFNESS = 6000.0
 # Share of the 2 ms period the whole Scenario 2 step may use (the solver stops at what is left after ranking the pairs
 # and building the references): with 0.6 of the period for the solver alone the step took 2.1-2.3 ms at the median
