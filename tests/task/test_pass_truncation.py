@@ -10,7 +10,7 @@ import pytest
 
 from deburr.models.scene import load_scene
 from deburr.planning.collision import CollisionChecker
-from deburr.planning.ik import TOOL_PREFIX
+from deburr.planning.ik import arm_pairs
 from deburr.planning.passes import plan_passes, seated_posture, truncated_tilts
 from deburr.scenarios.scenario2 import load_motions, shipped_motions
 from deburr.task.timeline import DEBURRING, HoleTask, TaskTiming
@@ -71,8 +71,7 @@ def workpiece(robot):
 
 
 def _arm_clearance(checker, q):
-    arm = [k for k in range(len(checker.gm.collisionPairs)) if not checker.pair_names(k)[0].startswith(TOOL_PREFIX)]
-    return float(checker.distances(q)[arm].min())
+    return float(checker.distances(q)[arm_pairs(checker)].min())
 
 
 def test_planned_passes_keep_the_arm_clear_and_reach_their_poses(robot, workpiece):

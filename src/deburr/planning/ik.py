@@ -42,6 +42,11 @@ def precontact_pose(hole: Hole, standoff: float = 0.03, roll: float = 0.0) -> pi
 
 
 TOOL_PREFIX = "tool_"  # robot geometries of the tool (sensor, shaft, tip), axisymmetric about the tool axis
+
+
+def arm_pairs(checker: CollisionChecker) -> list[int]:
+    """Indices of ``checker``'s pairs whose robot side is an arm link, not the tool (whose place the hole fixes)."""
+    return [k for k in range(len(checker.gm.collisionPairs)) if not checker.pair_names(k)[0].startswith(TOOL_PREFIX)]
 ROT_WEIGHT = 0.1  # [m/rad] weight of the axis error against the position error
 
 
@@ -218,7 +223,7 @@ def ik_many(robot: RobotModel, checker: CollisionChecker, hole: Hole, n_seeds: i
     target = precontact_pose(hole, standoff)
     z_rot0 = target.rotation
     rep = IKReport(len(seeds), 0, 0, 0, 0, 0)
-    arm = [k for k in range(len(checker.gm.collisionPairs)) if not checker.pair_names(k)[0].startswith(TOOL_PREFIX)]
+    arm = arm_pairs(checker)
     sols: list[IKSolution] = []
     for seed in seeds:
         q, ok = solve_ik(robot, target, seed, free_roll=True, data=data)

@@ -25,7 +25,7 @@ from scipy.optimize import least_squares
 from deburr.models.robot import RobotModel
 from deburr.models.scene import Hole
 from deburr.planning.collision import CollisionChecker
-from deburr.planning.ik import TOOL_PREFIX, insertion_poses, solve_ik, straight_line_ik
+from deburr.planning.ik import arm_pairs, insertion_poses, solve_ik, straight_line_ik
 
 POS_SCALE = 5e-4  # [m] pose residual unit: 0.5 mm of tip position ...
 AXIS_SCALE = 5e-3  # [-] ... 5 mrad of rotation-matrix column ...
@@ -94,20 +94,15 @@ def plan_passes(robot: RobotModel, checker: CollisionChecker, hole: Hole, q_seat
     if tool_x is None:
         tool_x = robot.tip_pose(q_seated, data).rotation[:, 0]
     task = HoleTask(hole, robot.tool.tip_radius, np.zeros((2, 7)), np.array([0.0, 1.0]), tm, tool_x=tool_x)
-    arm = np.array([k for k in range(len(checker.gm.collisionPairs))
-                    if not checker.pair_names(k)[0].startswith(TOOL_PREFIX)])
+    arm = np.array(arm_pairs(checker))
     lo, hi = robot.q_lower, robot.q_upper
     frame = robot.tip_frame
-
-    def rotation(tilt: float, phi: float) -> np.ndarray:
-        u = math.cos(phi) * task.e1 + math.sin(phi) * task.e2
-        return pin.exp3(tilt * u) @ task.R0
 
     def residual(z: np.ndarray, phi: float, nominal: float, need: float) -> np.ndarray:
         q, tilt = z[:7], (z[7] if z.shape[0] > 7 else 0.0)
         pin.framesForwardKinematics(robot.model, data, q)
         cur = data.oMf[frame]
-        R = rotation(tilt, phi)
+        R = task.tilted(tilt, phi)
         d = checker.distances(q)[arm]
         return np.concatenate([
             (cur.translation - task.seat) / POS_SCALE,
@@ -119,7 +114,7 @@ def plan_passes(robot: RobotModel, checker: CollisionChecker, hole: Hole, q_seat
     def accepted(q: np.ndarray, tilt: float, phi: float, need: float) -> tuple[bool, float]:
         pin.framesForwardKinematics(robot.model, data, q)
         cur = data.oMf[frame]
-        e_rot = float(np.linalg.norm(pin.log3(cur.rotation.T @ rotation(tilt, phi))))
+        e_rot = float(np.linalg.norm(pin.log3(cur.rotation.T @ task.tilted(tilt, phi))))
         d = float(checker.distances(q)[arm].min())
         return bool(np.linalg.norm(cur.translation - task.seat) < POSE_TOL and e_rot < AXIS_TOL
                     and d >= need - CLEAR_TOL), d

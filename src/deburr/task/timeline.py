@@ -165,12 +165,16 @@ class HoleTask:
         a = (s - tp[k]) / h
         return (1.0 - a) * self.q_path[k] + a * self.q_path[k + 1], (self.q_path[k + 1] - self.q_path[k]) / h
 
+    def tilted(self, tilt: float, phi: float) -> np.ndarray:
+        """tool_to_world tilted by ``tilt`` [rad] about the in-plane axis at azimuth ``phi`` [rad] from e1 (no spin
+        about the hole axis); the vectorised twin is :func:`_rotations_about`."""
+        k_axis = math.cos(phi) * self.e1 + math.sin(phi) * self.e2
+        return pin.exp3(tilt * k_axis) @ self.R0
+
     def tilt_rotation(self, s_deb: float) -> np.ndarray:
         """tool_to_world during deburring, ``s_deb`` seconds into the deburring phase."""
         tilt_deg, phi = self._tilt_deg(np.array([s_deb]))
-        tilt, phi = math.radians(float(tilt_deg[0])), float(phi[0])
-        k_axis = math.cos(phi) * self.e1 + math.sin(phi) * self.e2  # horizontal tilt axis, no spin
-        return pin.exp3(tilt * k_axis) @ self.R0  # rotation of `tilt` about the horizontal axis
+        return self.tilted(math.radians(float(tilt_deg[0])), float(phi[0]))
 
     def _retract_tilt_deg(self, s_ret: np.ndarray) -> np.ndarray:
         """[deg] The tilt ``s_ret`` [s] into the retract: from where the last pass ended (its tilt at azimuth 0, the
@@ -212,7 +216,7 @@ class HoleTask:
             R = self.tilt_rotation(s_phase)
         else:
             f = max(0.0, tm.force - tm.force_rate * s_phase)
-            R = pin.exp3(math.radians(float(self._retract_tilt_deg(np.array([s_phase]))[0])) * self.e1) @ self.R0
+            R = self.tilted(math.radians(float(self._retract_tilt_deg(np.array([s_phase]))[0])), 0.0)
             lift = smoothstep((s_phase - tm.force / tm.force_rate) / max(tm.retract - tm.force / tm.force_rate, 1e-3))
             p = self.seat + (standoff_point - self.seat) * lift
         in_contact = phase in (INSERTION, DEBURRING) or (phase == RETRACT and f > 0.0)
