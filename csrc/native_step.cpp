@@ -265,6 +265,26 @@ VectorXd ControllerStep::tau_ref(const VectorXd& x) const {
   return g - J.topRows<3>().transpose() * f;
 }
 
+VectorXd ControllerStep::predict(const VectorXd& x, bool contact, const Vector3d& n_, const MatrixXd& U, double h) {
+  if (x.size() != static_cast<long>(nx) || !x.allFinite())
+    throw std::invalid_argument("predict: x must be nx finite numbers (q, v, lambda)");
+  if (U.cols() != static_cast<long>(nu) || !U.allFinite())
+    throw std::invalid_argument("predict: U must be (steps, nu) finite torques");
+  if (!(h >= 0.0) || !std::isfinite(h)) throw std::invalid_argument("predict: h must be a number >= 0");
+  const double nn = n_.norm();
+  if (!(nn > 1e-9)) throw std::invalid_argument("predict: n must be a non-zero 3-vector");
+  VectorXd xk = x;
+  if (contact) {
+    set_contact(true, anchor_from_measurement(x), n_ / nn);
+  } else {
+    set_contact(false, anchor, n_ / nn);
+    xk.tail(dyn_->m).setZero();
+  }
+  if (!predict_data_) predict_data_ = models_[0]->createData();
+  for (long i = 0; i < U.rows(); ++i) xk = models_[0]->integrate(predict_data_, xk, U.row(i).transpose(), h);
+  return xk;
+}
+
 void ControllerStep::warm_start(double t, const VectorXd& x0) {
   if (!has_prev_) {
     const VectorXd u0 = tau_ref(x0);
@@ -312,7 +332,18 @@ bool ControllerStep::solve(const VectorXd& x0, std::size_t max_iters) {
   solver_->get_problem()->set_x0(x0);
   xs_init_[0] = x0;
   const auto t0 = std::chrono::steady_clock::now();
-  converged = solver_->solve(xs_init_, us_init_, max_iters, false);
+  {
+    // the nodes skip a calc at the point of their last one within this solve (SoftContactDynamics::calc_cache)
+    struct CalcCache {
+      SoftContactDynamics& dyn;
+      CalcCache(SoftContactDynamics& d, bool on) : dyn(d) {
+        ++dyn.epoch;
+        dyn.calc_cache = on;
+      }
+      ~CalcCache() { dyn.calc_cache = false; }
+    } cache(*dyn_, calc_cache);
+    converged = solver_->solve(xs_init_, us_init_, max_iters, false);
+  }
   time_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
   const std::vector<VectorXd>& sx = solver_->get_xs();
   const std::vector<VectorXd>& su = solver_->get_us();
@@ -451,9 +482,11 @@ void expose_controller_step() {
       .def("set_contact", &ControllerStep::set_contact, bp::args("self", "active", "anchor", "n"))
       .def("anchor_from_measurement", &ControllerStep::anchor_from_measurement, bp::args("self", "x"))
       .def("tau_ref", &ControllerStep::tau_ref, bp::args("self", "x"))
+      .def("predict", &ControllerStep::predict, bp::args("self", "x", "contact", "n", "U", "h"))
       .def("reset", &ControllerStep::reset, bp::args("self"))
       .add_property("rho_base", &ControllerStep::get_rho_base, &ControllerStep::set_rho_base)
       .def_readwrite("dual_warm_start", &ControllerStep::dual_warm_start)
+      .def_readwrite("calc_cache", &ControllerStep::calc_cache)
       .add_property("has_previous", &ControllerStep::has_previous)
       .add_property("xs", &st_xs)
       .add_property("us", &st_us)

@@ -67,6 +67,11 @@ class ControllerStep {
   void set_contact(bool active, const Vector3d& anchor, const Vector3d& n);
   // p(q0) + K^-1 (S lambda0 + B J v0) with the dynamics' current S
   Vector3d anchor_from_measurement(const VectorXd& x) const;
+  // The state the controller's model predicts from x (q, v, lambda) under the torques U (rows, each held for h [s]:
+  // the commands already committed while the step computes), with the contact on (K, B) or off (zero, and lambda
+  // zero) as the step will set it: the latency compensation of deburr.control.mpc (MPCSettings.latency_s).
+  // Leaves the dynamics' parameters as the step sets them (the anchor from x).
+  VectorXd predict(const VectorXd& x, bool contact, const Vector3d& n, const MatrixXd& U, double h);
   // g(q) - J^T f, the gravity compensation of state x (the cold-start control)
   VectorXd tau_ref(const VectorXd& x) const;
 
@@ -90,6 +95,8 @@ class ControllerStep {
   // are), DUALS_SHIFT (moved on by the nodes elapsed since the kept solution, like the primal warm start),
   // DUALS_RESET (zero)
   int dual_warm_start = 0;
+  // a node's calc at the point of its last calc within one solve returns at once (SoftContactDynamics::calc_cache)
+  bool calc_cache = true;
   double reject_ratio;
   Matrix3d K_active, B_active;
   VectorXd torque_limit;
@@ -126,6 +133,7 @@ class ControllerStep {
   double t_prev_ = 0.0;
   MatrixXd xs_prev_, us_prev_;
   std::vector<VectorXd> y_prev_;
+  std::shared_ptr<crocoddyl::ActionDataAbstractTpl<double>> predict_data_;  // of models_[0], for predict
 };
 
 }  // namespace deburr

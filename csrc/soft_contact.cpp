@@ -666,23 +666,55 @@ void SoftContactActionModel::calc(const std::shared_ptr<ActionDataAbstract>& dat
   }
   if (x.size() != dyn_->nx || u.size() != dyn_->nv) throw std::invalid_argument("x or u has the wrong size");
   SoftContactActionData* d = static_cast<SoftContactActionData*>(data.get());
+  const bool cache = dyn_->calc_cache;
+  if (cache && d->cache_epoch == dyn_->epoch && d->cache_x == x && d->cache_u == u) return;
   dynamics(d, x, u);
-  const int nq = dyn_->nq, nv = dyn_->nv, m = dyn_->m;
-  const double dt = dt_;
-  const VectorXd v_next = d->v + dt * d->a;
-  d->xnext.head(nq) = d->q + dt * v_next;
-  d->xnext.segment(nq, nv) = v_next;
-  d->xnext.tail(m) = d->lam + dt * d->lamdot;
+  euler(d, dt_, d->xnext);
   eval(d, false);
+  remember(d, cache, x, &u);
+}
+
+void SoftContactActionModel::remember(SoftContactActionData* d, bool cache, const Eigen::Ref<const VectorXd>& x,
+                                      const Eigen::Ref<const VectorXd>* u) const {
+  if (!cache) {
+    d->cache_epoch = ~std::uint64_t(0);
+    return;
+  }
+  d->cache_epoch = dyn_->epoch;
+  d->cache_x = x;
+  if (u != nullptr) d->cache_u = *u;
+}
+
+void SoftContactActionModel::euler(SoftContactActionData* d, double h, Eigen::Ref<VectorXd> x_next) const {
+  const int nq = dyn_->nq, nv = dyn_->nv, m = dyn_->m;
+  const VectorXd v_next = d->v + h * d->a;
+  x_next.head(nq) = d->q + h * v_next;
+  x_next.segment(nq, nv) = v_next;
+  x_next.tail(m) = d->lam + h * d->lamdot;
+}
+
+VectorXd SoftContactActionModel::integrate(const std::shared_ptr<ActionDataAbstract>& data,
+                                           const Eigen::Ref<const VectorXd>& x, const Eigen::Ref<const VectorXd>& u,
+                                           double h) {
+  if (x.size() != dyn_->nx || u.size() != dyn_->nv) throw std::invalid_argument("x or u has the wrong size");
+  if (!(h >= 0.0) || !std::isfinite(h)) throw std::invalid_argument("the integration step must be a number >= 0");
+  SoftContactActionData* d = static_cast<SoftContactActionData*>(data.get());
+  dynamics(d, x, u);
+  VectorXd x_next(dyn_->nx);
+  euler(d, h, x_next);
+  return x_next;
 }
 
 void SoftContactActionModel::calc(const std::shared_ptr<ActionDataAbstract>& data,
                                   const Eigen::Ref<const VectorXd>& x) {
   if (x.size() != dyn_->nx) throw std::invalid_argument("x has the wrong size");
   SoftContactActionData* d = static_cast<SoftContactActionData*>(data.get());
+  const bool cache = dyn_->calc_cache;
+  if (cache && d->cache_epoch == dyn_->epoch && d->cache_x == x) return;
   kinematics(d, x);
   d->xnext = x;
   eval(d, true);
+  remember(d, cache, x, nullptr);
 }
 
 void SoftContactActionModel::calcDiff(const std::shared_ptr<ActionDataAbstract>& data,

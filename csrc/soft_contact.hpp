@@ -8,6 +8,7 @@
 // Every formula below mirrors one line of the Python reference; a test holds them equal.
 #pragma once
 
+#include <cstdint>
 #include <memory>
 #include <string>
 #include <vector>
@@ -63,6 +64,11 @@ struct SoftContactDynamics {
   Vector3d n;
   MatrixXd S;  // (3, m): f = S lambda
   Vector3d anchor;
+  // Within one solve (the parameters fixed) a node's calc at the (x, u) of its last calc can return at once: CSQP
+  // calls it again at the start of each SQP iteration on the point its line search just evaluated. Only a caller
+  // that owns the solve switches this on (deburr::ControllerStep::solve), with a fresh epoch for every solve.
+  bool calc_cache = false;
+  std::uint64_t epoch = 0;
 };
 
 // Robot-scene collision pairs evaluated through pinocchio's GeometryModel / coal, in slots: each slot
@@ -142,6 +148,9 @@ struct SoftContactActionData : public crocoddyl::ActionDataAbstractTpl<double> {
   std::vector<bool> r_valid;
   std::vector<MatrixXd> Rx, Ru;
   std::vector<Vector3d> witness_p, witness_n;
+  // the (x, u) of the last calc and the dynamics' epoch then (SoftContactDynamics::calc_cache)
+  std::uint64_t cache_epoch = ~std::uint64_t(0);
+  VectorXd cache_x, cache_u;
 };
 
 class SoftContactActionModel : public crocoddyl::ActionModelAbstractTpl<double> {
@@ -166,6 +175,10 @@ class SoftContactActionModel : public crocoddyl::ActionModelAbstractTpl<double> 
   void calcDiff(const std::shared_ptr<ActionDataAbstract>& data, const Eigen::Ref<const VectorXd>& x,
                 const Eigen::Ref<const VectorXd>& u) override;
   void calcDiff(const std::shared_ptr<ActionDataAbstract>& data, const Eigen::Ref<const VectorXd>& x) override;
+  // the state h [s] after x under the constant torque u: one semi-implicit Euler step of the dynamics alone (no
+  // costs, no constraints), the integrator of calc with h in place of dt
+  VectorXd integrate(const std::shared_ptr<ActionDataAbstract>& data, const Eigen::Ref<const VectorXd>& x,
+                     const Eigen::Ref<const VectorXd>& u, double h);
   std::shared_ptr<ActionDataAbstract> createData() override;
   bool checkData(const std::shared_ptr<ActionDataAbstract>& data) override;
   std::shared_ptr<ActionModelBase> cloneAsDouble() const override;
@@ -196,6 +209,10 @@ class SoftContactActionModel : public crocoddyl::ActionModelAbstractTpl<double> 
   void frame_quantities(SoftContactActionData* d);
   void dynamics(SoftContactActionData* d, const Eigen::Ref<const VectorXd>& x, const Eigen::Ref<const VectorXd>& u);
   void dynamics_diff(SoftContactActionData* d);
+  void euler(SoftContactActionData* d, double h, Eigen::Ref<VectorXd> x_next) const;  // after dynamics()
+  // the calc's point for SoftContactDynamics::calc_cache (or none, when it is off); u: none on the terminal calc
+  void remember(SoftContactActionData* d, bool cache, const Eigen::Ref<const VectorXd>& x,
+                const Eigen::Ref<const VectorXd>* u) const;
   void eval(SoftContactActionData* d, bool terminal);
   void eval_diff(SoftContactActionData* d, bool terminal);
 

@@ -202,6 +202,9 @@ def test_native_step_equals_the_python_path_with_wholebody_slots(robot, cm, dpas
     fast, ref = _mpcs(robot, cm, dpass, "3d", force_rate=SCENARIO2_FORCE_RATE, collision="wholebody",
                       collision_pairs=(), collision_slots=3, collision_activation=0.3, collision_eps_body=0.01,
                       collision_eps_tool=0.004)
+    # the repeated-point calc skipped (calc_cache) changes coal's warm-started distance queries at the 1e-6 level
+    # (test_calc_cache_changes_no_iterate_beyond_the_distance_tolerance): the step logic is compared without it
+    fast._native_step.calc_cache = False
     seen = []
     for t, q, v, f in _wholebody_steps(dpass):
         a, b = fast.compute(t, q, v, f, dpass.task), ref.compute(t, q, v, f, dpass.task)
@@ -294,3 +297,73 @@ def test_node_weight_matrix_equals_the_blend():
 
 def test_the_native_no_bound_is_the_python_one():
     assert native.NO_BOUND == BIG
+
+
+def _predict_cases(dpass):
+    rep = dpass.replay(period=0.002, n=1, seed=1)
+    U = np.array([[1.0, -2.0, 0.5, 3.0, -1.0, 0.2, 0.7], [0.0, 1.0, -0.5, 2.0, 0.5, -0.2, 0.1]]) + 20.0
+    for contact in (True, False):
+        yield rep.q[0], rep.v[0], rep.force_world[0], contact, U
+
+
+@pytest.mark.parametrize("contact_model", ["3d", "1d"])
+def test_latency_prediction_native_equals_python(robot, cm, dpass, contact_model):
+    """The predicted state (MPCSettings.latency_s) of the native step equals the Python reference's, in contact and
+    in free motion (the force state zero there), and it is the model's own semi-implicit Euler: with h = 0 the
+    state is the measured one."""
+    fast, ref = _mpcs(robot, cm, dpass, contact_model)
+    n = dpass.task.n
+    for q, v, f, contact, U in _predict_cases(dpass):
+        x = fast.x0(q, v, f)
+        a, b = fast.predict(x, contact, n, U, 1e-3), ref.predict(x, contact, n, U, 1e-3)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-10)
+        assert np.abs(a[7:14] - v).max() > 1e-4  # the torques moved the arm
+        x_free = x.copy()
+        if not contact:
+            x_free[14:] = 0.0
+            assert np.all(b[14:] == 0.0)
+        np.testing.assert_allclose(fast.predict(x, contact, n, U, 0.0), x_free, rtol=0, atol=1e-15)
+        # one step of h with torque u is the Python dynamics' integrate (a = aba(q, v, u + J^T f))
+        dyn = ref.ocp.dyn
+        dyn.set_contact_active(contact)
+        step1 = dyn.integrate(dyn.create_context(), x_free, U[0], 1e-3)
+        np.testing.assert_allclose(ref.predict(x, contact, n, U[:1], 1e-3), step1, rtol=0, atol=1e-12)
+
+
+def test_a_step_with_latency_plans_from_the_predicted_state(robot, cm, dpass):
+    """With latency_s the plan starts latency_s after its measurement (t_solve), once a plan runs to commit the
+    torques in between; the first step (none yet) plans from the measurement. Its node 0 is the state predicted under
+    the last plan's torques."""
+    fast, _ = _mpcs(robot, cm, dpass, "3d", latency_s=0.002)
+    steps = _steps(dpass)[:2]
+    (t0, q0, v0, f0), (t1, q1, v1, f1) = steps
+    first = fast.compute(t0, q0, v0, f0, dpass.task)
+    assert first.plan.t_solve == t0 and fast.predicted_steps == 0
+    committed = fast._committed(t1, t1 + 0.002)
+    np.testing.assert_allclose(committed[0], first.plan.torque(t1))
+    np.testing.assert_allclose(committed[1], first.plan.torque(t1 + 1e-3))
+    x_pred = fast.predict(fast.x0(q1, v1, f1), True, dpass.task.n, committed, 1e-3)
+    second = fast.compute(t1, q1, v1, f1, dpass.task)
+    assert second.plan.t_solve == pytest.approx(t1 + 0.002) and fast.predicted_steps == 1
+    np.testing.assert_allclose(second.result.xs[0], x_pred, rtol=0, atol=1e-12)
+    assert np.abs(x_pred[:14] - np.concatenate([q1, v1])).max() > 1e-5
+    # beyond the running plan's horizon nothing is committed: no prediction
+    assert fast._committed(t1, t1 + fast.settings.horizon_s + 0.01) is None
+
+
+def test_calc_cache_changes_no_iterate_beyond_the_distance_tolerance(robot, cm, dpass):
+    """Skipping a node's calc at the point of its last calc within a solve (CSQP evaluates the accepted line-search
+    point again at the next SQP iteration) gives the very same solution with fixed collision pairs, and the same to
+    coal's distance tolerance with whole-body slots (its distance queries are warm-started from the last one)."""
+    for kw, tol in (({}, 0.0), (dict(collision="wholebody", collision_pairs=(), collision_slots=3,
+                                      collision_activation=0.3, collision_eps_body=0.01, collision_eps_tool=0.004), 2e-5)):
+        on, _ = _mpcs(robot, cm, dpass, "3d", force_rate=SCENARIO2_FORCE_RATE, **kw)
+        off, _ = _mpcs(robot, cm, dpass, "3d", force_rate=SCENARIO2_FORCE_RATE, **kw)
+        off._native_step.calc_cache = False
+        assert on._native_step.calc_cache
+        steps = _wholebody_steps(dpass) if kw else _steps(dpass)
+        for t, q, v, f in steps:
+            a, b = on.compute(t, q, v, f, dpass.task), off.compute(t, q, v, f, dpass.task)
+            assert a.result.iters == b.result.iters == 3
+            np.testing.assert_allclose(a.result.xs, b.result.xs, rtol=0, atol=tol)
+            np.testing.assert_allclose(a.result.us, b.result.us, rtol=0, atol=100 * tol)

@@ -165,3 +165,38 @@ def test_a_rejected_plan_lets_the_last_accepted_one_run_on_until_its_horizon_end
     follows = np.abs(log.tau[:, 6] - ctrl.plans[0][6]) < 1e-6
     assert np.all(follows[:50])  # through the rejections, for 50 ms
     assert not np.any(follows[60:])  # then the hold (the rate limiter smooths the switch)
+
+
+class LeadController(SlowConstantController):
+    """Plans that start ``lead`` seconds after their measurement (the MPC's latency compensation), each with its
+    own offset on the last joint (the k-th plan: 0.1 k)."""
+
+    def __init__(self, robot, settings: MPCSettings, lead: float):
+        super().__init__(robot, settings, sleep_s=0.0)
+        self.lead = lead
+
+    def compute(self, t, q, v, force, task):
+        self.offset = 0.1 * (len(self.plans) + 1)
+        out = super().compute(t, q, v, force, task)
+        return StepOutput(replace(out.plan, t_solve=t + self.lead), None)
+
+
+def test_a_plan_that_starts_later_is_applied_from_its_start_and_the_rate_is_kept():
+    """A plan solved for a later start (t_solve = t + 2 ms) reaches the motors at that start, not when it is ready;
+    with a 2 ms period the next solve still starts on time at the step the previous plan comes in (500 Hz, not a
+    solve every 3 ms)."""
+    robot = build_robot()
+    scene = load_scene("scenario1").without_tag("wall")
+    task = plan_hole(robot, scene, 0, Q_HOME, TaskTiming())
+    world = World(robot, scene, noise=SensorNoise.none())
+    world.reset(Q_HOME)
+    settings = replace(MPCSettings(solve_timing="ideal"), rate_hz=500.0, horizon_s=0.03)
+    ctrl = LeadController(robot, settings, lead=0.002)
+    rec = RunLogRecorder()
+    run_closed_loop(world, ctrl, [task], rec, duration=0.02, progress=False)
+    log = rec.finish()
+    assert log.n_solves == 10
+    np.testing.assert_allclose(log.solve_t, 0.002 * np.arange(10), atol=1e-12)
+    for k in range(3):  # plan k runs from 2 (k + 1) ms to the next one's start
+        on = np.flatnonzero(np.abs(log.tau[:, 6] - ctrl.plans[k][6]) < 1e-6)
+        assert on.size and on[0] == 2 * (k + 1), (k, on[:3])

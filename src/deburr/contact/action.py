@@ -70,16 +70,7 @@ class SoftContactActionModel(crocoddyl.ActionModelAbstract):
             dyn.kinematics(ctx, x)
             data.xnext[:] = x
         else:
-            u = np.asarray(u)
-            dyn.calc(ctx, x, u)
-            nq, nv = dyn.nq, dyn.nv
-            dt = self.dt
-            v_next = ctx.v + dt * ctx.a
-            xn = np.empty(dyn.nx)
-            xn[:nq] = ctx.q + dt * v_next
-            xn[nq:nq + nv] = v_next
-            xn[nq + nv:] = ctx.lam + dt * ctx.lamdot
-            data.xnext[:] = xn
+            data.xnext[:] = dyn.integrate(ctx, x, np.asarray(u), self.dt)
         cost = 0.0
         data.r_terms = []
         scale = 1.0 if terminal else self.dt  # running cost integrated over the node

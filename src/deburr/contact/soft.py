@@ -223,6 +223,18 @@ class SoftContactDynamics:
             ctx.lamdot = ctx.lamdot - self.kappa * (lam - lam_s)
         ctx.has_dynamics = True
 
+    def integrate(self, ctx: NodeContext, x: np.ndarray, u: np.ndarray, h: float) -> np.ndarray:
+        """The state h [s] after x under the constant torque u: one semi-implicit Euler step (the action model's
+        integrator with h for its dt; :meth:`calc` runs on ``ctx`` on the way)."""
+        self.calc(ctx, x, u)
+        nq, nv = self.nq, self.nv
+        v_next = ctx.v + h * ctx.a
+        xn = np.empty(self.nx)
+        xn[:nq] = ctx.q + h * v_next
+        xn[nq:nq + nv] = v_next
+        xn[nq + nv:] = ctx.lam + h * ctx.lamdot
+        return xn
+
     def calc_diff(self, ctx: NodeContext) -> None:
         """Derivatives of a and lambda_dot w.r.t. x = (q, v, lambda) and u = tau (after :meth:`calc`)."""
         model, d, fid = self.model, ctx.pdata, self.frame_id

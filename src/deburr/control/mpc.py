@@ -9,6 +9,7 @@ It knows nothing about the simulator, so the same object can be wrapped for a re
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field, replace
 
@@ -64,6 +65,8 @@ MIN_SOLVE_SHARE = 0.2
 COLLISION_RECOVERY_TOL = 5e-4
 # [m/s^2] deceleration of the distance a pair inside its margin that is still closing in is allowed (see _recovery_bounds)
 COLLISION_BRAKE_ACC = 1.0
+# [s] step of the latency prediction: the loop commands one torque per millisecond (1 kHz interpolation)
+PREDICT_STEP_S = 1e-3
 # mu_c of the friction cone = this factor times the friction coefficient the controller is told (the paper's 0.6)
 CONE_SAFETY_FACTOR = 0.8
 
@@ -104,6 +107,10 @@ class MPCSettings:
     contact_onset_N: float = 2.0
     guard_speed: float = 0.01
     guard_depth: float = 0.01
+    # [s] latency compensation: the step solves from the state its model predicts this far after the measurement
+    # under the torques already committed (the plan running), and its plan starts there (the loop applies it then, or
+    # when it is ready if later). 0: off, the plan starts at the measurement. Scenario 2 (one period): README, "Latency"
+    latency_s: float = 0.0
     solve_timing: str = "measured"  # "measured": a plan reaches the motors after its solve time; "ideal": at once
     # [-] share of the MPC period the whole controller step may use: the solver stops at what the step has left of it
     # when it starts (at least MIN_SOLVE_SHARE of the period); 0: no budget
@@ -159,6 +166,8 @@ class MPCSettings:
                               f"{self.contact_onset_N!r}, {self.guard_speed!r}, {self.guard_depth!r}")
         if not (np.isfinite(self.collision_recovery_s) and self.collision_recovery_s >= 0):
             raise ConfigError(f"MPC collision_recovery_s must be a number >= 0 [s], got {self.collision_recovery_s!r}")
+        if not (np.isfinite(self.latency_s) and 0 <= self.latency_s < self.horizon_s):
+            raise ConfigError(f"MPC latency_s must be a number >= 0 [s] and below the horizon, got {self.latency_s!r}")
         if not (np.isfinite(self.force_rate) and self.force_rate >= 0):
             raise ConfigError(f"MPC force_rate must be a number >= 0 [s/N^2], got {self.force_rate!r}")
 
@@ -276,6 +285,8 @@ class ForceFeedbackMPC:
         self._native_step = self.ocp.controller_step(TORQUE_REJECT_RATIO) if s.native_step else None
         self._node_offsets = np.arange(self.N + 1) * s.dt  # [s] node k at t + k dt
         self._no_weights = np.zeros((0, len(WEIGHT_COLUMNS)))
+        self._predict_ctx = None  # Python path: the node context of predict
+        self.predicted_steps = 0  # steps solved from the predicted state (latency_s)
 
     # ------------------------------------------------------------------------------------------
     def select_pairs(self, q: np.ndarray, hole: str | None, t: float | None = None) -> list[int | None]:
@@ -410,9 +421,14 @@ class ForceFeedbackMPC:
         t_prev, res = self._last
         return shifted_warm_start(t, t_prev, res.xs, res.us, self.settings.dt, x0)
 
-    def _set_references(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task) -> list[TaskRef]:
+    def _task_refs(self, t: float, q: np.ndarray, force_world: np.ndarray, task) -> TaskRefs:
+        """The task's references at the N+1 nodes from t, anchored and guarded (the references a step solves for)."""
+        return self._guarded(t, force_world, task, self._anchored(t, q, task, self._refs_at(t, task)))
+
+    def _set_references(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task,
+                        arr: TaskRefs | None = None) -> list[TaskRef]:
         N = self.N
-        arr = self._guarded(t, force_world, task, self._anchored(t, q, task, self._refs_at(t, task)))
+        arr = self._task_refs(t, q, force_world, task) if arr is None else arr
         refs = [arr.row(k) for k in range(N + 1)]
         n = task.n
         self.n = n
@@ -462,9 +478,9 @@ class ForceFeedbackMPC:
         return stack_refs([task.at(float(tk)) for tk in ts])
 
     def _compute_native(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task,
-                        t_in: float | None = None) -> StepOutput:
+                        t_in: float | None = None, refs: TaskRefs | None = None) -> StepOutput:
         """The step of :meth:`compute` in one native call: same references, weights, warm start and verdict."""
-        refs = self._guarded(t, force_world, task, self._anchored(t, q, task, self._refs_at(t, task)))
+        refs = self._task_refs(t, q, force_world, task) if refs is None else refs
         n = np.asarray(task.n, dtype=float)
         self.n = n
         x_ref = np.empty((self.N + 1, 14 + self.m))
@@ -522,16 +538,67 @@ class ForceFeedbackMPC:
             left = s.solve_budget * s.period - (time.perf_counter() - t_in)
             self.ocp.solver.max_solve_time = max(left, MIN_SOLVE_SHARE * s.period)
 
+    def _committed(self, t: float, t_plan: float) -> np.ndarray | None:
+        """The torques the motors get from t to t_plan while this step computes, one row per PREDICT_STEP_S (or
+        less): the last accepted plan, sampled as the loop interpolates it; None where that plan does not cover
+        the interval (no plan yet, or its horizon ends first: the loop then holds the arm)."""
+        if self._last is None:
+            return None
+        t_last, res = self._last
+        if t_plan > t_last + self.settings.horizon_s + 1e-12:
+            return None
+        lim = self.robot.torque_limit
+        plan = TorquePlan(t_last, self.settings.dt, np.clip(res.us, -lim, lim))
+        k = max(1, math.ceil((t_plan - t) / PREDICT_STEP_S - 1e-9))
+        return np.array([plan.torque(t + i * (t_plan - t) / k) for i in range(k)])
+
+    def predict(self, x: np.ndarray, contact: bool, n: np.ndarray, U: np.ndarray, h: float) -> np.ndarray:
+        """The state the controller's model predicts from x (q, v, lambda) under the torques U, each held for h [s],
+        with the contact on or off (off: lambda zero), as the step sets the model (the anchor from x)."""
+        if self._native_step is not None:
+            return np.asarray(self._native_step.predict(np.asarray(x, float), bool(contact), np.asarray(n, float),
+                                                        np.atleast_2d(np.asarray(U, float)), float(h)))
+        dyn = self.ocp.dyn
+        x = np.array(x, dtype=float)
+        dyn.set_normal(n)
+        dyn.set_contact_active(contact)
+        if contact:
+            dyn.set_anchor(dyn.anchor_from_measurement(x[:7], x[7:14], x[14:]))
+        else:
+            x[14:] = 0.0
+        if self._predict_ctx is None:
+            self._predict_ctx = dyn.create_context()
+        for u in np.atleast_2d(U):
+            x = dyn.integrate(self._predict_ctx, x, u, h)
+        return x
+
     def compute(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task) -> StepOutput:
-        """Solve from the measured state at time t; return the torque plan, or None with a reason."""
+        """Solve from the state measured at time t; return the torque plan, or None with a reason.
+
+        With ``latency_s`` > 0 (and a plan running that covers it) the step solves from the state the model
+        predicts at t + latency_s under the torques committed meanwhile (:meth:`_committed`), and the plan starts
+        there (``TorquePlan.t_solve``): the loop applies it from that instant, or when it is ready if later. Without
+        it, a plan that reaches the motors a node late never applies its first control, which carries the feedback
+        of the measurement (README, "Latency")."""
         t_in = time.perf_counter()
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(np.isfinite(force_world))):
             return StepOutput(None, None, "non-finite measurement")
+        U = self._committed(t, t + self.settings.latency_s) if self.settings.latency_s > 0 else None
+        if U is not None:
+            t_meas, t = t, t + self.settings.latency_s
+            refs = self._task_refs(t, q, force_world, task)
+            contact = bool(refs.in_contact[0])
+            x = self.predict(self.x0(q, v, force_world), contact, task.n, U, (t - t_meas) / len(U))
+            q, v = x[:7], x[7:14]
+            force_world = (x[14:] * np.asarray(task.n, float) if self.m == 1 else x[14:]) if contact else np.zeros(3)
+            self.predicted_steps += 1
+        else:
+            refs = self._task_refs(t, q, force_world, task)
         if self.ranker is not None:
             self.select_pairs(q, task.hole.name, t)
         if self._native_step is not None:
-            return self._compute_native(t, q, v, force_world, task, t_in)
-        refs = self._set_references(t, q, v, force_world, task)
+            return self._compute_native(t, q, v, force_world, task, t_in, refs)
+        refs = self._set_references(t, q, v, force_world, task, refs)
         x0 = self.x0(q, v, force_world if refs[0].in_contact else np.zeros(3))
         xs, us = self._warm_start(t, x0)
         self._budget_solver(t_in)

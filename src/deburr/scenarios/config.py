@@ -62,11 +62,17 @@ SCENARIO1_STIFFNESS = 6000.0
 # and building the references): with 0.6 of the period for the solver alone the step took 2.1-2.3 ms at the median
 # (native step, idle machine) and 4055-4696 of about 5000 steps per hole missed the deadline.
 SCENARIO2_STEP_BUDGET = 0.8
+# [s] Scenario 2's latency compensation: one period (each plan is solved from the state predicted at the next tick and
+# applied there). Hole 1, first 8 s (approach into insertion), plans applied exactly 2 ms after their measurement (no
+# budget, no deadline miss), joint-space distance to the reference p50 / p99: 0.42 / 0.93 rad without (the first
+# control of every plan never reached the motors), 0.017 / 0.044 rad with; applied at once (ideal timing): 0.009 /
+# 0.044 rad; 1 ms after: 0.024 / 0.043 rad.
+SCENARIO2_LATENCY = 0.002
 MPC_PRESETS: dict[str, MPCSettings] = {
     "scenario1": MPCSettings(native_step=True, stiffness=SCENARIO1_STIFFNESS),
     "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, max_qp_iters=25, rho_update_interval=25,
                          equality_qp_initial_guess=True, force_rate=SCENARIO2_FORCE_RATE, collision="wholebody",
-                         native_step=True, solve_budget=SCENARIO2_STEP_BUDGET),
+                         native_step=True, solve_budget=SCENARIO2_STEP_BUDGET, latency_s=SCENARIO2_LATENCY),
 }
 
 SECTIONS = ("mpc", "world", "sensor", "timing")

@@ -7,7 +7,8 @@ Per physics step (1 ms) (besides the seat, checked every step by :class:`~deburr
    ``solve_timing="measured"`` the plan reaches the motors only ``ceil(step time / 1 ms)`` steps
    later (the measured wall time of the whole controller step: references, weights, warm start and
    solve); if that exceeds the MPC period the deadline is
-   missed and counted, and the next solve starts when this one is done;
+   missed and counted, and the next solve starts when this one is done. A plan that starts later than its
+   measurement (the MPC's ``latency_s``: solved from the predicted state) is applied from its start;
 3. apply the active plan, linearly interpolated at 1 kHz, through a torque-rate limiter (1000 N m/s,
    libfranka's limit; the steps it acted on are counted); a failed, non-finite or out-of-limit
    solve never reaches the motors (it is counted as a fallback) and the MPC retries at its next tick:
@@ -84,6 +85,15 @@ def _overlay(t: float, ref, task: HoleTask, f_normal: float) -> tuple[str, str]:
     return "time\nphase\nnormal force", values
 
 
+def _take(pending: tuple, plan: TorquePlan | None, hold: SafeHold) -> tuple[TorquePlan | None, None]:
+    """The plan in force once ``pending`` (step, plan) is due: its plan, or, for a rejected solve (None), the last
+    accepted plan, which runs on while its horizon lasts."""
+    if pending[1] is None:
+        return plan, None
+    hold.release()
+    return pending[1], None
+
+
 def _active_task(tasks: list[HoleTask], t: float) -> tuple[int, HoleTask]:
     for i, task in enumerate(tasks):
         if t < task.t0 + task.duration:
@@ -130,6 +140,9 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
             q_good, v_good = meas.q, meas.v  # the fallback acts on the last finite joint reading
         hi, task = _active_task(tasks, t)
         # -- MPC ------------------------------------------------------------------------------
+        # a plan due now reaches the motors before the next solve starts (that solve then runs while it applies)
+        if pending is not None and step >= pending[0]:
+            plan, pending = _take(pending, plan, hold)
         if pending is None and step >= next_solve:
             # the whole controller step counts (references, weights, warm start, solve), not only the solver
             c0 = time.perf_counter()
@@ -140,13 +153,13 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
             fallback = out.plan is None
             recorder.solve(t, ms, out.result.iters if out.result else 0, out.result.qp_iters if out.result else 0,
                            deadline_miss=miss, fallback=fallback)
-            pending = (step + delay, out.plan)
+            # a plan starts at its t_solve (later than t with the MPC's latency compensation): applied from then, or
+            # from when it is ready if later
+            start = step + delay if out.plan is None else max(step + delay, int(round(out.plan.t_solve / dt_sim)))
+            pending = (start, out.plan)
             next_solve = step + max(period_steps, delay)
-        if pending is not None and step >= pending[0]:
-            if pending[1] is not None:
-                plan = pending[1]
-                hold.release()
-            pending = None  # a rejected solve: the last accepted plan runs on while its horizon lasts
+        if pending is not None and step >= pending[0]:  # a plan ready at once (ideal timing)
+            plan, pending = _take(pending, plan, hold)
         if plan is not None and t >= min(plan.t_end, plan.t_solve + STALE_PLAN_MAX_S) - 1e-12:
             plan = None  # no accepted plan covers t: hold where the arm is
             hold.engage(q_good)
@@ -203,6 +216,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
         {"clearance_m": d if np.isfinite(d) else None, "robot": a, "scene": b} for d, a, b in min_clear
     ]
     recorder.meta["collision_slot_changes"] = getattr(mpc, "slot_changes", 0)
+    recorder.meta["latency_predicted_steps"] = getattr(mpc, "predicted_steps", 0)
     recorder.meta["rate_limited_steps"] = limiter.limited_steps
     recorder.meta["clipped_plans"] = mpc.clipped_plans
     if getattr(mpc, "settings", None) is not None and getattr(mpc.settings, "friction_cone", False):
