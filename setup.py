@@ -22,7 +22,7 @@ from setuptools.command.build_ext import build_ext
 
 ROOT = Path(__file__).resolve().parent
 SOURCES = ["csrc/soft_contact.cpp", "csrc/bindings.cpp", "csrc/native_step.cpp",
-           "csrc/collision_residual.cpp"]
+           "csrc/collision_residual.cpp", "csrc/proximity.cpp"]
 HEADERS = ["csrc/soft_contact.hpp", "csrc/native_step.hpp"]
 
 # the compile definitions that the installed pinocchio / coal CMake targets export

@@ -11,6 +11,7 @@
 namespace deburr {
 void expose_controller_step();  // native_step.cpp
 void expose_collision_residual();  // collision_residual.cpp
+void expose_proximity();  // proximity.cpp
 }
 
 namespace bp = boost::python;
@@ -200,4 +201,5 @@ BOOST_PYTHON_MODULE(_native) {
 
   expose_controller_step();
   expose_collision_residual();
+  expose_proximity();
 }

@@ -57,6 +57,30 @@ def test_ranking_over_several_configurations_takes_the_smallest_distance(robot, 
     assert both
 
 
+def test_native_distance_pass_equals_the_python_ranking(robot, workpiece):
+    """The ranking's distance pass in one native call (what the MPC uses) gives the Python loop's bounds, near pairs,
+    distances at the measured configuration and number of coal queries, over one and over three configurations."""
+    native = pytest.importorskip("deburr.native._native")
+    scene, cm = workpiece
+    ref, fast = PairRanker(robot, cm, activation=0.25), PairRanker(robot, cm, activation=0.25)
+    fast.attach_native(native.PairDistancePass)
+    rng = np.random.default_rng(5)
+    ranked = 0
+    for i in range(8):
+        qs = scene.start_q + rng.normal(0, 0.6, (1 + 2 * (i % 2), 7))
+        np.testing.assert_allclose(fast._pass.lower_bounds(qs[0]), ref.lower_bounds(qs[0]), rtol=0, atol=1e-12)
+        hole = "hole1" if i < 3 else "hole4"
+        a, b = fast.rank(qs, hole, n=8), ref.rank(qs, hole, n=8)
+        assert [p.pair_index for p in a] == [p.pair_index for p in b]
+        ranked += len(a)
+        np.testing.assert_allclose([p.distance for p in a], [p.distance for p in b], rtol=0, atol=1e-9)
+        assert fast.first_distances.keys() == ref.first_distances.keys()
+        for k, d in ref.first_distances.items():
+            assert fast.first_distances[k] == pytest.approx(d, abs=1e-9)
+        assert fast.last_exact == ref.last_exact > 0
+    assert ranked >= 12
+
+
 def test_tip_exempt_only_against_its_own_plate(robot, workpiece):
     _, cm = workpiece
     ranker = PairRanker(robot, cm)

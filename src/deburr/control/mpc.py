@@ -281,6 +281,9 @@ class ForceFeedbackMPC:
             names = self.ranker.robot_names
             self._pair_eps = np.array([s.collision_eps_tool if names[k] in ("tool_shaft", "tool_tip")
                                        else s.collision_eps_body for k in range(self.ranker.n_pairs)])
+        ext = self.ocp.native_extension()
+        if self.ranker is not None and ext is not None and hasattr(ext, "PairDistancePass"):
+            self.ranker.attach_native(ext.PairDistancePass)  # the ranking's distance pass in one native call
         # the whole step in one native call (None: the Python path below, the tested reference)
         self._native_step = self.ocp.controller_step(TORQUE_REJECT_RATIO) if s.native_step else None
         self._node_offsets = np.arange(self.N + 1) * s.dt  # [s] node k at t + k dt

@@ -86,6 +86,10 @@ class PairRanker:
         part = [f"plate:{h}" if h else s for h, s in zip(self.hole_of, self.scene_names)]
         self.group = [(r, g) for r, g in zip(self.robot_names, part)]
         self._hole_of = np.array(self.hole_of)
+        for gid, go in enumerate(gm.geometryObjects):  # the scene solids do not move
+            if go.parentJoint == 0:
+                self.gdata.oMg[gid] = go.placement
+        self._pass = None  # the native distance pass (attach_native), else the Python loop of rank
         self.n_pairs = n
         self.last_exact = 0  # pairs whose exact distance the last rank computed
         # exact distance [m] at the first ranked configuration (the measured one) of the pairs whose bound there was
@@ -104,6 +108,13 @@ class PairRanker:
         if name == "Cylinder":
             return float(np.hypot(shape.radius, shape.halfLength))
         raise ConfigError(f"no bounding sphere for a {name} collision shape")
+
+    def attach_native(self, pass_cls) -> None:
+        """Run the distance pass of :meth:`rank` (bounds, then coal for the near pairs) in one native call:
+        ``pass_cls`` is the compiled ``PairDistancePass``. The Python loop stays the reference (the tests hold the
+        two equal); the ranking's choice (groups, nearest first) stays here."""
+        self._pass = pass_cls(self.model, self.gm, np.array(self._robot_ids, dtype=np.int32), self._robot_radius,
+                              self._pr.astype(np.int32), self._is_plane.astype(np.int32), self._c, self._nrm, self._sr)
 
     def exempt_mask(self, hole: str | None) -> np.ndarray:
         """Pairs never constrained while working on ``hole``: the tip against that hole's plate (and the
@@ -136,6 +147,12 @@ class PairRanker:
         at a seated posture, 0.44 -> 0.2 ms)."""
         qs = np.atleast_2d(np.asarray(q, dtype=float))
         exempt = self.exempt_mask(hole)
+        if self._pass is not None:
+            best_a, first_a, exact = self._pass.rank(qs, exempt.astype(np.int32), self.activation)
+            best = {int(k): float(best_a[k]) for k in np.flatnonzero(np.isfinite(best_a))}
+            self.first_distances = {int(k): float(first_a[k]) for k in np.flatnonzero(~np.isnan(first_a))}
+            self.last_exact = int(exact)
+            return self._choose(best, n)
         best: dict[int, float] = {}
         exact = 0
         self.first_distances = {}
@@ -145,9 +162,6 @@ class PairRanker:
             if i > 0 and best:  # a pair already near at the measured q keeps that distance (its rank barely moves)
                 near_bound[list(best)] = False
             cand = np.flatnonzero(near_bound)
-            for gid, go in enumerate(self.gm.geometryObjects):
-                if go.parentJoint == 0:
-                    self.gdata.oMg[gid] = go.placement
             for k in cand:
                 d = float(pin.computeDistance(self.gm, self.gdata, int(k)).min_distance)
                 if i == 0:
@@ -156,6 +170,10 @@ class PairRanker:
                     best[int(k)] = d
             exact += len(cand)
         self.last_exact = exact
+        return self._choose(best, n)
+
+    def _choose(self, best: dict[int, float], n: int | None) -> list[NearPair]:
+        """The near pairs of ``best`` (pair -> distance), nearest first, one per (robot body, scene part)."""
         near, seen = [], set()
         for k, d in sorted(best.items(), key=lambda kv: kv[1]):
             if self.group[k] in seen:

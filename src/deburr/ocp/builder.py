@@ -247,6 +247,10 @@ class OCP:
         elif rho != 0.1:
             raise ConfigError("OCPConfig.rho other than 0.1 needs the native extension")
 
+    def native_extension(self):
+        """The compiled extension module this problem's native models come from (None with the Python backend)."""
+        return None if self.native_models is None else self._native._native
+
     def controller_step(self, reject_ratio: float = float("inf")):
         """The native :class:`ControllerStep` of this problem (native backend only; None otherwise): one call per
         controller step sets the contact, references, weights and the friction cone's rows in the native models and
