@@ -200,3 +200,39 @@ def test_a_plan_that_starts_later_is_applied_from_its_start_and_the_rate_is_kept
     for k in range(3):  # plan k runs from 2 (k + 1) ms to the next one's start
         on = np.flatnonzero(np.abs(log.tau[:, 6] - ctrl.plans[k][6]) < 1e-6)
         assert on.size and on[0] == 2 * (k + 1), (k, on[:3])
+
+
+class FlailingController(SlowConstantController):
+    """Plans that drive joint 1 hard (a controller that lost the arm): +40 N m over gravity compensation."""
+
+    def compute(self, t, q, v, force, task):
+        out = super().compute(t, q, v, force, task)
+        us = out.plan.us.copy()
+        us[:, 0] += 40.0
+        return StepOutput(replace(out.plan, us=us), None)
+
+
+def test_the_velocity_reflex_stops_the_arm_for_the_rest_of_the_hole():
+    """A joint speed beyond the Panda's limit stops the arm (the safe hold, no more solves) for the rest of that
+    hole's task; the hole is marked (reflex_stop_s) and fails; the speed then falls back under the limit."""
+    from deburr.eval.metrics import hole_metrics
+    from deburr.models.robot import VELOCITY_LIMIT
+
+    robot = build_robot()
+    scene = load_scene("scenario1").without_tag("wall")
+    task = plan_hole(robot, scene, 0, Q_HOME, TaskTiming())
+    world = World(robot, scene, noise=SensorNoise.none())
+    world.reset(Q_HOME)
+    ctrl = FlailingController(robot, MPCSettings(solve_timing="ideal"), sleep_s=0.0, offset=0.0)
+    rec = RunLogRecorder()
+    rec.meta["holes"] = [{"name": task.hole.name, "axis": list(task.n)}]
+    run_closed_loop(world, ctrl, [task], rec, duration=0.6, progress=False)
+    log = rec.finish()
+    t_stop = log.meta["reflex_stop_s"][0]
+    assert t_stop is not None and 0.0 < t_stop < 0.4
+    k = int(round(t_stop / log.dt))
+    ratio = np.abs(log.v) / VELOCITY_LIMIT
+    assert ratio[:k].max() <= 1.0 < ratio[k].max()  # stopped at the first step beyond the limit
+    assert np.all(log.solve_t < t_stop) and ratio[-50:].max() < 0.2  # no solve after it, the arm held
+    m = hole_metrics(log, 0, include_unassigned=True)
+    assert m["reflex_stop_s"] == t_stop and not m["success"]

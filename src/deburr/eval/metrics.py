@@ -31,6 +31,7 @@ HOLE_METRIC_KEYS = (
     "min_clearance_m",
     "seated_fraction",
     "success",
+    "reflex_stop_s",
     "mpc_solve_ms",
     "deadline_misses",
     "fallbacks",
@@ -205,7 +206,8 @@ def hole_metrics(log: RunLog, hole_index: int, include_unassigned: bool = False)
     and limit recounts use every step of that hole (``hole_index == hole_index``), and also the
     steps with no hole (``-1``) when ``include_unassigned`` (used for single-hole runs, so that a
     collision on the way in or out is not missed). ``success`` = the hole's passes completed
-    (``meta["passes_completed"][hole_index]``) and no slip and no collision.
+    (``meta["passes_completed"][hole_index]``) and no slip, no collision and no velocity-reflex stop
+    (``reflex_stop_s``: when the loop's reflex stopped the arm, seconds into the hole's task, or None).
     """
     if not 0 <= hole_index < len(log.holes):
         raise IndexError(f"hole_index {hole_index} outside meta['holes'] ({len(log.holes)} holes)")
@@ -238,6 +240,8 @@ def hole_metrics(log: RunLog, hole_index: int, include_unassigned: bool = False)
     seated_fraction = ([None if x is None else float(x) for x in fractions[hole_index]]
                        if hole_index < len(fractions) else [])
 
+    reflexes = log.meta.get("reflex_stop_s", [])
+    reflex = reflexes[hole_index] if hole_index < len(reflexes) else None  # [s] into the hole's task, or None
     smask = _solve_mask(log, window)
     out = {
         "normal_force_rmse_N": _rms(par - f_ref),
@@ -250,7 +254,8 @@ def hole_metrics(log: RunLog, hole_index: int, include_unassigned: bool = False)
         "collision": collision,
         "min_clearance_m": float(np.min(clearance[finite])) if finite.any() else float("nan"),
         "seated_fraction": seated_fraction,
-        "success": bool(passes_ok and not slip and not collision),
+        "success": bool(passes_ok and not slip and not collision and reflex is None),
+        "reflex_stop_s": reflex,
         "mpc_solve_ms": solve_percentiles(log.solve_ms[smask]),
         "deadline_misses": int(log.deadline_miss[smask].sum()),
         "fallbacks": int(log.fallback[smask].sum()),

@@ -37,7 +37,7 @@ from deburr.control.interp import RateLimiter, SafeHold, TorquePlan
 from deburr.control.mpc import ForceFeedbackMPC
 from deburr.eval.runlog import RunLogRecorder
 from deburr.eval.seating import SeatMonitor, SeatSample
-from deburr.models.robot import TORQUE_RATE_LIMIT
+from deburr.models.robot import TORQUE_RATE_LIMIT, VELOCITY_LIMIT
 from deburr.sim.filters import Butterworth
 from deburr.sim.world import World
 from deburr.task.timeline import DEBURRING, INSERTION, HoleTask
@@ -70,6 +70,12 @@ class LoopStats:
     def realtime_factor(self) -> float:
         return self.wall_s / self.sim_s if self.sim_s > 0 else float("nan")
 
+
+# The Panda's velocity reflex: a measured joint speed beyond this share of its limit stops the arm (libfranka aborts
+# the motion). Here the safe hold takes over for the rest of that hole's task, the MPC idle, and the next hole starts
+# from where the arm stopped; the hole fails (meta "reflex_stop_s"). Without it a controller that lost the seat drove
+# the arm at up to 20 x the limits into the next holes (Scenario 2, hole 2, ideal timing).
+REFLEX_SPEED_RATIO = 1.0
 
 # [s] the longest a plan's torques run on after its solve when the next solves fail (Scenario 1's plans span
 # 300 ms: that long open loop is not a fallback)
@@ -129,6 +135,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     bar = tqdm(total=n_steps, desc=label, unit="ms", disable=not progress, mininterval=1.0,
                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} ms sim [{elapsed}<{remaining}, {rate_fmt}]")
     q_good, v_good = world.data.qpos.copy(), np.zeros(7)
+    reflex: list[float | None] = [None for _ in tasks]  # per hole: when the velocity reflex stopped the arm [s]
     ft_site = world.model.site("ft_site").id
     lever = world.robot.tool.shaft_length  # [m] tip centre -> sensor frame, along the tool axis
     wall0 = time.perf_counter()
@@ -139,11 +146,16 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
         if np.all(np.isfinite(meas.q)) and np.all(np.isfinite(meas.v)):
             q_good, v_good = meas.q, meas.v  # the fallback acts on the last finite joint reading
         hi, task = _active_task(tasks, t)
+        if reflex[hi] is None and np.any(np.abs(v_good) > REFLEX_SPEED_RATIO * VELOCITY_LIMIT):
+            reflex[hi] = t  # the velocity reflex: the hold for the rest of this hole, no plan pending
+            plan = pending = None
+            hold.engage(q_good)
+        stopped = reflex[hi] is not None
         # -- MPC ------------------------------------------------------------------------------
         # a plan due now reaches the motors before the next solve starts (that solve then runs while it applies)
         if pending is not None and step >= pending[0]:
             plan, pending = _take(pending, plan, hold)
-        if pending is None and step >= next_solve:
+        if pending is None and step >= next_solve and not stopped:
             # the whole controller step counts (references, weights, warm start, solve), not only the solver
             c0 = time.perf_counter()
             out = mpc.compute(t, meas.q, meas.v, lam, task)
@@ -209,6 +221,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     recorder.meta["clearance_cutoff_m"] = clearance_cutoff  # a clearance of this value means "at least this"
     recorder.meta["seated_fraction"] = [m.seated_fraction for m in seat]
     recorder.meta["slip_episodes_s"] = [[(a * dt_sim, n * dt_sim) for a, n in m.episodes] for m in seat]
+    recorder.meta["reflex_stop_s"] = [None if r is None else r - task.t0 for r, task in zip(reflex, tasks)]
     recorder.meta["collision_bodies"] = [
         [{"robot": a, "other": b, "penetration_m": -d} for (a, b), d in sorted(c.items())] for c in collided
     ]
