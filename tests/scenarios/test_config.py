@@ -15,7 +15,8 @@ from deburr.models.errors import ConfigError
 from deburr.models.mujoco_world import WorldParams
 from deburr.models.robot import Q_HOME, build_robot
 from deburr.models.scene import load_scene, parse_scene
-from deburr.scenarios.config import MPC_PRESETS, SCENARIO1_STIFFNESS, RunConfig
+from deburr.scenarios.config import (MPC_PRESETS, SCENARIO1_STIFFNESS, SCENARIO2_LATENCY, SCENARIO2_STIFFNESS,
+                                     RunConfig)
 from deburr.scenarios.manifest import MANIFEST
 from deburr.scenarios.runner import run_episode
 from deburr.scenarios.scenario1 import plan_hole
@@ -29,8 +30,10 @@ def test_presets_are_the_papers_controllers():
     s1, s2 = MPC_PRESETS["scenario1"], MPC_PRESETS["scenario2"]
     assert (s1.rate_hz, s1.horizon_s, s1.n_nodes, s1.max_sqp_iters, s1.max_qp_iters) == (200.0, 0.3, 15, 3, 150)
     assert (s2.rate_hz, s2.horizon_s, s2.n_nodes, s2.max_sqp_iters, s2.max_qp_iters) == (500.0, 0.03, 15, 3, 25)
-    # Scenario 1's contact stiffness chosen by its robustness campaign, Scenario 2 keeps the default (config.py)
-    assert s1.stiffness == SCENARIO1_STIFFNESS and s2.stiffness == MPCSettings().stiffness
+    # the contact stiffnesses chosen by measurement (config.py): Scenario 1's by its campaign, Scenario 2's with the
+    # latency compensation of one period
+    assert s1.stiffness == SCENARIO1_STIFFNESS and s2.stiffness == SCENARIO2_STIFFNESS
+    assert s2.latency_s == SCENARIO2_LATENCY == s2.period and s1.latency_s == 0.0
 
 
 def test_force_rate_of_each_preset_reaches_the_contact_nodes(robot):

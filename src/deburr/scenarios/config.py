@@ -56,8 +56,14 @@ SCENARIO2_FORCE_RATE = 1e-3
 # RMSE p50 / p90 1.54 / 2.18 N (K = 3000: 1.59 / 5.53); K = 1e4: 19 / 20, 1.51 / 2.43. Nominal world, ideal timing,
 # RMSE [N] at 3000 / 6000 / 1e4: 3D with wall 1.16 / 1.14 / 1.43, 3D without 1.06 / 1.13 / 1.28; the 1D model with the
 # wall, which does not regulate the tangential force, slipped at 6000 and 1e4 with the 0.5 s tilt ramp of then, not
-# with TaskTiming's 1.5 s. Scenario 2 keeps 3000: with 1e4 hole 4 diverged (ideal timing, joint speed 30 x the limit).
+# with TaskTiming's 1.5 s. Scenario 2: SCENARIO2_STIFFNESS (with 1e4, before the latency compensation, hole 4 diverged:
+# ideal timing, joint speed 30 x the limit).
 SCENARIO1_STIFFNESS = 6000.0
+# Scenario 2's soft-contact stiffness [N/m] in the controller's model. With the latency compensation (plans applied
+# 2 ms after their measurement), ideal timing, five holes in turn (one run each): K = 3000 3/5 (hole 2 lost its seat
+# in the 7.5 deg pass, true force 18-86 N, then the velocity reflex; hole 3 started from there), 4500 5/5, 6000 4/5
+# (hole 2: one 0.04 s slip). Hole 2 alone: 3000 three slips (0.09-0.23 s), 6000 none.
+SCENARIO2_STIFFNESS = 4500.0
 # Share of the 2 ms period the whole Scenario 2 step may use (the solver stops at what is left after ranking the pairs
 # and building the references): with 0.6 of the period for the solver alone the step took 2.1-2.3 ms at the median
 # (native step, idle machine) and 4055-4696 of about 5000 steps per hole missed the deadline.
@@ -72,7 +78,8 @@ MPC_PRESETS: dict[str, MPCSettings] = {
     "scenario1": MPCSettings(native_step=True, stiffness=SCENARIO1_STIFFNESS),
     "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, max_qp_iters=25, rho_update_interval=25,
                          equality_qp_initial_guess=True, force_rate=SCENARIO2_FORCE_RATE, collision="wholebody",
-                         native_step=True, solve_budget=SCENARIO2_STEP_BUDGET, latency_s=SCENARIO2_LATENCY),
+                         native_step=True, solve_budget=SCENARIO2_STEP_BUDGET, latency_s=SCENARIO2_LATENCY,
+                         stiffness=SCENARIO2_STIFFNESS),
 }
 
 SECTIONS = ("mpc", "world", "sensor", "timing")
