@@ -23,17 +23,6 @@ struct CSQPAccess : mim_solvers::SolverCSQP {
 };
 }  // namespace
 
-void IterationClock::start() {
-  stamps_ms.clear();
-  t0 = std::chrono::steady_clock::now();
-}
-
-void IterationClock::operator()(crocoddyl::SolverAbstract&) {
-  stamps_ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
-}
-
-void IterationClock::operator()(crocoddyl::SolverAbstract& solver, std::string) { (*this)(solver); }
-
 void ControllerStep::set_rho_base(double rho) {
   if (!(rho > 0.0) || !std::isfinite(rho)) throw std::invalid_argument("rho must be a positive number");
   solver_->*CSQPAccess::rho_base() = rho;
@@ -90,9 +79,6 @@ ControllerStep::ControllerStep(const std::vector<std::shared_ptr<SoftContactActi
         cs->n_fixed != collision_sets_[0]->n_fixed)
       throw std::invalid_argument("the nodes' collision sets differ in their fixed pairs or slots");
   y_prev_.clear();
-  clock_ = std::make_shared<IterationClock>();
-  solver->setCallbacks({clock_});
-  iter_ms = VectorXd::Zero(0);
   iters = 0;
   qp_iters = kkt = cost = time_ms = excess = 0.0;
   converged = false;
@@ -356,12 +342,8 @@ bool ControllerStep::solve(const VectorXd& x0, std::size_t max_iters) {
       }
       ~CalcCache() { dyn.calc_cache = false; }
     } cache(*dyn_, calc_cache);
-    clock_->start();
     converged = solver_->solve(xs_init_, us_init_, max_iters, false);
   }
-  const std::vector<double>& st = clock_->stamps_ms;
-  iter_ms.resize(static_cast<long>(st.size()));
-  for (std::size_t i = 0; i < st.size(); ++i) iter_ms[static_cast<long>(i)] = i == 0 ? st[0] : st[i] - st[i - 1];
   time_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
   const std::vector<VectorXd>& sx = solver_->get_xs();
   const std::vector<VectorXd>& su = solver_->get_us();
@@ -516,7 +498,6 @@ void expose_controller_step() {
       .def_readonly("kkt", &ControllerStep::kkt)
       .def_readonly("cost", &ControllerStep::cost)
       .def_readonly("time_ms", &ControllerStep::time_ms)
-      .def_readonly("iter_ms", &ControllerStep::iter_ms)
       .def_readonly("excess", &ControllerStep::excess)
       .def_readonly("converged", &ControllerStep::converged)
       .def_readonly("N", &ControllerStep::N)

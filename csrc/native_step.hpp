@@ -11,9 +11,7 @@
 // The parameters live in the native models; Python passes arrays and reads the solution back.
 #pragma once
 
-#include <chrono>
 #include <memory>
-#include <string>
 #include <vector>
 
 #include <mim_solvers/csqp.hpp>
@@ -45,16 +43,6 @@ constexpr double NO_BOUND = 1e10;
 enum DualWarmStart { DUALS_KEEP = 0, DUALS_SHIFT = 1, DUALS_RESET = 2 };
 
 enum StepStatus { STEP_OK = 0, STEP_NON_FINITE = 1, STEP_TORQUE_EXCESS = 2 };
-
-// Wall-clock stamps of the solver's iterations: CSQP calls it once per SQP iteration, after the iteration's QP and
-// KKT check (before its line search), so the gaps between stamps are the marginal cost of one more iteration.
-struct IterationClock : mim_solvers::CallbackAbstract {
-  void start();
-  void operator()(crocoddyl::SolverAbstract& solver) override;
-  void operator()(crocoddyl::SolverAbstract& solver, std::string solver_type) override;
-  std::chrono::steady_clock::time_point t0;
-  std::vector<double> stamps_ms;  // since start()
-};
 
 class ControllerStep {
  public:
@@ -117,9 +105,6 @@ class ControllerStep {
   std::size_t iters;
   double qp_iters, kkt, cost, time_ms, excess;
   bool converged;
-  // per SQP iteration of the last solve [ms]: the first from the solve's start to its first stamp, then the gaps
-  // between stamps (IterationClock; the last iteration's line search falls after its stamp)
-  VectorXd iter_ms;
   Vector3d anchor, n;
   MatrixXd p_ref_used;  // (N+1, 3) the tip reference after the axial shift of the last step
   double cone_mu = 0.0;  // 0: the cone rows are not managed by the step (set_friction_cone)
@@ -149,7 +134,6 @@ class ControllerStep {
   MatrixXd xs_prev_, us_prev_;
   std::vector<VectorXd> y_prev_;
   std::shared_ptr<crocoddyl::ActionDataAbstractTpl<double>> predict_data_;  // of models_[0], for predict
-  std::shared_ptr<IterationClock> clock_;
 };
 
 }  // namespace deburr

@@ -65,8 +65,6 @@ MIN_SOLVE_SHARE = 0.2
 COLLISION_RECOVERY_TOL = 5e-4
 # [m/s^2] deceleration of the distance a pair inside its margin that is still closing in is allowed (see _recovery_bounds)
 COLLISION_BRAKE_ACC = 1.0
-# [-] weight of the last solve in the running mean of one SQP iteration's time (the step budget)
-ITER_TIME_WEIGHT = 0.2
 # [s] step of the latency prediction: the loop commands one torque per millisecond (1 kHz interpolation)
 PREDICT_STEP_S = 1e-3
 # mu_c of the friction cone = this factor times the friction coefficient the controller is told (the paper's 0.6)
@@ -114,8 +112,8 @@ class MPCSettings:
     # when it is ready if later). 0: off, the plan starts at the measurement. Scenario 2 (one period): README, "Latency"
     latency_s: float = 0.0
     solve_timing: str = "measured"  # "measured": a plan reaches the motors after its solve time; "ideal": at once
-    # [-] share of the MPC period the whole controller step may use: the solver gets what the step has left of it when
-    # it starts and begins no SQP iteration that would end past it (at least MIN_SOLVE_SHARE of the period); 0: none
+    # [-] share of the MPC period the whole controller step may use: the solver stops at what the step has left of it
+    # when it starts (at least MIN_SOLVE_SHARE of the period); 0: no budget
     solve_budget: float = 0.6
     friction_cone: bool = False  # friction pyramid on the predicted force (3D model only)
     friction_cone_mu: float = CONE_SAFETY_FACTOR * 0.6  # [-] mu_c: the friction 0.6 times the safety factor 0.8
@@ -291,7 +289,6 @@ class ForceFeedbackMPC:
         self._node_offsets = np.arange(self.N + 1) * s.dt  # [s] node k at t + k dt
         self._no_weights = np.zeros((0, len(WEIGHT_COLUMNS)))
         self._predict_ctx = None  # Python path: the node context of predict
-        self._iter_s = 0.0  # [s] running mean of one SQP iteration's wall time (_budget_solver)
         self.predicted_steps = 0  # steps solved from the predicted state (latency_s)
 
     # ------------------------------------------------------------------------------------------
@@ -517,7 +514,6 @@ class ForceFeedbackMPC:
                           cost=float(step.cost), ok=status != self._step_non_finite, converged=bool(step.converged),
                           time_ms=float(step.time_ms))
         self.ocp.last = res
-        self._note_iteration_time(res, np.asarray(step.iter_ms))
         # a rejected solution: self._last (and, in the native step, the warm start and the duals) stay those of the
         # last accepted one, as in checked_plan
         if status == self._step_non_finite:
@@ -539,24 +535,11 @@ class ForceFeedbackMPC:
         self.cone_violations += int(margin > CONE_TOL_N)
 
     def _budget_solver(self, t_in: float) -> None:
-        """Give the solver what the step started at ``t_in`` (perf_counter) has left of its budget, less one SQP
-        iteration (the running mean of the last solves'): CSQP checks its time only before each iteration, so
-        it starts none that would end past the budget (at least MIN_SOLVE_SHARE of the period, its first)."""
+        """Give the solver what the step started at ``t_in`` (perf_counter) has left of its budget."""
         s = self.settings
         if s.solve_budget > 0:
             left = s.solve_budget * s.period - (time.perf_counter() - t_in)
-            self.ocp.solver.max_solve_time = max(left - self._iter_s, MIN_SOLVE_SHARE * s.period)
-
-    def _note_iteration_time(self, res: SolveResult | None, iter_ms=None) -> None:
-        """The running mean (weight ITER_TIME_WEIGHT) of what one more SQP iteration costs [s]: the last iteration's
-        time of a solve of two or more (``iter_ms``, per iteration, from the native step's clock; without it the
-        solve's mean), each sample at most one period. A one-iteration solve tells nothing about a second (the first
-        carries the cold QP: 0.8 ms against 0.3 for the next ones, Scenario 2's approach)."""
-        if res is None or res.iters < 2 or not np.isfinite(res.time_ms):
-            return
-        t_it = float(iter_ms[-1]) if iter_ms is not None and len(iter_ms) >= 2 else res.time_ms / res.iters
-        t_it = min(1e-3 * t_it, self.settings.period)
-        self._iter_s = t_it if self._iter_s == 0.0 else (1 - ITER_TIME_WEIGHT) * self._iter_s + ITER_TIME_WEIGHT * t_it
+            self.ocp.solver.max_solve_time = max(left, MIN_SOLVE_SHARE * s.period)
 
     def _committed(self, t: float, t_plan: float) -> np.ndarray | None:
         """The torques the motors get from t to t_plan while this step computes, one row per PREDICT_STEP_S (or
@@ -623,7 +606,6 @@ class ForceFeedbackMPC:
         xs, us = self._warm_start(t, x0)
         self._budget_solver(t_in)
         out = checked_plan(self, t, lambda: self.ocp.solve(x0, xs, us), refs, self.ocp.solver)
-        self._note_iteration_time(out.result)
         if out.plan is not None and self.ocp.cone_constraints and refs[0].in_contact:
             self._count_cone(out.result.xs)
         return out
