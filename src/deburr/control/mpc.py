@@ -65,6 +65,10 @@ MIN_SOLVE_SHARE = 0.2
 COLLISION_RECOVERY_TOL = 5e-4
 # [m/s^2] deceleration of the distance a pair inside its margin that is still closing in is allowed (see _recovery_bounds)
 COLLISION_BRAKE_ACC = 1.0
+# The phases whose joint reference starts at the measured configuration and fades into the task's (_anchored): the
+# trajectory following, and the retract, whose posture weight brings the arm back to the pre-contact configuration
+# (switched on at once, it swung joint 1 up to its speed limit 0.14 s into Scenario 1's retract: 0.83-1.00 of it)
+ANCHORED_PHASES = (Phase.TRAJECTORY, Phase.RETRACT)
 # [s] step of the latency prediction: the loop commands one torque per millisecond (1 kHz interpolation)
 PREDICT_STEP_S = 1e-3
 # mu_c of the friction cone = this factor times the friction coefficient the controller is told (the paper's 0.6)
@@ -361,24 +365,25 @@ class ForceFeedbackMPC:
         return np.concatenate([q, v, lam])
 
     def _anchored(self, t: float, q: np.ndarray, task, refs: TaskRefs) -> TaskRefs:
-        """The task's joint reference in a trajectory-following phase, starting at the measured configuration: the
-        offset q - q_ref measured at the phase's first step fades out over ``reference_blend_s`` (a smoothstep, its
+        """The task's joint reference in a trajectory-following phase and in the retract (ANCHORED_PHASES), starting at
+        the measured configuration: the offset q - q_ref measured at the phase's first step fades out over ``reference_blend_s`` (a smoothstep, its
         rate added to v_ref). A hole's approach starts where the previous hole left the arm, which the path only
         approximates (the contact phases do not hold the posture): from the path as it was, the posture weight
         switched on at once pulled the arm at 4-18 x the joint speed limits (Scenario 2, the starts of holes 3 and 5)."""
         T = self.settings.reference_blend_s
-        if refs.phase[0] != Phase.TRAJECTORY:
+        phase = refs.phase[0]
+        if phase not in ANCHORED_PHASES:
             self._anchor = None
             return refs
-        if self._anchor is None or self._anchor[0] is not task:
-            self._anchor = (task, t, np.asarray(q, dtype=float) - refs.q_ref[0])
-        _, t_a, dq = self._anchor
+        if self._anchor is None or self._anchor[0] is not task or self._anchor[3] != phase:
+            self._anchor = (task, t, np.asarray(q, dtype=float) - refs.q_ref[0], phase)
+        _, t_a, dq, _ = self._anchor
         if T <= 0 or t - t_a >= T:
             return refs
         s = np.clip((t + self._node_offsets - t_a) / T, 0.0, 1.0)
         w = 1.0 - s * s * (3.0 - 2.0 * s)
         dw = -6.0 * s * (1.0 - s) / T
-        on = (refs.phase == Phase.TRAJECTORY)[:, None]
+        on = (refs.phase == phase)[:, None]
         return replace(refs, q_ref=refs.q_ref + on * w[:, None] * dq, v_ref=refs.v_ref + on * dw[:, None] * dq)
 
     def _guarded(self, t: float, force_world: np.ndarray, task, refs: TaskRefs) -> TaskRefs:
