@@ -28,9 +28,10 @@ class PairDistancePass {
   // robot_geoms (R,): geometry index of each robot body; robot_radius (R,): its bounding radius; pair_robot (P,): the
   // local robot index of pair k; is_plane (P,): the scene side is a half-space; centre (P, 3): the scene side's
   // bounding-sphere centre or plane point; normal (P, 3): a plane's normal; scene_radius (P,)
-  PairDistancePass(const pinocchio::Model& model, const pinocchio::GeometryModel& gm, const Eigen::VectorXi& robot_geoms,
-                   const VectorXd& robot_radius, const Eigen::VectorXi& pair_robot, const Eigen::VectorXi& is_plane,
-                   const MatrixXd& centre, const MatrixXd& normal, const VectorXd& scene_radius)
+  PairDistancePass(const pinocchio::Model& model, const pinocchio::GeometryModel& gm,
+                   const Eigen::VectorXi& robot_geoms, const VectorXd& robot_radius, const Eigen::VectorXi& pair_robot,
+                   const Eigen::VectorXi& is_plane, const MatrixXd& centre, const MatrixXd& normal,
+                   const VectorXd& scene_radius)
       : model_(model), gm_(gm), data_(model), gdata_(gm), robot_geoms_(robot_geoms), robot_radius_(robot_radius),
         pair_robot_(pair_robot), is_plane_(is_plane), centre_(centre), normal_(normal), scene_radius_(scene_radius) {
     const long P = static_cast<long>(gm.collisionPairs.size());
@@ -39,7 +40,8 @@ class PairDistancePass {
         centre.cols() != 3 || normal.rows() != P || normal.cols() != 3 || scene_radius.size() != P)
       throw std::invalid_argument("PairDistancePass: one entry per robot body and one per collision pair");
     for (long k = 0; k < P; ++k)
-      if (pair_robot[k] < 0 || pair_robot[k] >= R) throw std::invalid_argument("PairDistancePass: robot index out of range");
+      if (pair_robot[k] < 0 || pair_robot[k] >= R)
+        throw std::invalid_argument("PairDistancePass: robot index out of range");
     for (long i = 0; i < R; ++i)
       if (robot_geoms[i] < 0 || robot_geoms[i] >= static_cast<int>(gm.geometryObjects.size()))
         throw std::invalid_argument("PairDistancePass: geometry index out of range");

@@ -327,11 +327,14 @@ def _cmd_campaign(args) -> int:
                        backend=args.backend or "local", duration=args.duration, base=base)
     ci = doc["success_rate_ci95"]
     print(f"campaign: {doc['n_trials']} trials, success rate {doc['success_rate']:.2f} "
-          f"(95 % CI {ci[0]:.2f}-{ci[1]:.2f}); no slip/collision/error {doc['survival_rate']:.2f}; "
+          f"(95 % CI {ci[0]:.2f}-{ci[1]:.2f}); no slip/collision/reflex/error {doc['survival_rate']:.2f}; "
           f"errors {doc['n_errors']}, slips {doc['slips']}, collisions {doc['collisions']}, "
+          f"reflex stops {doc.get('reflex_stops', 0)}, "
           f"non-finite torques {doc['nonfinite_torques']}")
     for f in doc["failures"][:5]:
-        print(f"  trial {f['trial']}: {f['error'] or ('collision' if f['collision'] else 'slip' if f['slip'] else 'passes not completed')}"
+        why = ("collision" if f["collision"] else "slip" if f["slip"] else
+               "reflex stop" if f.get("reflex_stop") else "passes not completed")
+        print(f"  trial {f['trial']}: {f['error'] or why}"
               f"; rerun: {f['rerun']}")
     print(f"deburr: wrote {out / 'campaign.json'} and {out / 'report.html'} (rerun any trial: "
           f"{rerun_command(out / 'trial_0000')})")

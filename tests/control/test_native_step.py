@@ -355,8 +355,9 @@ def test_calc_cache_changes_no_iterate_beyond_the_distance_tolerance(robot, cm, 
     """Skipping a node's calc at the point of its last calc within a solve (CSQP evaluates the accepted line-search
     point again at the next SQP iteration) gives the very same solution with fixed collision pairs, and the same to
     coal's distance tolerance with whole-body slots (its distance queries are warm-started from the last one)."""
-    for kw, tol in (({}, 0.0), (dict(collision="wholebody", collision_pairs=(), collision_slots=3,
-                                      collision_activation=0.3, collision_eps_body=0.01, collision_eps_tool=0.004), 2e-5)):
+    wholebody = dict(collision="wholebody", collision_pairs=(), collision_slots=3, collision_activation=0.3,
+                     collision_eps_body=0.01, collision_eps_tool=0.004)
+    for kw, tol in (({}, 0.0), (wholebody, 2e-5)):
         on, _ = _mpcs(robot, cm, dpass, "3d", force_rate=SCENARIO2_FORCE_RATE, **kw)
         off, _ = _mpcs(robot, cm, dpass, "3d", force_rate=SCENARIO2_FORCE_RATE, **kw)
         off._native_step.calc_cache = False

@@ -14,7 +14,7 @@ from deburr.control.mpc import ForceFeedbackMPC
 from deburr.models.geometry import build_collision_model
 from deburr.models.robot import Q_HOME
 from deburr.models.scene import load_scene
-from deburr.scenarios.campaign import RANGES, base_config, draw_trial, wilson
+from deburr.scenarios.campaign import RANGES, base_config, draw_trial, summarise, survived, wilson
 from deburr.scenarios.config import RunConfig
 from deburr.scenarios.runner import run_episode
 from deburr.scenarios.scenario1 import plan_hole
@@ -44,7 +44,7 @@ def test_campaign_json_summarises_three_trials(campaign):
     assert doc["nonfinite_torques"] == 0
     # a 0.3 s run cannot complete its passes: no success, and the interval says how little 3 trials show
     assert doc["success_rate"] == 0.0 and doc["success_rate_ci95"] == pytest.approx(wilson(0, 3))
-    for key in ("normal_force_rmse_N", "slips", "collisions", "deadline_misses", "fallbacks",
+    for key in ("normal_force_rmse_N", "slips", "collisions", "reflex_stops", "deadline_misses", "fallbacks",
                 "commands_beyond_limits", "failures", "survival_rate_ci95"):
         assert key in doc
     assert [r["trial"] for r in doc["trials"]] == [0, 1, 2]
@@ -107,6 +107,17 @@ def test_campaign_resumes_and_refuses_another_seed(campaign, capsys):
     rc = main(["campaign", "--scenario", "1", "--n", "4", "--seed", "8", "--duration", "0.3", "--out", str(out)])
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1 and err.startswith("deburr: error:") and "seed" in err
+
+
+def test_a_reflex_stop_is_counted_and_is_no_survival():
+    """A trial whose arm the velocity reflex stopped counts in reflex_stops and neither survives nor succeeds."""
+    base = {"status": "ok", "slip": False, "collision": False, "reflex_stop": False, "success": True,
+            "normal_force_rmse_N": 1.0, "normal_force_rmse_true_N": 1.0, "params": {}, "rerun": "deburr campaign"}
+    rows = [dict(base, trial=0), dict(base, trial=1, reflex_stop=True, success=False)]
+    assert survived(rows[0]) and not survived(rows[1])
+    doc = summarise(rows, {"n": 2})
+    assert doc["reflex_stops"] == 1 and doc["survivals"] == 1 and doc["successes"] == 1
+    assert [f["trial"] for f in doc["failures"]] == [1] and doc["failures"][0]["reflex_stop"]
 
 
 def test_wilson_interval():

@@ -366,10 +366,11 @@ class ForceFeedbackMPC:
 
     def _anchored(self, t: float, q: np.ndarray, task, refs: TaskRefs) -> TaskRefs:
         """The task's joint reference in a trajectory-following phase and in the retract (ANCHORED_PHASES), starting at
-        the measured configuration: the offset q - q_ref measured at the phase's first step fades out over ``reference_blend_s`` (a smoothstep, its
-        rate added to v_ref). A hole's approach starts where the previous hole left the arm, which the path only
-        approximates (the contact phases do not hold the posture): from the path as it was, the posture weight
-        switched on at once pulled the arm at 4-18 x the joint speed limits (Scenario 2, the starts of holes 3 and 5)."""
+        the measured configuration: the offset q - q_ref measured at the phase's first step fades out over
+        ``reference_blend_s`` (a smoothstep, its rate added to v_ref). A hole's approach starts where the previous hole
+        left the arm, which the path only approximates (the contact phases do not hold the posture): from the path as
+        it was, the posture weight switched on at once pulled the arm at 4-18 x the joint speed limits (Scenario 2, the
+        starts of holes 3 and 5)."""
         T = self.settings.reference_blend_s
         phase = refs.phase[0]
         if phase not in ANCHORED_PHASES:

@@ -156,6 +156,7 @@ def trial_metrics(scenario: int, m: dict) -> dict:
         "tangential_to_normal_max": max(ratio) if ratio else None,
         "slip": any(bool(h["slip"]) for h in holes),
         "collision": any(bool(h["collision"]) for h in holes),
+        "reflex_stop": any(h.get("reflex_stop_s") is not None for h in holes),  # the velocity reflex stopped the arm
         "min_clearance_m": min(clear) if clear else None,
         "deadline_misses": int(sum(h["deadline_misses"] for h in holes)),
         "fallbacks": int(sum(h["fallbacks"] for h in holes)),
@@ -240,9 +241,10 @@ def wilson(k: int, n: int, z: float = 1.959964) -> list[float | None]:
 
 
 def survived(row: dict) -> bool:
-    """No error, no slip, no collision within the simulated time (a shortened run cannot complete its passes,
-    so its ``success`` is false whatever happened; this is what it can show)."""
-    return row.get("status") == "ok" and not row.get("slip") and not row.get("collision")
+    """No error, no slip, no collision, no reflex stop within the simulated time (a shortened run cannot complete its
+    passes, so its ``success`` is false whatever happened; this is what it can show)."""
+    return (row.get("status") == "ok" and not row.get("slip") and not row.get("collision")
+            and not row.get("reflex_stop"))
 
 
 def failure_rank(row: dict) -> tuple:
@@ -282,6 +284,7 @@ def summarise(rows: list[dict], meta: dict, interrupted: bool = False) -> dict:
                                           if r.get("normal_force_rmse_true_N") is not None]),
         "slips": sum(bool(r.get("slip")) for r in ok),
         "collisions": sum(bool(r.get("collision")) for r in ok),
+        "reflex_stops": sum(bool(r.get("reflex_stop")) for r in ok),
         "deadline_misses": {"total": sum(r.get("deadline_misses", 0) for r in ok),
                             "trials_with_any": sum(r.get("deadline_misses", 0) > 0 for r in ok)},
         "fallbacks": {"total": sum(r.get("fallbacks", 0) for r in ok),
@@ -293,7 +296,7 @@ def summarise(rows: list[dict], meta: dict, interrupted: bool = False) -> dict:
         "ft_dropped_readings": sum(r.get("ft_dropped_readings", 0) for r in ok),
         "trial_wall_s": _pct([r["wall_s"] for r in rows if r.get("wall_s") is not None]),
         "failures": [{"trial": r["trial"], "status": r.get("status"), "error": r.get("error"),
-                      "slip": r.get("slip"), "collision": r.get("collision"),
+                      "slip": r.get("slip"), "collision": r.get("collision"), "reflex_stop": r.get("reflex_stop"),
                       "normal_force_rmse_N": r.get("normal_force_rmse_N"), "params": r["params"], "rerun": r["rerun"]}
                      for r in failures],
         "trials": rows,
