@@ -205,6 +205,31 @@ def test_recovery_bounds_never_let_the_arm_creep_in(robot, workpiece):
     assert mpc._recovery_bounds(slots, eps) is None  # out of the margin: plain bounds
 
 
+def test_a_far_offset_fades_within_the_joint_speed_limits(robot, workpiece):
+    """An arm far from its path (stopped by the reflex elsewhere) gets a longer fade: the reference's added rate
+    stays within ANCHOR_SPEED_SHARE of every joint's speed limit, where 1 s would ask for several times them; the
+    retract is anchored like the approach."""
+    from deburr.control.mpc import ANCHOR_SPEED_SHARE
+
+    scene, cm = workpiece
+    mpc = _mpc(robot, cm, scene.start_q)
+    qa = np.array(scene.start_q, dtype=float)
+    task = HoleTask(scene.holes[0], robot.tool.tip_radius, np.array([qa, qa]), np.array([0.0, 20.0]), TaskTiming())
+    q_far = qa + np.array([2.0, -1.5, 1.0, 0.5, -2.0, 1.0, 2.5])  # up to 2.5 rad away
+    vlim = np.asarray(robot.model.velocityLimit)
+    peak = 0.0
+    for t in np.arange(0.0, 8.0, 0.05):
+        refs = mpc._anchored(t, q_far, task, mpc._refs_at(t, task))
+        if t == 0.0:
+            np.testing.assert_allclose(refs.q_ref[0], q_far, atol=1e-12)
+        peak = max(peak, float(np.max(np.abs(refs.v_ref) / vlim)))
+    assert 0.3 * ANCHOR_SPEED_SHARE < peak <= ANCHOR_SPEED_SHARE + 1e-9
+    # the retract: its reference starts at the arm as well
+    t_ret = task.t0 + task.bounds[Phase.RETRACT] + 0.01
+    refs = mpc._anchored(t_ret, q_far, task, mpc._refs_at(t_ret, task))
+    np.testing.assert_allclose(refs.q_ref[0], q_far, atol=1e-12)
+
+
 def test_trajectory_reference_starts_at_the_measured_configuration(robot, workpiece):
     scene, cm = workpiece
     mpc = _mpc(robot, cm, scene.start_q)

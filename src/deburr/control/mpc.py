@@ -69,6 +69,8 @@ COLLISION_BRAKE_ACC = 1.0
 # trajectory following, and the retract, whose posture weight brings the arm back to the pre-contact configuration
 # (switched on at once, it swung joint 1 up to its speed limit 0.14 s into Scenario 1's retract: 0.83-1.00 of it)
 ANCHORED_PHASES = (Phase.TRAJECTORY, Phase.RETRACT)
+# [-] the largest share of a joint's speed limit the fading offset of an anchored reference may ask
+ANCHOR_SPEED_SHARE = 0.5
 # [s] step of the latency prediction: the loop commands one torque per millisecond (1 kHz interpolation)
 PREDICT_STEP_S = 1e-3
 # mu_c of the friction cone = this factor times the friction coefficient the controller is told (the paper's 0.6)
@@ -367,18 +369,23 @@ class ForceFeedbackMPC:
     def _anchored(self, t: float, q: np.ndarray, task, refs: TaskRefs) -> TaskRefs:
         """The task's joint reference in a trajectory-following phase and in the retract (ANCHORED_PHASES), starting at
         the measured configuration: the offset q - q_ref measured at the phase's first step fades out over
-        ``reference_blend_s`` (a smoothstep, its rate added to v_ref). A hole's approach starts where the previous hole
-        left the arm, which the path only approximates (the contact phases do not hold the posture): from the path as
-        it was, the posture weight switched on at once pulled the arm at 4-18 x the joint speed limits (Scenario 2, the
-        starts of holes 3 and 5)."""
+        ``reference_blend_s``, or longer for a far offset (ANCHOR_SPEED_SHARE) (a smoothstep, its rate added to v_ref).
+        A hole's approach starts where the previous hole left the arm, which the path only approximates (the contact
+        phases do not hold the posture): from the path as it was, the posture weight switched on at once pulled the arm
+        at 4-18 x the joint speed limits (Scenario 2, the starts of holes 3 and 5)."""
         T = self.settings.reference_blend_s
         phase = refs.phase[0]
         if phase not in ANCHORED_PHASES:
             self._anchor = None
             return refs
         if self._anchor is None or self._anchor[0] is not task or self._anchor[3] != phase:
-            self._anchor = (task, t, np.asarray(q, dtype=float) - refs.q_ref[0], phase)
-        _, t_a, dq, _ = self._anchor
+            dq = np.asarray(q, dtype=float) - refs.q_ref[0]
+            # a far offset fades slower: the smoothstep's peak rate 1.5 |dq| / T at most ANCHOR_SPEED_SHARE of each
+            # joint's speed limit (from an arm stopped 4.6 rad from its path, 1 s asked for 3 x the limits)
+            vlim = np.asarray(self.robot.model.velocityLimit, dtype=float)
+            T = max(T, float(np.max(1.5 * np.abs(dq) / (ANCHOR_SPEED_SHARE * vlim)))) if T > 0 else T
+            self._anchor = (task, t, dq, phase, T)
+        _, t_a, dq, _, T = self._anchor
         if T <= 0 or t - t_a >= T:
             return refs
         s = np.clip((t + self._node_offsets - t_a) / T, 0.0, 1.0)
