@@ -1,5 +1,5 @@
 // The distance pass of deburr.models.proximity.PairRanker.rank in one native call (the Python loop there stays the
-// reference; tests/models/test_proximity_native.py holds the two equal): per configuration, a lower bound on every
+// reference; tests/ocp/test_collision_slots.py holds the two equal): per configuration, a lower bound on every
 // robot-scene pair's signed distance (bounding spheres, or the signed distance along a half-space's normal), then
 // coal's exact distance for the pairs whose bound is below the activation distance. The grouping and the choice of
 // the nearest pairs stay in Python (a handful of entries).

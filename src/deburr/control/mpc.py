@@ -600,16 +600,16 @@ class ForceFeedbackMPC:
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(np.isfinite(force_world))):
             return StepOutput(None, None, "non-finite measurement")
         U = self._committed(t, t + self.settings.latency_s) if self.settings.latency_s > 0 else None
+        t_meas = t
         if U is not None:
-            t_meas, t = t, t + self.settings.latency_s
-            refs = self._task_refs(t, q, force_world, task)
+            t = t + self.settings.latency_s
+        refs = self._task_refs(t, q, force_world, task)
+        if U is not None:
             contact = bool(refs.in_contact[0])
             x = self.predict(self.x0(q, v, force_world), contact, task.n, U, (t - t_meas) / len(U))
             q, v = x[:7], x[7:14]
             force_world = (x[14:] * np.asarray(task.n, float) if self.m == 1 else x[14:]) if contact else np.zeros(3)
             self.predicted_steps += 1
-        else:
-            refs = self._task_refs(t, q, force_world, task)
         if self.ranker is not None:
             self.select_pairs(q, task.hole.name, t)
         if self._native_step is not None:

@@ -97,7 +97,8 @@ def write_campaign_report(out: str | Path, doc: dict) -> Path:
         ["scenario / seed / duration", f"{doc['scenario']} / {doc['seed']} / "
                                        f"{'full' if doc['duration'] is None else str(doc['duration']) + ' s'}"],
         ["success rate (Wilson 95 %)", f"{fmt(doc['success_rate'])} [{fmt(ci[0])}, {fmt(ci[1])}]"],
-        ["no slip, collision, reflex stop or error (Wilson 95 %)", f"{fmt(doc['survival_rate'])} [{fmt(sci[0])}, {fmt(sci[1])}]"],
+        ["no slip, collision, reflex stop or error (Wilson 95 %)",
+         f"{fmt(doc['survival_rate'])} [{fmt(sci[0])}, {fmt(sci[1])}]"],
         ["normal-force RMSE p10 / p50 / p90 [N]",
          " / ".join(fmt(rm.get(k)) for k in ("p10", "p50", "p90")) if rm.get("n") else "n/a"],
         ["slips / collisions / reflex stops", f"{doc['slips']} / {doc['collisions']} / {doc.get('reflex_stops', 0)}"],

@@ -91,13 +91,13 @@ def _overlay(t: float, ref, task: HoleTask, f_normal: float) -> tuple[str, str]:
     return "time\nphase\nnormal force", values
 
 
-def _take(pending: tuple, plan: TorquePlan | None, hold: SafeHold) -> tuple[TorquePlan | None, None]:
+def _take(pending: tuple, plan: TorquePlan | None, hold: SafeHold) -> TorquePlan | None:
     """The plan in force once ``pending`` (step, plan) is due: its plan, or, for a rejected solve (None), the last
     accepted plan, which runs on while its horizon lasts."""
     if pending[1] is None:
-        return plan, None
+        return plan
     hold.release()
-    return pending[1], None
+    return pending[1]
 
 
 def _active_task(tasks: list[HoleTask], t: float) -> tuple[int, HoleTask]:
@@ -154,7 +154,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
         # -- MPC ------------------------------------------------------------------------------
         # a plan due now reaches the motors before the next solve starts (that solve then runs while it applies)
         if pending is not None and step >= pending[0]:
-            plan, pending = _take(pending, plan, hold)
+            plan, pending = _take(pending, plan, hold), None
         if pending is None and step >= next_solve and not stopped:
             # the whole controller step counts (references, weights, warm start, solve), not only the solver
             c0 = time.perf_counter()
@@ -171,7 +171,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
             pending = (start, out.plan)
             next_solve = step + max(period_steps, delay)
         if pending is not None and step >= pending[0]:  # a plan ready at once (ideal timing)
-            plan, pending = _take(pending, plan, hold)
+            plan, pending = _take(pending, plan, hold), None
         if plan is not None and t >= min(plan.t_end, plan.t_solve + STALE_PLAN_MAX_S) - 1e-12:
             plan = None  # no accepted plan covers t: hold where the arm is
             hold.engage(q_good)
