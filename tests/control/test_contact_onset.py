@@ -5,6 +5,8 @@ Guarded onset: in a contact phase the soft-contact model takes over only once th
 and the force ramp starts at the touch. Recovery: a collision pair already inside its margin at the measured q
 gets per-node bounds the QP can meet, instead of the margin on the (fixed) first node. Anchoring: the joint reference
 of a trajectory-following phase starts at the measured configuration and fades into the task's path.
+Seat spring: from the first deburring step the controller regulates the measured force plus seat_stiffness times the
+tip's in-plane displacement from the seat registered then, and the plan leans the tip back toward it.
 """
 
 import numpy as np
@@ -14,6 +16,9 @@ from deburr.control.mpc import COLLISION_RECOVERY_TOL, ForceFeedbackMPC, MPCSett
 from deburr.models.geometry import build_collision_model
 from deburr.models.scene import load_scene
 from deburr.ocp.phases import Phase
+from deburr.models.errors import ConfigError
+from deburr.planning.passes import seated_posture
+from deburr.scenarios.scenario2 import load_motions, shipped_motions
 from deburr.task.timeline import HoleTask, TaskTiming
 
 
@@ -46,15 +51,19 @@ def test_insertion_waits_for_the_touch_then_ramps_from_it(robot, workpiece, task
     pre = mpc._refs_at(t_ins - 0.1, task)
     assert mpc._guarded(t_ins - 0.1, free, task, pre) is pre
     # in the air at the start of the insertion: pre-contact weights, no contact model, no force reference, the
-    # position reference going on past the seat at guard_speed
+    # position reference going on at guard_speed from where the pre-contact descent ended (approach_clearance above
+    # the seat) to guard_depth past the seat
     for dt_in in (0.0, 0.1, 0.3):
         t = t_ins + dt_in
         refs = mpc._guarded(t, free, task, mpc._refs_at(t, task))
         assert np.all(refs.phase == Phase.PRE_CONTACT) and not refs.in_contact.any()
         assert np.all(refs.f_ref == 0.0)
         ts = t + np.arange(mpc.N + 1) * s.dt
-        depth = np.minimum(s.guard_speed * (ts - t_ins), s.guard_depth)
-        np.testing.assert_allclose(refs.p_ref, task.seat[None, :] - depth[:, None] * n, atol=1e-12)
+        c = task.timing.approach_clearance
+        depth = np.minimum(s.guard_speed * (ts - t_ins), c + s.guard_depth)
+        np.testing.assert_allclose(refs.p_ref, task.seat[None, :] + (c - depth)[:, None] * n, atol=1e-12)
+        if dt_in == 0.0:  # continuous with the pre-contact descent's end
+            np.testing.assert_allclose(refs.p_ref[0], mpc._refs_at(t_ins - 1e-9, task).p_ref[0], atol=1e-6)
     assert mpc.guarded_steps == 3
     # a force below the onset changes nothing; at the onset the contact phase takes over, its ramp from the touch
     t = t_ins + 0.35
@@ -295,3 +304,78 @@ def test_a_pair_still_closing_in_may_brake(robot, workpiece):
     # no time given: no rate
     mpc.ranker.first_distances = {7: 0.0030}
     assert np.all(np.diff(mpc._recovery_bounds(slots, eps)[:, 0]) >= 0)
+
+
+def test_the_seat_is_registered_at_the_first_deburring_step_and_each_task_has_its_own(robot, workpiece, task):
+    scene, cm = workpiece
+    k = 5000.0
+    mpc = _mpc(robot, cm, scene.start_q, seat_stiffness=k)
+    n = task.n
+    f = 30.0 * n + np.array([0.3, -0.2, 0.0])
+    q0 = np.array(scene.start_q, dtype=float)
+    t_ins = task.t0 + task.bounds[Phase.INSERTION] + 0.5
+    t_deb = task.t0 + task.bounds[Phase.DEBURRING] + 0.1
+    mpc._touch_t = t_ins - 0.3
+    # before the deburring phase (and without a touch) nothing is registered and the force is the measured one
+    assert mpc._seat_spring(q0, f, task, mpc._refs_at(t_ins, task)) is f
+    mpc._touch_t = None
+    assert mpc._seat_spring(q0, f, task, mpc._refs_at(t_deb, task)) is f and mpc._seat is None
+    mpc._touch_t = t_ins - 0.3
+    # the first deburring step registers the tip as the seat: no displacement yet
+    np.testing.assert_array_equal(mpc._seat_spring(q0, f, task, mpc._refs_at(t_deb, task)), f)
+    p0 = robot.tip_pose(q0).translation
+    off = p0 - task.seat
+    np.testing.assert_allclose(mpc.seat_offsets, [off - n * (n @ off)], atol=1e-12)
+    # a tip displaced from it: k times the in-plane displacement beyond the dead band added, the axial component
+    # unchanged; within the dead band nothing
+    q1 = q0 + np.array([0.004, -0.003, 0.002, 0.003, -0.002, 0.004, 0.001])
+    d = robot.tip_pose(q1).translation - p0
+    d = d - n * (n @ d)
+    r, free = np.linalg.norm(d), mpc.settings.seat_deadband
+    assert r > 2.0 * free > 0
+    expected = f + k * (r - free) * d / r
+    got = mpc._seat_spring(q1, f, task, mpc._refs_at(t_deb + 0.5, task))
+    np.testing.assert_allclose(got, expected, atol=1e-9)
+    assert n @ got == pytest.approx(n @ f)
+    q_near = q0 + 0.5 * free / r * (q1 - q0)
+    assert mpc._seat_spring(q_near, f, task, mpc._refs_at(t_deb + 0.5, task)) is f
+    # the seat stays through the passes; another task registers its own
+    got = mpc._seat_spring(q1, f, task, mpc._refs_at(t_deb + 5.0, task))
+    np.testing.assert_allclose(got, expected, atol=1e-9)
+    other = HoleTask(scene.holes[1], robot.tool.tip_radius, task.q_path, task.t_path, TaskTiming())
+    np.testing.assert_array_equal(mpc._seat_spring(q1, f, other, mpc._refs_at(t_deb, other)), f)
+    assert len(mpc.seat_offsets) == 2
+    # off: the measured force whatever the displacement
+    off_mpc = _mpc(robot, cm, scene.start_q, seat_stiffness=0.0)
+    off_mpc._touch_t = t_ins - 0.3
+    off_mpc._seat_spring(q0, f, task, off_mpc._refs_at(t_deb, task))
+    assert off_mpc._seat_spring(q1, f, task, off_mpc._refs_at(t_deb + 0.5, task)) is f
+    with pytest.raises(ConfigError, match="seat_stiffness"):
+        MPCSettings(seat_stiffness=-1.0)
+    with pytest.raises(ConfigError, match="seat_deadband"):
+        MPCSettings(seat_deadband=float("nan"))
+
+
+def test_a_tip_off_its_registered_seat_is_pushed_back_by_the_plan(robot, workpiece):
+    """Seated at hole 1 (3D model, Scenario 2 settings), the tip 1 mm off the registered seat along e1: the first
+    torque differs from the one without the seat spring by a generalised force whose work along the displacement is
+    negative (the plan pushes the tip back), of the order of -k |J^T d|^2."""
+    scene, cm = workpiece
+    motions = load_motions(shipped_motions(), scene, np.array(scene.start_q))
+    qs = seated_posture(robot, scene.holes[0], motions[0]["q"][-1], TaskTiming().standoff)
+    task = HoleTask(scene.holes[0], robot.tool.tip_radius, np.array([qs, qs]), np.array([0.0, 1.0]), TaskTiming())
+    t = task.t0 + task.bounds[Phase.DEBURRING] + 0.5
+    f, v, k = 30.0 * task.n, np.zeros(7), 5000.0
+    J = robot.tip_jacobian(qs)[:3]
+    q1 = qs + np.linalg.pinv(J) @ (1e-3 * task.e1)
+    u0 = {}
+    for kk in (0.0, k):
+        mpc = _mpc(robot, cm, qs, seat_stiffness=kk, solve_timing="ideal", solve_budget=0.0)
+        mpc._touch_t = t - 1.0
+        assert mpc.compute(t, qs, v, f, task).plan is not None  # registers the seat at qs
+        for i in range(1, 4):
+            out = mpc.compute(t + i * mpc.settings.dt, q1, v, f, task)
+        u0[kk] = out.plan.us[0]
+    work = (J.T @ task.e1) @ (u0[k] - u0[0.0])  # [N m per m of tip displacement along e1] x 1 m
+    expected = -k * (1e-3 - mpc.settings.seat_deadband) * np.linalg.norm(J.T @ task.e1) ** 2
+    assert 0.3 * expected > work > 2.0 * expected

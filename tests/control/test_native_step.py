@@ -345,7 +345,14 @@ def test_a_step_with_latency_plans_from_the_predicted_state(robot, cm, dpass):
     x_pred = fast.predict(fast.x0(q1, v1, f1), True, dpass.task.n, committed, 1e-3)
     second = fast.compute(t1, q1, v1, f1, dpass.task)
     assert second.plan.t_solve == pytest.approx(t1 + 0.002) and fast.predicted_steps == 1
-    np.testing.assert_allclose(second.result.xs[0], x_pred, rtol=0, atol=1e-12)
+    # the force it regulates there carries the seat spring at the predicted tip (the seat registered at q0)
+    assert fast._seat is not None
+    n, x_exp = dpass.task.n, x_pred.copy()
+    d = robot.tip_pose(x_pred[:7]).translation - fast._seat[1]
+    d = d - n * (n @ d)
+    r = np.linalg.norm(d)
+    x_exp[14:] += fast.settings.seat_stiffness * max(0.0, 1.0 - fast.settings.seat_deadband / r) * d
+    np.testing.assert_allclose(second.result.xs[0], x_exp, rtol=0, atol=1e-12)
     assert np.abs(x_pred[:14] - np.concatenate([q1, v1])).max() > 1e-5
     # beyond the running plan's horizon nothing is committed: no prediction
     assert fast._committed(t1, t1 + fast.settings.horizon_s + 0.01) is None

@@ -30,3 +30,15 @@ def test_no_budget_leaves_the_solver_alone(robot):
     m = ForceFeedbackMPC(robot, None, MPCSettings(solve_budget=0.0), scene.start_q)
     m._budget_solver(time.perf_counter() - 1.0)
     assert not np.isfinite(m.ocp.solver.max_solve_time)
+
+
+def test_ideal_timing_has_no_budget_so_the_run_does_not_depend_on_the_load(robot):
+    """With ideal timing a plan reaches the motors at once: a budget would only make the solver's iterations depend
+    on how busy the machine is (a campaign trial and its rerun then differed)."""
+    scene = load_scene("workpiece")
+    assert MPCSettings(solve_timing="ideal", solve_budget=0.6).budget_s == float("inf")
+    assert MPCSettings(solve_timing="measured", solve_budget=0.6, rate_hz=200.0).budget_s == pytest.approx(0.003)
+    m = ForceFeedbackMPC(robot, None, MPCSettings(solve_timing="ideal", solve_budget=0.6), scene.start_q)
+    assert not np.isfinite(m.ocp.solver.max_solve_time)
+    m._budget_solver(time.perf_counter() - 1.0)
+    assert not np.isfinite(m.ocp.solver.max_solve_time)

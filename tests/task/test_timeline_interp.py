@@ -47,12 +47,16 @@ def test_passes_tilt_the_tool_without_spin(task):
             assert ref.R_ref[:, 0] @ task.R0[:, 0] > math.cos(math.radians(tilt)) - 1e-9
 
 
-def test_precontact_descends_to_the_seat(task):
+def test_precontact_descends_to_its_clearance_above_the_seat(task):
     t_pre = task.bounds[PRE_CONTACT]
     top = task.at(t_pre + 0.1).p_ref
     bottom = task.at(task.bounds[INSERTION] - 1e-6).p_ref
+    c = task.timing.approach_clearance
+    assert c > 0
     np.testing.assert_allclose(top, task.seat + 0.03 * task.n, atol=1e-12)
-    np.testing.assert_allclose(bottom, task.seat, atol=1e-6)
+    np.testing.assert_allclose(bottom, task.seat + c * task.n, atol=1e-6)
+    # the insertion's own reference is the seat (the controller's guard descends to it from the clearance)
+    np.testing.assert_allclose(task.at(task.bounds[INSERTION] + 1e-6).p_ref, task.seat, atol=1e-12)
 
 
 def test_torque_plan_interpolates_linearly():

@@ -257,8 +257,7 @@ class ClassicalMPC:
                                     joint_limits=True, collision_model=collision_model,
                                     collision_pairs=tuple(s.collision_pairs), collision_eps=s.collision_eps,
                                     running_scale=self.running_scale)
-        self.ocp.configure_solver(s.max_qp_iters,
-                                  max_solve_time=s.solve_budget * s.period if s.solve_budget > 0 else float("inf"))
+        self.ocp.configure_solver(s.max_qp_iters, max_solve_time=s.budget_s)
         self._last: tuple[float, SolveResult] | None = None  # the last accepted solve (the next warm start)
         self._last_duals: list | None = None  # its ADMM duals
         self._weights_key: tuple | None = None

@@ -113,13 +113,23 @@ class MPCSettings:
     contact_onset_N: float = 2.0
     guard_speed: float = 0.01
     guard_depth: float = 0.01
+    # [N/m] Seat spring: at the first deburring step the tip's position (forward kinematics of the measured q) is
+    # registered as the seat of that hole, and from then on, while the contact model is on, the controller regulates
+    # the measured force plus seat_stiffness x the tip's in-plane displacement from that seat. Leaning against that
+    # added tangential force as against a real one, the plan pushes a tip that creeps off the seat back with it. The
+    # model's own anchor is re-estimated from each measurement, so it keeps no memory of where the seat was: a tip
+    # climbing its countersink under a steady tangential force (high joint friction in the robustness campaign) went
+    # unopposed until it slipped (README, "Seat spring"). 0: off. Acts on the 3D model (the 1D one has no tangential
+    # force).
+    seat_stiffness: float = 5000.0
+    seat_deadband: float = 5e-4  # [m] the seat spring acts only beyond this in-plane distance from the seat
     # [s] latency compensation: the step solves from the state its model predicts this far after the measurement
     # under the torques already committed (the plan running), and its plan starts there (the loop applies it then, or
     # when it is ready if later). 0: off, the plan starts at the measurement. Scenario 2 (one period): README, "Latency"
     latency_s: float = 0.0
     solve_timing: str = "measured"  # "measured": a plan reaches the motors after its solve time; "ideal": at once
     # [-] share of the MPC period the whole controller step may use: the solver stops at what the step has left of it
-    # when it starts (at least MIN_SOLVE_SHARE of the period); 0: no budget
+    # when it starts (at least MIN_SOLVE_SHARE of the period); 0: no budget. Measured timing only (budget_s)
     solve_budget: float = 0.6
     friction_cone: bool = False  # friction pyramid on the predicted force (3D model only)
     friction_cone_mu: float = CONE_SAFETY_FACTOR * 0.6  # [-] mu_c: the friction 0.6 times the safety factor 0.8
@@ -170,6 +180,10 @@ class MPCSettings:
         if not all(np.isfinite(x) and x >= 0 for x in (self.contact_onset_N, self.guard_speed, self.guard_depth)):
             raise ConfigError("MPC contact_onset_N, guard_speed and guard_depth must be numbers >= 0, got "
                               f"{self.contact_onset_N!r}, {self.guard_speed!r}, {self.guard_depth!r}")
+        if not (np.isfinite(self.seat_stiffness) and self.seat_stiffness >= 0):
+            raise ConfigError(f"MPC seat_stiffness must be a number >= 0 [N/m], got {self.seat_stiffness!r}")
+        if not (np.isfinite(self.seat_deadband) and self.seat_deadband >= 0):
+            raise ConfigError(f"MPC seat_deadband must be a number >= 0 [m], got {self.seat_deadband!r}")
         if not (np.isfinite(self.collision_recovery_s) and self.collision_recovery_s >= 0):
             raise ConfigError(f"MPC collision_recovery_s must be a number >= 0 [s], got {self.collision_recovery_s!r}")
         if not (np.isfinite(self.latency_s) and 0 <= self.latency_s < self.horizon_s):
@@ -185,6 +199,15 @@ class MPCSettings:
     @property
     def period(self) -> float:
         return 1.0 / self.rate_hz
+
+    @property
+    def budget_s(self) -> float:
+        """[s] The whole step's time budget: solve_budget x the period with measured solve timing; none (inf) with
+        ideal timing or solve_budget 0. With ideal timing a plan reaches the motors at once whatever it cost, so a
+        budget only made the solver's iterations, and the run, depend on the machine's load."""
+        if self.solve_timing == "ideal" or self.solve_budget <= 0:
+            return float("inf")
+        return self.solve_budget * self.period
 
 
 @dataclass
@@ -252,7 +275,7 @@ class ForceFeedbackMPC:
             collision_pairs=() if wholebody else tuple(s.collision_pairs), collision_eps=s.collision_eps,
             collision_slots=s.collision_slots if wholebody else 0,
             max_sqp_iters=s.max_sqp_iters, max_qp_iters=s.max_qp_iters,
-            max_solve_time=s.solve_budget * s.period if s.solve_budget > 0 else float("inf"),
+            max_solve_time=s.budget_s,
             friction_cone=s.friction_cone, friction_cone_mu=s.friction_cone_mu,
             rho_update_interval=s.rho_update_interval, rho=s.rho, eps_abs=s.eps_abs,
             equality_qp_initial_guess=s.equality_qp_initial_guess, dual_warm_start=s.dual_warm_start,
@@ -280,6 +303,9 @@ class ForceFeedbackMPC:
         self.guarded_steps = 0  # contact-phase steps before the touch (guarded onset)
         self._contact_t0: float | None = None  # start of the current contact phase [s] (None: not in one)
         self._touch_t: float | None = None  # when the measured normal force reached contact_onset_N [s]
+        self._seat: tuple | None = None  # (task, tip position [m] registered as its seat), see MPCSettings.seat_stiffness
+        self.seat_offsets: list[list[float]] = []  # per registered seat: its in-plane offset from the nominal one [m]
+        self._fk_data = robot.model.createData()
         self.recovery_steps = 0  # steps with a pair inside its margin at the measured q (recovery bounds)
         self._recovering = False
         self._pair_d_prev: dict[int, tuple] = {}  # pair index -> (t, measured distance) of the last step, inside
@@ -425,11 +451,38 @@ class ForceFeedbackMPC:
                            prev_phase=np.where(blending, int(Phase.PRE_CONTACT), refs.prev_phase),
                            blend=np.where(blending, x * x * (3.0 - 2.0 * x), refs.blend))
         self.guarded_steps += 1
-        depth = np.minimum(s.guard_speed * (ts - self._contact_t0), s.guard_depth)
+        # from where the pre-contact descent ended (approach_clearance above the seat) to guard_depth past the seat
+        c = float(getattr(getattr(task, "timing", None), "approach_clearance", 0.0))
+        depth = np.minimum(s.guard_speed * (ts - self._contact_t0), c + s.guard_depth) - c
         pre = np.full_like(refs.phase, int(Phase.PRE_CONTACT))
         return replace(refs, phase=pre, prev_phase=pre, blend=np.ones_like(refs.blend),
                        p_ref=refs.p_ref - depth[:, None] * n, f_ref=np.zeros_like(refs.f_ref),
                        in_contact=np.zeros_like(refs.in_contact))
+
+    def _seat_spring(self, q: np.ndarray, force_world: np.ndarray, task, refs: TaskRefs) -> np.ndarray:
+        """The force the step regulates: the measured one, plus, while the contact model is on and once the task's
+        seat is registered (its first deburring step after the touch), seat_stiffness x the tip's in-plane
+        displacement from that seat (see MPCSettings.seat_stiffness)."""
+        k = self.settings.seat_stiffness
+        if k <= 0 or not refs.in_contact[0]:
+            return force_world
+        if self._seat is not None and self._seat[0] is not task:
+            self._seat = None
+        n = np.asarray(task.n, dtype=float)
+        p = self.robot.tip_pose(q, self._fk_data).translation
+        if self._seat is None:
+            if refs.phase[0] != Phase.DEBURRING or self._touch_t is None:
+                return force_world
+            self._seat = (task, p)
+            off = p - np.asarray(getattr(task, "seat", p), dtype=float)
+            self.seat_offsets.append([float(x) for x in off - n * (n @ off)])
+        d = p - self._seat[1]
+        d = d - n * (n @ d)
+        r = float(np.linalg.norm(d))
+        free = self.settings.seat_deadband
+        if r <= free:
+            return force_world
+        return force_world + k * (1.0 - free / r) * d
 
     def _warm_start(self, t: float, x0: np.ndarray):
         if self._last is None:
@@ -550,8 +603,8 @@ class ForceFeedbackMPC:
     def _budget_solver(self, t_in: float) -> None:
         """Give the solver what the step started at ``t_in`` (perf_counter) has left of its budget."""
         s = self.settings
-        if s.solve_budget > 0:
-            left = s.solve_budget * s.period - (time.perf_counter() - t_in)
+        if math.isfinite(s.budget_s):
+            left = s.budget_s - (time.perf_counter() - t_in)
             self.ocp.solver.max_solve_time = max(left, MIN_SOLVE_SHARE * s.period)
 
     def _committed(self, t: float, t_plan: float) -> np.ndarray | None:
@@ -610,6 +663,7 @@ class ForceFeedbackMPC:
             q, v = x[:7], x[7:14]
             force_world = (x[14:] * np.asarray(task.n, float) if self.m == 1 else x[14:]) if contact else np.zeros(3)
             self.predicted_steps += 1
+        force_world = self._seat_spring(q, force_world, task, refs)  # at the state the step solves from
         if self.ranker is not None:
             self.select_pairs(q, task.hole.name, t)
         if self._native_step is not None:

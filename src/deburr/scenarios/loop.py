@@ -230,6 +230,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     ]
     recorder.meta["collision_slot_changes"] = getattr(mpc, "slot_changes", 0)
     recorder.meta["latency_predicted_steps"] = getattr(mpc, "predicted_steps", 0)
+    recorder.meta["seat_offsets_m"] = list(getattr(mpc, "seat_offsets", []))  # per task (MPCSettings.seat_stiffness)
     recorder.meta["rate_limited_steps"] = limiter.limited_steps
     recorder.meta["clipped_plans"] = mpc.clipped_plans
     if getattr(mpc, "settings", None) is not None and getattr(mpc.settings, "friction_cone", False):

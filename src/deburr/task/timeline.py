@@ -5,7 +5,8 @@ Phases (the paper's four, plus a retract):
 0. trajectory following: the joint-space reference ``x_ref(t)`` (a prior sample, or the baseline
    interpolation) carries the arm from the start configuration to the pre-contact configuration;
 1. pre-contact: the tool tip goes to ``standoff`` metres above the seat on the hole axis, tool axis
-   along ``-n``, then down to the seat;
+   along ``-n``, then down to ``approach_clearance`` above the seat (the controller's guarded insertion goes on
+   from there until it feels the touch);
 2. insertion: the normal force reference ramps to ``force`` (30 N) at ``force_rate`` [N/s];
 3. deburring: circular passes, the tool axis tilted by each angle of ``tilts_deg`` (7.5 and 15 deg)
    away from ``-n`` and precessing once around it per ``pass_duration`` (5 s), the tip pivoting in
@@ -50,6 +51,11 @@ class TaskTiming:
     retract: float = 1.5  # [s]
     blend: float = 0.3  # [s] phase-weight blending
     standoff: float = 0.03  # [m] pre-contact distance of the tip from the seat, along n
+    # [m] the pre-contact descent ends this far above the seat, along n; the insertion then starts with the
+    # controller's guarded move (MPCSettings.guard_speed) from there. A part 1 mm higher than the model, or a tip
+    # landing on the countersink's rim (3.6 mm above the seat), was pressed at 31 N by the position reference of a
+    # descent that ended at the seat, and bounced off onto the plate (Scenario 3, hole 1). 0: down to the seat.
+    approach_clearance: float = 0.005
     force: float = 30.0  # [N] normal force reference
     force_rate: float = 60.0  # [N/s] force ramp
 
@@ -206,7 +212,7 @@ class HoleTask:
         elif phase == PRE_CONTACT:
             # hold the stand-off point for the first half, then descend to the seat
             down = smoothstep((s_phase - 0.5 * tm.precontact) / (0.5 * tm.precontact))
-            p = standoff_point + (self.seat - standoff_point) * down
+            p = standoff_point + (self.seat + tm.approach_clearance * self.n - standoff_point) * down
         elif phase == INSERTION:
             p = self.seat.copy()
             f = min(tm.force, tm.force_rate * s_phase)
@@ -297,7 +303,7 @@ def _at_many(self: "HoleTask", ts) -> TaskRefs:
             p[sel] = standoff_point
         elif ph == _PRE:
             down = _smoothstep_v((sp - 0.5 * tm.precontact) / (0.5 * tm.precontact))
-            p[sel] = standoff_point + down[:, None] * (self.seat - standoff_point)
+            p[sel] = standoff_point + down[:, None] * (self.seat + tm.approach_clearance * self.n - standoff_point)
         elif ph == _INS:
             p[sel] = self.seat
             f[sel] = np.minimum(tm.force, tm.force_rate * sp)
