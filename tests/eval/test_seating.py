@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from deburr.eval.seating import SeatMonitor, SeatSample
+from deburr.eval.seating import SEAT_SETTLE_S, SeatMonitor, SeatSample, must_be_seated
 
 DT = 0.001
 
@@ -57,3 +57,17 @@ def test_not_seated_yet_is_not_a_slip_and_unrun_pass_is_incomplete():
 def test_off_seat_outside_the_seated_phases_is_ignored():
     samples = seq([False] * 10) + [SeatSample(False, False, True, None)] * 100
     assert not SeatMonitor.from_sequence(samples, DT, 1).slipped
+
+
+def test_the_seat_is_required_from_the_later_of_the_insertion_start_and_the_first_touch():
+    t_ins = 10.0
+    assert not must_be_seated(False, t_ins + 5.0, t_ins, t_ins + 0.1)  # outside the contact phases: never
+    # not touched yet: from the insertion's start alone
+    assert not must_be_seated(True, t_ins + SEAT_SETTLE_S - 1e-3, t_ins, None)
+    assert must_be_seated(True, t_ins + SEAT_SETTLE_S + 1e-3, t_ins, None)
+    # the guarded move touches 0.5 s into the insertion: the settling time runs from the touch
+    touch = t_ins + 0.5
+    assert not must_be_seated(True, touch + SEAT_SETTLE_S - 1e-3, t_ins, touch)
+    assert must_be_seated(True, touch + SEAT_SETTLE_S + 1e-3, t_ins, touch)
+    # a touch before the insertion (pressing at the end of the pre-contact descent): from the insertion's start
+    assert must_be_seated(True, t_ins + SEAT_SETTLE_S + 1e-3, t_ins, t_ins - 0.2)

@@ -18,6 +18,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 SLIP_MIN_S = 0.02  # [s] shortest time off the seat that counts as a slip
+# [s] the tip must be in its seat this long after the later of the insertion's start and its first touch of the
+# countersink in a contact phase (the insertion's guarded move touches the seat some 0.5 s into the phase: a bounce
+# as it settled then counted as a slip when the time ran from the phase start alone)
+SEAT_SETTLE_S = 0.5
 PASS_SEATED_FRACTION = 0.95  # [-] share of a pass the tip must be seated for the pass to count
 
 
@@ -89,3 +93,14 @@ class SeatMonitor:
         for s in samples:
             mon.update(s)
         return mon
+
+
+def must_be_seated(in_contact_phase: bool, t: float, t_insertion: float, t_touch: float | None,
+                   settle: float = SEAT_SETTLE_S) -> bool:
+    """Whether the task expects the tip in its seat at ``t`` [s]: in a contact phase (insertion, deburring), ``settle``
+    after the later of the insertion's start ``t_insertion`` and the tip's first touch of its countersink ``t_touch``
+    (None: not touched yet; then from the insertion's start alone)."""
+    if not in_contact_phase:
+        return False
+    t_from = t_insertion if t_touch is None else max(t_insertion, t_touch)
+    return t - t_from > settle

@@ -36,14 +36,12 @@ from tqdm import tqdm
 from deburr.control.interp import RateLimiter, SafeHold, TorquePlan
 from deburr.control.mpc import ForceFeedbackMPC
 from deburr.eval.runlog import RunLogRecorder
-from deburr.eval.seating import SeatMonitor, SeatSample
+from deburr.eval.seating import SeatMonitor, SeatSample, must_be_seated
 from deburr.models.robot import TORQUE_RATE_LIMIT, VELOCITY_LIMIT
 from deburr.sim.filters import Butterworth
 from deburr.sim.world import World
 from deburr.task.timeline import DEBURRING, INSERTION, HoleTask
 
-
-SEAT_SETTLE_S = 0.5  # [s] after the insertion starts, the tip must be in its seat
 
 
 class PairDistances:
@@ -136,6 +134,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} ms sim [{elapsed}<{remaining}, {rate_fmt}]")
     q_good, v_good = world.data.qpos.copy(), np.zeros(7)
     reflex: list[float | None] = [None for _ in tasks]  # per hole: when the velocity reflex stopped the arm [s]
+    touched: list[float | None] = [None for _ in tasks]  # per hole: the tip's first touch of its countersink [s]
     ft_site = world.model.site("ft_site").id
     lever = world.robot.tool.shaft_length  # [m] tip centre -> sensor frame, along the tool axis
     wall0 = time.perf_counter()
@@ -187,7 +186,10 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
         # the seat, every physics step (the contact list of this step and the tip centre: cheap)
         hc = world.hole_contact(task.hole)
         tip_ok = hc.in_hole
-        must_seat = ref.phase in (INSERTION, DEBURRING) and t - task.t0 - task.bounds[INSERTION] > SEAT_SETTLE_S
+        contact_phase = ref.phase in (INSERTION, DEBURRING)
+        if touched[hi] is None and contact_phase and hc.cone_contacts > 0:
+            touched[hi] = t
+        must_seat = must_be_seated(contact_phase, t, task.t0 + task.bounds[INSERTION], touched[hi])
         p = task.pass_index(t) if ref.phase == DEBURRING else -1
         seat[hi].update(SeatSample(must_seat, hc.in_hole, hc.slipped, p if p >= 0 else None))
         hits = world.other_collisions(task.hole)
