@@ -64,6 +64,14 @@ SCENARIO1_STIFFNESS = 6000.0
 # in the 7.5 deg pass, true force 18-86 N, then the velocity reflex; hole 3 started from there), 4500 5/5, 6000 4/5
 # (hole 2: one 0.04 s slip). Hole 2 alone: 3000 three slips (0.09-0.23 s), 6000 none.
 SCENARIO2_STIFFNESS = 4500.0
+# Scenario 2's soft-contact damping B [N s/m] in the controller's model (lambda = -K (p - p0) - B v, so lambda_dot =
+# -K v - B a: a larger B makes the plan avoid tip accelerations that would change the force). With the default 100,
+# the far holes 2 and 3 (tip mobility along the axis a third of the others') ran a 22-23 Hz limit cycle in contact:
+# true normal force std 12.3 / 8.8 N, the tip off the countersink 2.7 / 1.6 % of the time, which the 10 Hz filter
+# hides (measured-force std 2.5 N). Five holes in turn, ideal timing: B = 100 true-force RMSE 0.81 / 12.3 / 8.8 / 1.6 /
+# 1.2 N, 300: 1.07 / 2.39 / 3.53 / 1.85 / 1.42 N, 5/5 both; hole 3 alone: 200 17.8 N (seated 0.87 in the 15 deg pass), 300 4.3 N,
+# 500 3.1 N. Scenario 1 keeps 100: there B = 300 / 500 raised its nominal RMSE (3D, wall) from 1.06 to 1.86 / 2.37 N.
+SCENARIO2_DAMPING = 300.0
 # Share of the 2 ms period the whole Scenario 2 step may use (the solver stops at what is left after ranking the pairs
 # and building the references): with 0.6 of the period for the solver alone the step took 2.1-2.3 ms at the median
 # (native step, idle machine) and 4055-4696 of about 5000 steps per hole missed the deadline.
@@ -79,7 +87,7 @@ MPC_PRESETS: dict[str, MPCSettings] = {
     "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, max_qp_iters=25, rho_update_interval=25,
                          equality_qp_initial_guess=True, force_rate=SCENARIO2_FORCE_RATE, collision="wholebody",
                          native_step=True, solve_budget=SCENARIO2_STEP_BUDGET, latency_s=SCENARIO2_LATENCY,
-                         stiffness=SCENARIO2_STIFFNESS),
+                         stiffness=SCENARIO2_STIFFNESS, damping=SCENARIO2_DAMPING),
 }
 
 SECTIONS = ("mpc", "world", "sensor", "timing")
