@@ -8,7 +8,10 @@ and exit status 2, never a traceback. Output paths and numbers are checked befor
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
+import threading
 
 from deburr.models.errors import ConfigError
 from deburr.models.inputs import (check_writable_dir, check_writable_file, positive_float, positive_int,
@@ -460,7 +463,31 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt():
+    """SIGTERM (``kill``) ends a command as Ctrl-C does: a campaign or dataset stops its pool's workers (killed with
+    the main process alone, they ran on orphaned, still writing into the output folder) and a run keeps its partial
+    log marked interrupted. Only in the main thread (where Python delivers signals); the old handler comes back."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def main(argv: list[str] | None = None) -> int:
+    with sigterm_as_interrupt():
+        return _main(argv)
+
+
+def _main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

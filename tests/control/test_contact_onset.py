@@ -379,3 +379,22 @@ def test_a_tip_off_its_registered_seat_is_pushed_back_by_the_plan(robot, workpie
     work = (J.T @ task.e1) @ (u0[k] - u0[0.0])  # [N m per m of tip displacement along e1] x 1 m
     expected = -k * (1e-3 - mpc.settings.seat_deadband) * np.linalg.norm(J.T @ task.e1) ** 2
     assert 0.3 * expected > work > 2.0 * expected
+
+
+def test_the_guard_goes_on_from_the_approach_clearance_to_guard_depth_past_the_seat(robot, workpiece, task):
+    scene, cm = workpiece
+    c = 0.005
+    t5 = HoleTask(task.hole, task.tip_radius, task.q_path, task.t_path, TaskTiming(approach_clearance=c))
+    mpc = _mpc(robot, cm, scene.start_q)
+    s = mpc.settings
+    t_ins = t5.t0 + t5.bounds[Phase.INSERTION]
+    for dt_in in (0.0, 0.3, 2.0):
+        t = t_ins + dt_in
+        refs = mpc._guarded(t, np.zeros(3), t5, mpc._refs_at(t, t5))
+        ts = t + np.arange(mpc.N + 1) * s.dt
+        depth = np.minimum(s.guard_speed * (ts - t_ins), c + s.guard_depth)
+        np.testing.assert_allclose(refs.p_ref, t5.seat[None, :] + (c - depth)[:, None] * t5.n, atol=1e-12)
+    # continuous with the pre-contact descent's end, and at most guard_depth past the seat
+    first = mpc._guarded(t_ins, np.zeros(3), t5, mpc._refs_at(t_ins, t5)).p_ref[0]
+    np.testing.assert_allclose(first, mpc._refs_at(t_ins - 1e-9, t5).p_ref[0], atol=1e-6)
+    assert t5.n @ (refs.p_ref[-1] - t5.seat) == pytest.approx(-s.guard_depth)

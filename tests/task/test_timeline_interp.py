@@ -1,6 +1,7 @@
 """The deburring timeline, torque interpolation and the safe fallback."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -47,14 +48,16 @@ def test_passes_tilt_the_tool_without_spin(task):
             assert ref.R_ref[:, 0] @ task.R0[:, 0] > math.cos(math.radians(tilt)) - 1e-9
 
 
-def test_precontact_descends_to_its_clearance_above_the_seat(task):
+@pytest.mark.parametrize("clearance", [0.0, 0.005])
+def test_precontact_descends_to_its_clearance_above_the_seat(task, clearance):
+    task = HoleTask(task.hole, task.tip_radius, task.q_path, task.t_path,
+                    replace(task.timing, approach_clearance=clearance), t0=task.t0)
     t_pre = task.bounds[PRE_CONTACT]
     top = task.at(t_pre + 0.1).p_ref
     bottom = task.at(task.bounds[INSERTION] - 1e-6).p_ref
-    c = task.timing.approach_clearance
-    assert c > 0
     np.testing.assert_allclose(top, task.seat + 0.03 * task.n, atol=1e-12)
-    np.testing.assert_allclose(bottom, task.seat + c * task.n, atol=1e-6)
+    np.testing.assert_allclose(bottom, task.seat + clearance * task.n, atol=1e-6)
+    np.testing.assert_allclose(task.at_many([task.bounds[INSERTION] - 1e-6]).p_ref[0], bottom, atol=1e-12)
     # the insertion's own reference is the seat (the controller's guard descends to it from the clearance)
     np.testing.assert_allclose(task.at(task.bounds[INSERTION] + 1e-6).p_ref, task.seat, atol=1e-12)
 

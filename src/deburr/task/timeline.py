@@ -5,8 +5,8 @@ Phases (the paper's four, plus a retract):
 0. trajectory following: the joint-space reference ``x_ref(t)`` (a prior sample, or the baseline
    interpolation) carries the arm from the start configuration to the pre-contact configuration;
 1. pre-contact: the tool tip goes to ``standoff`` metres above the seat on the hole axis, tool axis
-   along ``-n``, then down to ``approach_clearance`` above the seat (the controller's guarded insertion goes on
-   from there until it feels the touch);
+   along ``-n``, then down to ``approach_clearance`` above the seat (0: the seat; the controller's guarded insertion
+   goes on from there until it feels the touch);
 2. insertion: the normal force reference ramps to ``force`` (30 N) at ``force_rate`` [N/s];
 3. deburring: circular passes, the tool axis tilted by each angle of ``tilts_deg`` (7.5 and 15 deg)
    away from ``-n`` and precessing once around it per ``pass_duration`` (5 s), the tip pivoting in
@@ -52,10 +52,11 @@ class TaskTiming:
     blend: float = 0.3  # [s] phase-weight blending
     standoff: float = 0.03  # [m] pre-contact distance of the tip from the seat, along n
     # [m] the pre-contact descent ends this far above the seat, along n; the insertion then starts with the
-    # controller's guarded move (MPCSettings.guard_speed) from there. A part 1 mm higher than the model, or a tip
-    # landing on the countersink's rim (3.6 mm above the seat), was pressed at 31 N by the position reference of a
-    # descent that ended at the seat, and bounced off onto the plate (Scenario 3, hole 1). 0: down to the seat.
-    approach_clearance: float = 0.005
+    # controller's guarded move (MPCSettings.guard_speed) from there. 0 (the default): down to the seat. Measured with
+    # 5 mm: Scenario 3's hole 1 (the part 1 mm higher than the model, the tip landing on the countersink's rim) was met
+    # at 10 mm/s instead of pressed at 31 N, but still walked off the rim onto the plate; in the robustness campaign
+    # two stiff worlds (contact x1.9 and x3) lost their seats that keep them with 0 (README, "Guarded insertion").
+    approach_clearance: float = 0.0
     force: float = 30.0  # [N] normal force reference
     force_rate: float = 60.0  # [N/s] force ramp
 
