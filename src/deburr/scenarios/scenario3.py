@@ -7,8 +7,8 @@ pre-contact pose) becomes the joint reference of the trajectory-following phase 
 see :func:`refine_candidate`), and the same path
 reversed brings the arm back to rest after the retract. With no candidate left, or with
 ``--no-prior``, the reference is the baseline: straight joint interpolation to an IK solution (and
-the report says so, per hole). The MPC still enforces dynamics, torque limits, the collision
-constraint (forearm / base plane) and the force objectives.
+the report says so, per hole). The MPC (Scenario 2's controller, SCENARIO3_PRESET) still enforces dynamics, torque
+limits, the whole-body collision constraints and the force objectives.
 
 The simulated workpiece is placed with a pose error the controller does not know (a few mm and a
 degree or two), and a push on the forearm (a person bumping it) is scheduled during deburring.
@@ -42,10 +42,11 @@ from deburr.sim.world import Disturbance
 from deburr.task.timeline import DEBURRING, HoleTask, TaskTiming
 
 SEQUENCE = [0, 3, 4, 1, 2]  # hole indices of the workpiece, in the order they are deburred
-# The paper gives no MPC settings for Scenario 3. Scenario 1's preset (200 Hz, 300 ms, 15 nodes, 3 SQP, 150 QP)
-# is used, with whole-body collision avoidance: on this machine the 30 ms horizon of Scenario 2 does not follow the long approach motions
-# (measured: joint tracking errors above 1 rad in Scenario 2), the 300 ms one does.
-SCENARIO3_PRESET = "scenario1"
+# The paper gives no MPC settings for Scenario 3; it is Scenario 2's workpiece, so Scenario 2's controller (500 Hz,
+# 30 ms, 15 nodes, 3 SQP, 25 QP, latency compensation, K = 4500, B = 300, whole-body collision avoidance). Ideal timing,
+# the sequence with the prior: 3/5 with it, 0/5 with Scenario 1's preset (200 Hz, 300 ms, 150 QP), which the
+# sequence used before, when the 30 ms horizon did not yet follow the long approach motions (README, Scenario 3).
+SCENARIO3_PRESET = "scenario2"
 POSE_ERROR_SHIFT = np.array([0.002, -0.0015, 0.001])  # [m] of the simulated workpiece
 POSE_ERROR_YAW_DEG = 1.0  # [deg] about the vertical through the holes' centroid
 PUSH = dict(body="panda_link5", force=np.array([0.0, 20.0, 0.0]), duration=0.3)  # [N], [s]
