@@ -43,7 +43,6 @@ from deburr.sim.world import World
 from deburr.task.timeline import DEBURRING, INSERTION, HoleTask
 
 
-
 class PairDistances:
     """Signed distances [m] of the given (robot capsule, scene solid) pairs of a collision model."""
 

@@ -44,8 +44,8 @@ from deburr.task.timeline import DEBURRING, HoleTask, TaskTiming
 SEQUENCE = [0, 3, 4, 1, 2]  # hole indices of the workpiece, in the order they are deburred
 # The paper gives no MPC settings for Scenario 3; it is Scenario 2's workpiece, so Scenario 2's controller (500 Hz,
 # 30 ms, 15 nodes, 3 SQP, 25 QP, latency compensation, K = 4500, B = 300, whole-body collision avoidance). Ideal timing,
-# the sequence with the prior: 3/5 with it, 0/5 with Scenario 1's preset (200 Hz, 300 ms, 150 QP), which the
-# sequence used before, when the 30 ms horizon did not yet follow the long approach motions (README, Scenario 3).
+# the sequence with the prior: 2/5 (0/5 without the prior), and 0/5 with Scenario 1's preset (200 Hz, 300 ms, 150 QP),
+# which the sequence used before, when the 30 ms horizon did not yet follow the long approach motions (README).
 SCENARIO3_PRESET = "scenario2"
 POSE_ERROR_SHIFT = np.array([0.002, -0.0015, 0.001])  # [m] of the simulated workpiece
 POSE_ERROR_YAW_DEG = 1.0  # [deg] about the vertical through the holes' centroid

@@ -211,7 +211,7 @@ class HoleTask:
         if phase == TRAJECTORY:
             p = standoff_point
         elif phase == PRE_CONTACT:
-            # hold the stand-off point for the first half, then descend to the seat
+            # hold the stand-off point for the first half, then descend to approach_clearance above the seat
             down = smoothstep((s_phase - 0.5 * tm.precontact) / (0.5 * tm.precontact))
             p = standoff_point + (self.seat + tm.approach_clearance * self.n - standoff_point) * down
         elif phase == INSERTION:
