@@ -468,11 +468,11 @@ class ForceFeedbackMPC:
             return force_world
         if self._seat is not None and self._seat[0] is not task:
             self._seat = None
+        if self._seat is None and (refs.phase[0] != Phase.DEBURRING or self._touch_t is None):
+            return force_world  # nothing registered yet: no forward kinematics needed
         n = np.asarray(task.n, dtype=float)
         p = self.robot.tip_pose(q, self._fk_data).translation
         if self._seat is None:
-            if refs.phase[0] != Phase.DEBURRING or self._touch_t is None:
-                return force_world
             self._seat = (task, p)
             off = p - np.asarray(getattr(task, "seat", p), dtype=float)
             self.seat_offsets.append([float(x) for x in off - n * (n @ off)])
