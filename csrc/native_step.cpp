@@ -17,6 +17,24 @@
 namespace deburr {
 
 namespace {
+// ControllerStep::iteration_fit: called by CSQP after each SQP iteration's QP (before its line search)
+class IterationFit : public mim_solvers::CallbackAbstract {
+ public:
+  std::chrono::steady_clock::time_point t0;
+  double budget_ms = 0.0, share = 1.0, last_ms = 0.0;
+  bool stopped = false;
+  void operator()(crocoddyl::SolverAbstract& solver) override { (*this)(solver, "CSQP"); }
+  void operator()(crocoddyl::SolverAbstract& solver, std::string) override {
+    const double e = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    const double d = e - last_ms;  // this iteration: the last line search, the linearisation and the QP
+    last_ms = e;
+    if (!stopped && e + share * d > budget_ms) {
+      static_cast<mim_solvers::SolverCSQP&>(solver).set_max_solve_time(0.0);  // the next iteration does not start
+      stopped = true;
+    }
+  }
+};
+
 // access to CSQP's protected initial penalty (a member pointer formed in a derived class is legal C++)
 struct CSQPAccess : mim_solvers::SolverCSQP {
   static double mim_solvers::SolverCSQP::*rho_base() { return &CSQPAccess::rho_sparse_base_; }
@@ -342,7 +360,35 @@ bool ControllerStep::solve(const VectorXd& x0, std::size_t max_iters) {
       }
       ~CalcCache() { dyn.calc_cache = false; }
     } cache(*dyn_, calc_cache);
-    converged = solver_->solve(xs_init_, us_init_, max_iters, false);
+    const double budget_s = solver_->get_max_solve_time();
+    fit_stopped = false;
+    if (iteration_fit > 0.0 && std::isfinite(budget_s) && max_iters > 1) {
+      // the rule as one more callback for this solve; the solver's own callbacks and budget are put back after it
+      struct Fit {
+        mim_solvers::SolverCSQP& s;
+        const std::vector<std::shared_ptr<mim_solvers::CallbackAbstract>> kept;
+        const double budget_s;
+        Fit(mim_solvers::SolverCSQP& s_, std::shared_ptr<IterationFit> cb, double b)
+            : s(s_), kept(s_.getCallbacks()), budget_s(b) {
+          std::vector<std::shared_ptr<mim_solvers::CallbackAbstract>> with = kept;
+          with.push_back(cb);
+          s.setCallbacks(with);
+        }
+        ~Fit() {
+          s.setCallbacks(kept);
+          s.set_max_solve_time(budget_s);
+        }
+      };
+      auto cb = std::make_shared<IterationFit>();
+      cb->budget_ms = 1e3 * budget_s;
+      cb->share = iteration_fit;
+      Fit fit(*solver_, cb, budget_s);
+      cb->t0 = t0;
+      converged = solver_->solve(xs_init_, us_init_, max_iters, false);
+      fit_stopped = cb->stopped;
+    } else {
+      converged = solver_->solve(xs_init_, us_init_, max_iters, false);
+    }
   }
   time_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
   const std::vector<VectorXd>& sx = solver_->get_xs();
@@ -487,6 +533,8 @@ void expose_controller_step() {
       .add_property("rho_base", &ControllerStep::get_rho_base, &ControllerStep::set_rho_base)
       .def_readwrite("dual_warm_start", &ControllerStep::dual_warm_start)
       .def_readwrite("calc_cache", &ControllerStep::calc_cache)
+      .def_readwrite("iteration_fit", &ControllerStep::iteration_fit)
+      .def_readonly("fit_stopped", &ControllerStep::fit_stopped)
       .add_property("has_previous", &ControllerStep::has_previous)
       .add_property("xs", &st_xs)
       .add_property("us", &st_us)

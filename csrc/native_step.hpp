@@ -97,6 +97,14 @@ class ControllerStep {
   int dual_warm_start = 0;
   // a node's calc at the point of its last calc within one solve returns at once (SoftContactDynamics::calc_cache)
   bool calc_cache = true;
+  // With a finite time budget (the solver's max_solve_time), a solve does not start an SQP iteration it cannot
+  // finish: after each iteration's QP the step compares the time used so far plus iteration_fit x the last
+  // iteration's duration with the budget and, when it would pass it, ends the solve after this iteration's line
+  // search. mim-solvers checks its budget only before each linearisation and each QP iteration, so an iteration
+  // begun just before the budget ran out spent a whole linearisation and stopped at its first QP iteration,
+  // throwing that work away past the deadline. 0: off (mim-solvers' own budget alone).
+  double iteration_fit = 0.0;
+  bool fit_stopped = false;  // the last solve was ended by that rule
   double reject_ratio;
   Matrix3d K_active, B_active;
   VectorXd torque_limit;

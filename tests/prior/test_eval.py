@@ -12,7 +12,7 @@ from deburr.prior.evaluate import METRIC_KEYS, SOURCE_KEYS, EvalError, evaluate,
 from deburr.prior.checkpoint import shipped_checkpoint
 
 TOP_KEYS = {"checkpoint", "scene", "seed", "n_samples", "steps", "guidance", "threads", "cpu_load_1min", "queries",
-            "check", "baseline", "baseline_ik_converged_rate", *METRIC_KEYS}
+            "check", "baseline", "baseline_ik_converged_rate", "prior_reference", "planner", *METRIC_KEYS}
 HOLES = {"hole1", "hole2", "hole3", "hole4", "hole5"}
 
 pytestmark = pytest.mark.skipif(not shipped_checkpoint().is_file(), reason="shipped prior checkpoint not present")
@@ -63,6 +63,24 @@ def test_json_keys_and_ranges(result):
     assert 0.0 <= r["baseline_ik_converged_rate"] <= 1.0
 
 
+def test_time_to_reference_prior_and_planner(result):
+    """Both run-time reference sources ran on every query (the default), with their success and timing."""
+    pr, pl = result["prior_reference"], result["planner"]
+    for m in (pr, pl):
+        assert m["n_queries"] == 2 and 0.0 <= m["success_rate"] <= 1.0
+        t = m["time_to_reference_s"]
+        if m["success_rate"] > 0:
+            assert 0.0 < t["p50"] <= t["p90"]
+        else:
+            assert t == {"p50": None, "p90": None}
+    assert set(pl["failed_stage"]) == {"ik", "planning", "refinement", "check"}
+    assert sum(pl["failed_stage"].values()) == round(2 * (1 - pl["success_rate"]))
+    assert pl["config"]["n_ik_seeds"] >= 1
+    # the planner (IK from many seeds, OMPL, the OCP refinement) takes seconds; sampling 8 candidates milliseconds
+    if pr["success_rate"] > 0 and pl["success_rate"] > 0:
+        assert pl["time_to_reference_s"]["p50"] > pr["time_to_reference_s"]["p50"]
+
+
 def test_missing_checkpoint_is_a_named_error(tmp_path, capsys):
     missing = tmp_path / "nope.pt"
     with pytest.raises(EvalError, match="nope.pt"):
@@ -105,7 +123,8 @@ def test_validation_split_queries(tmp_path):
                      "diffusion": dict(n_levels=50),
                      "train": dict(steps=5, batch_size=8, lr=1e-3, warmup=2, val_every=5, ckpt_every=1000)},
           seed=0, progress=False)
-    r = evaluate(ckpt=ck, n_queries=0, n_val=1, latency_repeats=1, progress=False)
+    r = evaluate(ckpt=ck, n_queries=0, n_val=1, latency_repeats=1, progress=False, n_planner=0)
     assert r["queries"]["val"] == 1 and r["queries"]["fresh"] == 0
+    assert r["planner"] is None and r["prior_reference"] is None
     assert r["by_source"]["fresh"] is None and r["by_source"]["val"]["n_paths"] == 8
     assert r["baseline"]["by_source"]["val"]["n_paths"] == 1

@@ -131,6 +131,10 @@ class MPCSettings:
     # [-] share of the MPC period the whole controller step may use: the solver stops at what the step has left of it
     # when it starts (at least MIN_SOLVE_SHARE of the period); 0: no budget. Measured timing only (budget_s)
     solve_budget: float = 0.6
+    # [-] with a budget, the native step does not start an SQP iteration that would not finish in it: it stops after
+    # an iteration when the time used plus iteration_fit x that iteration's duration passes the budget
+    # (deburr::ControllerStep::iteration_fit); 0: off, mim-solvers' budget alone
+    iteration_fit: float = 0.0
     friction_cone: bool = False  # friction pyramid on the predicted force (3D model only)
     friction_cone_mu: float = CONE_SAFETY_FACTOR * 0.6  # [-] mu_c: the friction 0.6 times the safety factor 0.8
     # [s/N^2] force-rate weight of the contact phases (deburr.ocp.phases.FORCE_RATE, the published value,
@@ -188,6 +192,8 @@ class MPCSettings:
             raise ConfigError(f"MPC collision_recovery_s must be a number >= 0 [s], got {self.collision_recovery_s!r}")
         if not (np.isfinite(self.latency_s) and 0 <= self.latency_s < self.horizon_s):
             raise ConfigError(f"MPC latency_s must be a number >= 0 [s] and below the horizon, got {self.latency_s!r}")
+        if not (np.isfinite(self.iteration_fit) and self.iteration_fit >= 0):
+            raise ConfigError(f"MPC iteration_fit must be a number >= 0, got {self.iteration_fit!r}")
         if not (np.isfinite(self.force_rate) and self.force_rate >= 0):
             raise ConfigError(f"MPC force_rate must be a number >= 0 [s/N^2], got {self.force_rate!r}")
 
@@ -318,6 +324,8 @@ class ForceFeedbackMPC:
             self.ranker.attach_native(ext.PairDistancePass)  # the ranking's distance pass in one native call
         # the whole step in one native call (None: the Python path below, the tested reference)
         self._native_step = self.ocp.controller_step(TORQUE_REJECT_RATIO) if s.native_step else None
+        if self._native_step is not None:
+            self._native_step.iteration_fit = float(s.iteration_fit)
         self._node_offsets = np.arange(self.N + 1) * s.dt  # [s] node k at t + k dt
         self._no_weights = np.zeros((0, len(WEIGHT_COLUMNS)))
         self._predict_ctx = None  # Python path: the node context of predict

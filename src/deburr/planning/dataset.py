@@ -171,6 +171,77 @@ def sample_task(robot, base: Scene, hole_id: int, rng: np.random.Generator, cfg:
     return scene, checker, None
 
 
+class StageError(Exception):
+    """A stage of :func:`plan_approach` failed: ``stage`` (one of STAGES), ``message``, and what the stages before
+    it found (``details``: the record entries ``n_ik_solutions``, ``ik``, ``planner``)."""
+
+    def __init__(self, stage: str, message, details: dict | None = None):
+        super().__init__(f"{stage}: {message}")
+        self.stage, self.message, self.details = stage, str(message), dict(details or {})
+
+
+@dataclass
+class ApproachPlan:
+    traj: object  # deburr.planning.refine's refined trajectory (t, q, v, ...): start -> pre-contact
+    sol: object  # the chosen IK solution (deburr.planning.ik)
+    planner: str  # the OMPL planner that found the path
+    details: dict  # record entries: n_ik_solutions, ik, planner, ocp
+
+
+def plan_approach(robot, checker: CollisionChecker, hole, q0: np.ndarray, v0: np.ndarray, cfg: GenConfig,
+                  rng: np.random.Generator, plan_seed: int, timings: dict | None = None) -> ApproachPlan:
+    """The planner of the memory of motion, for one start and one hole: IK of the pre-contact pose from
+    ``cfg.n_ik_seeds`` seeds (and q0), the posture chosen by ``cfg.ik_choice``, a collision-free path from an OMPL
+    planner drawn from ``cfg.planners`` (seeded with ``plan_seed``), and the OCP refinement of that path into a
+    dynamically feasible, time-parametrised approach from (q0, v0). ``timings`` (if given) gets the wall time of
+    each stage [s]. Raises :class:`StageError` naming the stage that failed. The dataset generator runs it per
+    task; ``deburr prior eval`` runs it at query time as the on-line planner the prior is measured against."""
+    tm = timings if timings is not None else {}
+    details: dict = {}
+    t0 = time.perf_counter()
+    try:
+        sols, _ = ik_many(robot, checker, hole, n_seeds=cfg.n_ik_seeds, standoff=cfg.standoff, rng=rng,
+                          extra_seeds=[q0])
+    except UnreachableHoleError as exc:
+        tm["ik"] = time.perf_counter() - t0
+        raise StageError("ik", exc, details) from None
+    tm["ik"] = time.perf_counter() - t0
+    details["n_ik_solutions"] = len(sols)
+    if cfg.ik_choice == "random":
+        sol = sols[int(rng.integers(len(sols)))]
+    else:
+        sol = choose_solution(sols, cfg.ik_min_clearance, cfg.ik_tolerance, rng, cfg.ik_min_pass_clearance)
+        if sol is None:
+            near = max(sols, key=lambda s: s.insertion_clearance)
+            raise StageError("ik", f"none of the {len(sols)} IK postures keeps the links {cfg.ik_min_clearance} m "
+                                   f"from the scene along the insertion (best {near.insertion_clearance:.4f} m, "
+                                   f"{'/'.join(near.insertion_pair)})", details)
+    details["ik"] = {"mobility": sol.mobility, "w_f": sol.w_f, "sigma_min": sol.sigma_min,
+                     "insertion_clearance": sol.insertion_clearance, "insertion_pair": list(sol.insertion_pair),
+                     "pass_clearance": sol.pass_clearance,
+                     "mobility_max_all": max(s.mobility for s in sols)}
+    planner = cfg.planners[int(rng.integers(len(cfg.planners)))]
+    details["planner"] = planner
+    t0 = time.perf_counter()
+    try:
+        budget = cfg.rrtconnect_time if planner == "RRTConnect" else cfg.optimal_time
+        pr = plan(checker, q0, sol.q, planner, time_limit=budget, simplify_time=cfg.simplify_time,
+                  resolution=cfg.plan_resolution, seed=plan_seed)
+    except PlanningError as exc:
+        tm["planning"] = time.perf_counter() - t0
+        raise StageError("planning", exc, details) from None
+    tm["planning"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    try:
+        traj, info = refine_approach(robot, checker, pr.path, v0)
+    except RefinementError as exc:
+        tm["refinement"] = time.perf_counter() - t0
+        raise StageError("refinement", exc, details) from None
+    tm["refinement"] = time.perf_counter() - t0
+    details["ocp"] = info
+    return ApproachPlan(traj, sol, planner, details)
+
+
 def run_task(spec: dict) -> dict:
     """Plan one trajectory; writes ``traj_<id>.npz`` on success and returns the task record.
 
@@ -202,53 +273,14 @@ def run_task(spec: dict) -> dict:
         return fail("start", "no valid start configuration in 50 samples")
     v0 = np.zeros(7)
 
-    # -- IK
-    t0 = time.perf_counter()
+    # -- IK, planning, refinement
     try:
-        sols, ik_rep = ik_many(robot, checker, hole, n_seeds=cfg.n_ik_seeds, standoff=cfg.standoff, rng=rng,
-                               extra_seeds=[q0])
-    except UnreachableHoleError as exc:
-        tm["ik"] = time.perf_counter() - t0
-        return fail("ik", exc)
-    tm["ik"] = time.perf_counter() - t0
-    rec["n_ik_solutions"] = len(sols)
-    if cfg.ik_choice == "random":
-        sol = sols[int(rng.integers(len(sols)))]
-    else:
-        sol = choose_solution(sols, cfg.ik_min_clearance, cfg.ik_tolerance, rng, cfg.ik_min_pass_clearance)
-        if sol is None:
-            near = max(sols, key=lambda s: s.insertion_clearance)
-            return fail("ik", f"none of the {len(sols)} IK postures keeps the links {cfg.ik_min_clearance} m from "
-                              f"the scene along the insertion (best {near.insertion_clearance:.4f} m, "
-                              f"{'/'.join(near.insertion_pair)})")
-    rec["ik"] = {"mobility": sol.mobility, "w_f": sol.w_f, "sigma_min": sol.sigma_min,
-                 "insertion_clearance": sol.insertion_clearance, "insertion_pair": list(sol.insertion_pair),
-                 "pass_clearance": sol.pass_clearance,
-                 "mobility_max_all": max(s.mobility for s in sols)}
-
-    # -- planning
-    planner = cfg.planners[int(rng.integers(len(cfg.planners)))]
-    t0 = time.perf_counter()
-    try:
-        budget = cfg.rrtconnect_time if planner == "RRTConnect" else cfg.optimal_time
-        pr = plan(checker, q0, sol.q, planner, time_limit=budget, simplify_time=cfg.simplify_time,
-                  resolution=cfg.plan_resolution, seed=seed * 1000003 + tid)
-    except PlanningError as exc:
-        tm["planning"] = time.perf_counter() - t0
-        rec["planner"] = planner
-        return fail("planning", exc)
-    tm["planning"] = time.perf_counter() - t0
-    rec["planner"] = planner
-
-    # -- refinement
-    t0 = time.perf_counter()
-    try:
-        traj, info = refine_approach(robot, checker, pr.path, v0)
-    except RefinementError as exc:
-        tm["refinement"] = time.perf_counter() - t0
-        return fail("refinement", exc)
-    tm["refinement"] = time.perf_counter() - t0
-    rec["ocp"] = info
+        ap = plan_approach(robot, checker, hole, q0, v0, cfg, rng, seed * 1000003 + tid, tm)
+    except StageError as exc:
+        rec.update(exc.details)
+        return fail(exc.stage, exc.message)
+    rec.update(ap.details)
+    traj, sol, planner = ap.traj, ap.sol, ap.planner
 
     # -- contact, retract, resampling and validation of what is stored
     t0 = time.perf_counter()

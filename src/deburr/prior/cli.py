@@ -67,6 +67,9 @@ def add_subcommands(subparsers) -> None:
     p.add_argument("--threads", type=positive_int, default=1, help="torch threads for sampling and timing (default 1)")
     p.add_argument("--seed", type=seed_int, default=0)
     p.add_argument("--json", default=None, help="write the results to this JSON file")
+    p.add_argument("--planner-queries", type=nonneg_int, default=None,
+                   help="time to the first usable reference, prior vs the on-line planner (IK + OMPL + refinement), "
+                        "on the first N queries (default: all; 0: skip; the planner takes seconds per query)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_eval)
 
@@ -166,7 +169,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.json:
         check_writable_file(args.json, "--json")
     res = evaluate(args.ckpt, args.scene, n_queries=args.n_queries, seed=args.seed, data=args.data,
-                   n_val=args.n_val, latency_repeats=args.repeats, threads=args.threads, progress=not args.no_progress)
+                   n_val=args.n_val, latency_repeats=args.repeats, threads=args.threads, progress=not args.no_progress,
+                   n_planner=args.planner_queries)
     print(format_table(res))
     if args.json:
         with open(args.json, "w") as f:

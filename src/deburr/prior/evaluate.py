@@ -25,6 +25,15 @@ tip position error of the last waypoint from the pre-contact position, and usabl
 plus the final pose within Scenario 3's candidate tolerances). Approach modes per hole are counted
 over the usable paths by the average-linkage clustering of :func:`deburr.planning.dataset.approach_modes`
 applied to the final configurations only (threshold ``MODE_THRESHOLD`` rad).
+
+Time to the first usable reference, per query, for the prior and for the on-line planner the paper says it
+replaces (both as a run-time query from the query's start, checked with the same :func:`check_path`):
+
+* prior: draw ``N_SAMPLES`` candidates (``STEPS`` DDIM steps), then, in turn, make each exact at its ends as Scenario
+  3 does (:func:`deburr.prior.sampler.refine_candidate`) and check it; the clock stops at the first usable one;
+* planner: the dataset generator's pipeline at query time (:func:`deburr.planning.dataset.plan_approach`: IK of the
+  pre-contact pose from ``GenConfig.n_ik_seeds`` seeds, the force-authority posture, OMPL, the OCP refinement), its
+  refined approach resampled to ``N_WP`` waypoints and checked; failing at a stage is a failure.
 """
 
 from __future__ import annotations
@@ -44,11 +53,12 @@ from deburr.models.errors import ConfigError
 from deburr.models.robot import build_robot
 from deburr.models.scene import Scene, load_scene
 from deburr.planning.collision import CollisionChecker
-from deburr.planning.dataset import GenConfig, approach_modes, sample_task, task_scene
+from deburr.planning.dataset import GenConfig, StageError, approach_modes, plan_approach, sample_task, task_scene
 from deburr.planning.ik import precontact_pose, solve_ik
+from deburr.planning.refine import resample
 from deburr.prior.checkpoint import load_checkpoint, shipped_checkpoint
 from deburr.prior.data import load_dataset
-from deburr.prior.sampler import Prior, measure_latency
+from deburr.prior.sampler import Prior, measure_latency, refine_candidate
 
 N_SAMPLES = 8
 STEPS = 25
@@ -59,6 +69,7 @@ USABLE_POS_TOL = 0.03  # [m] final tip position tolerance (Scenario 3's check_ca
 USABLE_AXIS_TOL_DEG = 8.0  # [deg] final tool-axis tolerance (Scenario 3's check_candidate)
 MODE_THRESHOLD = 1.0  # [rad] as `deburr dataset validate`
 EVAL_STREAM = 0x0E7A1  # random stream of the fresh queries, distinct from the dataset generator's
+PLANNER_STREAM = 0x0E7A2  # random stream of the on-line planner's IK seeds and planner choice
 METRIC_KEYS = ("n_paths", "collision_free_rate", "within_limits_rate", "usable_rate", "final_pose_error_m",
                "modes_per_hole", "latency_ms", "by_source")
 SOURCE_KEYS = ("n_paths", "collision_free_rate", "within_limits_rate", "usable_rate", "final_pose_error_m")
@@ -208,6 +219,43 @@ def pin_start(q: np.ndarray, q0: np.ndarray) -> np.ndarray:
 # summaries
 
 
+def prior_time_to_reference(prior, robot, checker, qr: Query, axis: np.ndarray, seed: int, data=None) -> dict:
+    """The prior as a run-time reference source for query ``qr``: {ok, time_s, candidate} (see the module doc)."""
+    target = precontact_pose(qr.scene.holes[qr.hole_id], 0.03)
+    t0 = time.perf_counter()
+    cands = prior.sample(qr.q0, qr.v0, qr.target_pos, qr.target_rot, n_samples=N_SAMPLES, steps=STEPS, seed=seed,
+                         hole_id=qr.hole_id)
+    for k, c in enumerate(cands):
+        q = refine_candidate(robot, c, qr.q0, target)
+        if check_path(robot, checker, q, qr.target_pos, axis, data)["usable"]:
+            return {"ok": True, "time_s": time.perf_counter() - t0, "candidate": k}
+    return {"ok": False, "time_s": time.perf_counter() - t0, "candidate": -1}
+
+
+def planner_time_to_reference(robot, checker, qr: Query, axis: np.ndarray, cfg: GenConfig, seed: int,
+                              data=None) -> dict:
+    """The on-line planner for query ``qr``: {ok, time_s, stage} (stage: where it failed, '' on success)."""
+    t0 = time.perf_counter()
+    rng = np.random.default_rng([seed, PLANNER_STREAM])
+    plan_checker = CollisionChecker(robot, qr.scene, margin=cfg.plan_margin, cm=checker.cm)
+    try:
+        ap = plan_approach(robot, plan_checker, qr.scene.holes[qr.hole_id], qr.q0, qr.v0, cfg, rng, seed)
+    except StageError as exc:
+        return {"ok": False, "time_s": time.perf_counter() - t0, "stage": exc.stage}
+    _, q = resample(ap.traj, N_WP)
+    ok = check_path(robot, checker, q, qr.target_pos, axis, data)["usable"]
+    return {"ok": bool(ok), "time_s": time.perf_counter() - t0, "stage": "" if ok else "check"}
+
+
+def reference_summary(recs: list) -> dict | None:
+    """success_rate and time_to_reference_s {p50, p90} (over the successful queries) of per-query records."""
+    if not recs:
+        return None
+    return {"n_queries": len(recs), "success_rate": sum(r["ok"] for r in recs) / len(recs),
+            "time_to_reference_s": _pct([r["time_s"] for r in recs if r["ok"]]),
+            "time_per_query_s": _pct([r["time_s"] for r in recs])}
+
+
 def _pct(xs, qs=(50, 90)) -> dict:
     """Percentiles ``qs`` of the finite values, None (JSON null) when there is none."""
     return {k: (v if np.isfinite(v) else None) for k, v in percentiles(xs, qs, with_max=False).items()}
@@ -243,13 +291,14 @@ def summarize(recs: list, hole_names: list, latency_ms: dict) -> dict:
 
 def evaluate(ckpt: str | Path | None = None, scene=None, n_queries: int = 40, seed: int = 0,
              data: str | Path | None = None, n_val: int | None = None, latency_repeats: int = 50,
-             threads: int = 1, progress: bool = True) -> dict:
+             threads: int = 1, progress: bool = True, n_planner: int | None = None) -> dict:
     """Evaluate a prior checkpoint (default: the shipped one) on a scene (default: ``workpiece``).
 
     ``n_queries`` fresh queries plus up to ``n_val`` (default: all) of the checkpoint's validation
     split; ``latency_repeats`` timed calls per batch size of :func:`measure_latency`; ``threads``
     torch intra-op threads for sampling and timing (default 1: on 2 shared cores, 2 threads made a
-    batch-1 call take seconds instead of milliseconds in our measurements).
+    batch-1 call take seconds instead of milliseconds in our measurements); ``n_planner``: the on-line planner and
+    the prior's time to reference on the first this many queries (default all; 0: neither, ``planner`` is None).
     Returns the result dictionary written by ``deburr prior eval --json``."""
     import torch
     from tqdm import tqdm
@@ -259,6 +308,8 @@ def evaluate(ckpt: str | Path | None = None, scene=None, n_queries: int = 40, se
         raise EvalError(f"--n-queries must be >= 0, got {n_queries}")
     if n_val is not None and n_val < 0:
         raise EvalError(f"--n-val must be >= 0, got {n_val}")
+    if n_planner is not None and n_planner < 0:
+        raise EvalError(f"--planner-queries must be >= 0, got {n_planner}")
     if threads < 1:
         raise EvalError(f"--threads must be >= 1, got {threads}")
     if latency_repeats < 1:
@@ -282,6 +333,8 @@ def evaluate(ckpt: str | Path | None = None, scene=None, n_queries: int = 40, se
     hole_names = [h.name for h in scene.holes]
     fk_data = robot.model.createData()
     prior_recs, base_recs, base_ms, base_ok = [], [], [], 0
+    n_planner = len(queries) if n_planner is None else min(n_planner, len(queries))
+    gen_cfg, prior_ttr, planner_ttr = GenConfig(), [], []
     bar = tqdm(queries, desc="prior eval", disable=not progress, dynamic_ncols=True)
     for k, qr in enumerate(bar):
         checker = CollisionChecker(robot, qr.scene, margin=CHECK_MARGIN)
@@ -298,6 +351,10 @@ def evaluate(ckpt: str | Path | None = None, scene=None, n_queries: int = 40, se
         base_ms.append((time.perf_counter() - t0) * 1e3)
         base_ok += ok
         base_recs.append({**check_path(robot, checker, qb, qr.target_pos, axis, fk_data), **tag, "q_final": qb[-1]})
+        if k < n_planner:
+            prior_ttr.append(prior_time_to_reference(prior, robot, checker, qr, axis, seed * 100003 + k, fk_data))
+            planner_ttr.append(planner_time_to_reference(robot, checker, qr, axis, gen_cfg, seed * 100003 + k,
+                                                         fk_data))
         n = len(prior_recs)
         bar.set_postfix(free=f"{sum(r['collision_free'] for r in prior_recs) / n:.2f}",
                         usable=f"{sum(r['usable'] for r in prior_recs) / n:.2f}")
@@ -329,11 +386,25 @@ def evaluate(ckpt: str | Path | None = None, scene=None, n_queries: int = 40, se
         **summarize(prior_recs, hole_names, lat),
         "baseline": summarize(base_recs, hole_names, base_lat),
         "baseline_ik_converged_rate": base_ok / len(queries),
+        # run-time reference sources on the first n_planner queries: the prior (sample, refine, check) and the
+        # on-line planner (IK + OMPL + OCP refinement, check); see the module doc
+        "prior_reference": reference_summary(prior_ttr),
+        "planner": None if not planner_ttr else {
+            **reference_summary(planner_ttr),
+            "failed_stage": {st: sum(r["stage"] == st for r in planner_ttr)
+                             for st in ("ik", "planning", "refinement", "check")},
+            "config": {"n_ik_seeds": gen_cfg.n_ik_seeds, "planners": list(gen_cfg.planners),
+                       "rrtconnect_time_s": gen_cfg.rrtconnect_time, "optimal_time_s": gen_cfg.optimal_time,
+                       "plan_margin_m": gen_cfg.plan_margin}},
     }
 
 
 def _f(x, spec: str) -> str:
     return "n/a" if x is None else format(x, spec)
+
+
+def _ms(x):
+    return None if x is None else 1e3 * x
 
 
 def format_table(res: dict) -> str:
@@ -359,6 +430,12 @@ def format_table(res: dict) -> str:
         if ps is not None:
             rows.append((f"{s}: collision-free", _f(ps["collision_free_rate"], ".3f"), _f(bs["collision_free_rate"], ".3f")))
             rows.append((f"{s}: usable", _f(ps["usable_rate"], ".3f"), _f(bs["usable_rate"], ".3f")))
+    pr, pl = res.get("prior_reference"), res.get("planner")
+    if pr is not None and pl is not None:
+        rows.append(("time to reference: success", _f(pr["success_rate"], ".3f"), _f(pl["success_rate"], ".3f")))
+        for qk in ("p50", "p90"):
+            rows.append((f"time to reference {qk} [ms]", _f(_ms(pr["time_to_reference_s"][qk]), ".1f"),
+                         _f(_ms(pl["time_to_reference_s"][qk]), ".1f")))
     q = res["queries"]
     head = (f"prior eval: {res['checkpoint']} on scene '{res['scene']}': {q['val']} validation + {q['fresh']} fresh "
             f"queries, {res['n_samples']} samples x {res['steps']} DDIM steps (guidance {res['guidance']:g}); "
@@ -368,6 +445,10 @@ def format_table(res: dict) -> str:
     lines += [f"{a:<{w}}  {x:>10}  {y:>10}" for a, x, y in rows]
     if res.get("cpu_load_1min") is not None:
         lines.append(f"latencies measured at a 1-minute CPU load average of {res['cpu_load_1min']:.2f}")
+    if pl is not None:
+        lines.append(f"time to reference: on {pl['n_queries']} queries, the prior (sample, refine, check) in the prior "
+                     "column, the on-line planner (IK + OMPL + OCP refinement, check) in the baseline column; "
+                     f"planner failures by stage {pl['failed_stage']}")
     lines.append(f"baseline: straight joint interpolation to solve_ik from the start "
                  f"(converged on {res['baseline_ik_converged_rate']:.0%} of the queries); its batch-8 latency is n/a "
                  "(one deterministic candidate per query)")

@@ -8,6 +8,7 @@ import time
 import numpy as np
 import torch
 
+from deburr.planning.ik import solve_ik
 from deburr.prior.checkpoint import load_checkpoint
 from deburr.prior.diffusion import DiffusionConfig, GaussianDiffusion, ddim_timesteps, guided_eps_fn
 from deburr.prior.model import N_JOINTS, DiffusionTransformer, ModelConfig, canonical_tool_rotation, rotation_to_6d
@@ -105,6 +106,19 @@ class Prior:
         x_T = torch.randn((n_samples, self.n_waypoints, N_JOINTS), generator=gen)  # (n, T, 7)
         x0 = self.diffusion.ddim_sample(eps_fn, x_T, steps=steps, eta=eta, generator=gen)  # (n, T, 7)
         return m.denormalize_q(x0).double().numpy()  # (n, T, 7) [rad]
+
+
+def refine_candidate(robot, q: np.ndarray, q_rest: np.ndarray, target) -> np.ndarray:
+    """A sampled path made exact at both ends, keeping its shape: the start pinned to the rest state,
+    the end moved to the IK solution nearest to the sample's own last waypoint (a local solve from
+    there, so the sample's approach strategy is kept), the corrections blended in linearly."""
+    q = np.array(q, dtype=float)
+    n = len(q)
+    q += np.linspace(1.0, 0.0, n)[:, None] * (q_rest - q[0])
+    q_end, ok = solve_ik(robot, target, q[-1], max_iter=50)
+    if ok:
+        q += np.linspace(0.0, 1.0, n)[:, None] * (q_end - q[-1])
+    return q
 
 
 def flops_per_sample(prior: Prior, steps: int = 25, guidance: float | None = None, batch: int = 8) -> float:

@@ -30,10 +30,10 @@ from deburr.models.errors import ConfigError
 from deburr.models.robot import FOREARM, Q_HOME, RobotModel, build_robot
 from deburr.models.scene import Scene, load_scene
 from deburr.planning.collision import CollisionChecker
-from deburr.planning.ik import pose_errors, precontact_pose, solve_ik
+from deburr.planning.ik import pose_errors, precontact_pose
 from deburr.planning.passes import truncated_tilts
 from deburr.prior.checkpoint import shipped_checkpoint
-from deburr.prior.sampler import Prior
+from deburr.prior.sampler import Prior, refine_candidate
 from deburr.scenarios.config import RunConfig
 from deburr.scenarios.runner import run_episode
 from deburr.scenarios.scenario1 import plan_hole
@@ -75,19 +75,6 @@ def check_candidate(robot: RobotModel, checker: CollisionChecker, q: np.ndarray,
     if e_pos > pos_tol or math.degrees(e_axis) > axis_tol_deg:
         return f"final pose off by {1e3 * e_pos:.0f} mm / {math.degrees(e_axis):.1f} deg"
     return ""
-
-
-def refine_candidate(robot: RobotModel, q: np.ndarray, q_rest: np.ndarray, target) -> np.ndarray:
-    """A sampled path made exact at both ends, keeping its shape: the start pinned to the rest state,
-    the end moved to the IK solution nearest to the sample's own last waypoint (a local solve from
-    there, so the sample's approach strategy is kept), the corrections blended in linearly."""
-    q = np.array(q, dtype=float)
-    n = len(q)
-    q += np.linspace(1.0, 0.0, n)[:, None] * (q_rest - q[0])
-    q_end, ok = solve_ik(robot, target, q[-1], max_iter=50)
-    if ok:
-        q += np.linspace(0.0, 1.0, n)[:, None] * (q_end - q[-1])
-    return q
 
 
 def prior_reference(prior, robot, checker, scene: Scene, hole_index: int, q_rest: np.ndarray, timing: TaskTiming,
