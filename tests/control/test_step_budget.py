@@ -42,3 +42,37 @@ def test_ideal_timing_has_no_budget_so_the_run_does_not_depend_on_the_load(robot
     assert not np.isfinite(m.ocp.solver.max_solve_time)
     m._budget_solver(time.perf_counter() - 1.0)
     assert not np.isfinite(m.ocp.solver.max_solve_time)
+
+
+def test_iteration_fit_ends_a_solve_before_an_iteration_it_cannot_finish(robot):
+    """The native step's rule (MPCSettings.iteration_fit): after each SQP iteration the solve goes on only if the
+    time used plus iteration_fit x that iteration's duration stays within the budget. With a budget no iteration
+    comes near (10 s) and a huge share, the first iteration's check ends the solve (1 SQP iteration instead of 3);
+    with 0 the rule is off. The solver's own callbacks run either way and, with its budget, are put back after."""
+    from dataclasses import replace
+
+    from deburr.bench.mpc import _Counter
+    from deburr.bench.replay import deburring_pass
+    from deburr.scenarios.config import MPC_PRESETS
+
+    pytest.importorskip("deburr.native._native")
+    scene = load_scene("scenario1")
+    dpass = deburring_pass(robot, scene, window_s=0.1, offset_s=0.05)
+    cm = build_collision_model(robot, scene)
+    rep = dpass.replay(period=0.002, n=1, seed=0)
+    base = replace(MPC_PRESETS["scenario2"], collision="paper", collision_pairs=dpass.wall_pairs, solve_budget=0.0)
+    iters = {}
+    for fit in (0.0, 1e9):
+        m = ForceFeedbackMPC(robot, cm, replace(base, iteration_fit=fit), dpass.spline(dpass.t_start))
+        m.ocp.solver.termination_tolerance = 0.0  # every solve runs its 3 iterations unless stopped
+        counter = _Counter(base.max_qp_iters)
+        m.ocp.solver.setCallbacks([counter])
+        m.ocp.solver.max_solve_time = 10.0
+        m._budget_solver = lambda t_in: None  # keep the 10 s budget (budget_s is inf with solve_budget 0)
+        out = m.compute(float(rep.t[0]), rep.q[0], rep.v[0], rep.force_world[0], dpass.task)
+        assert out.plan is not None
+        iters[fit] = (int(m._native_step.iters), bool(m._native_step.fit_stopped), counter.n)
+        assert m.ocp.solver.max_solve_time == 10.0  # the budget is back
+        assert len(m.ocp.solver.getCallbacks()) == 1  # the rule's callback is gone again
+    assert iters[0.0] == (3, False, 3)
+    assert iters[1e9][:2] == (1, True) and iters[1e9][2] == 1

@@ -29,7 +29,9 @@ MANIFEST_KEYS = {"config", "package_version", "git_commit", "git_dirty", "comman
 def test_presets_are_the_papers_controllers():
     s1, s2 = MPC_PRESETS["scenario1"], MPC_PRESETS["scenario2"]
     assert (s1.rate_hz, s1.horizon_s, s1.n_nodes, s1.max_sqp_iters, s1.max_qp_iters) == (200.0, 0.3, 15, 3, 150)
-    assert (s2.rate_hz, s2.horizon_s, s2.n_nodes, s2.max_sqp_iters, s2.max_qp_iters) == (500.0, 0.03, 15, 3, 25)
+    # the paper's Scenario 2 rate, horizon and iterations; its 30 ms over 10 nodes instead of 15 (SCENARIO2_NODES:
+    # measured, more second SQP iterations fit the 2 ms period)
+    assert (s2.rate_hz, s2.horizon_s, s2.n_nodes, s2.max_sqp_iters, s2.max_qp_iters) == (500.0, 0.03, 10, 3, 25)
     # the contact stiffnesses chosen by measurement (config.py): Scenario 1's by its campaign, Scenario 2's with the
     # latency compensation of one period
     assert s1.stiffness == SCENARIO1_STIFFNESS and s2.stiffness == SCENARIO2_STIFFNESS

@@ -34,7 +34,8 @@ from deburr.sim.world import SensorNoise
 from deburr.task.timeline import TaskTiming
 
 # The paper's controllers. Scenario 1: 200 Hz, 300 ms horizon of 15 nodes, 3 SQP / at most 150 QP iterations (the
-# defaults of MPCSettings), the paper's single collision pair. Scenario 2: 500 Hz, 30 ms of 15 nodes, 3 SQP / 25 QP
+# defaults of MPCSettings), the paper's single collision pair. Scenario 2: 500 Hz, 30 ms (the paper's 15 nodes; here 10,
+# SCENARIO2_NODES), 3 SQP / 25 QP
 # iterations with mim-solvers' QP settings (check every 25, unconstrained initial guess), whole-body collision
 # avoidance. A cap of 5 QP checked at the 5th made its step about 1.5x cheaper with the same tracking under ideal
 # timing, but under measured timing most of its plans were rejected (README, "Solver settings"): not the default.
@@ -82,9 +83,15 @@ SCENARIO2_STEP_BUDGET = 0.8
 # control of every plan never reached the motors), 0.017 / 0.044 rad with; applied at once (ideal timing): 0.009 /
 # 0.044 rad; 1 ms after: 0.024 / 0.043 rad.
 SCENARIO2_LATENCY = 0.002
+# Scenario 2's nodes over its 30 ms horizon: 10 (3 ms each) instead of the paper's 15 (2 ms). Five holes in turn, ideal
+# timing: 5/5 with either, true-force RMSE 1.04 / 2.45 / 1.64 / 1.86 / 1.44 N with 10 against 1.09 / 2.39 / 1.62 / 1.85 /
+# 1.42 N with 15 (smallest clearance 0.3 against 0.9 mm). Measured timing (nothing else on the cores), three runs each:
+# 10 nodes 4/5, 2/5, 3/5, 15 nodes 1/5, 2/5, 2/5 (and 2/5 before this round): with fewer nodes more steps fit a
+# second SQP iteration into the budget (README, "Scenario 2 under measured timing").
+SCENARIO2_NODES = 10
 MPC_PRESETS: dict[str, MPCSettings] = {
     "scenario1": MPCSettings(native_step=True, stiffness=SCENARIO1_STIFFNESS),
-    "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, max_qp_iters=25, rho_update_interval=25,
+    "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, n_nodes=SCENARIO2_NODES, max_qp_iters=25, rho_update_interval=25,
                          equality_qp_initial_guess=True, force_rate=SCENARIO2_FORCE_RATE, collision="wholebody",
                          native_step=True, solve_budget=SCENARIO2_STEP_BUDGET, latency_s=SCENARIO2_LATENCY,
                          stiffness=SCENARIO2_STIFFNESS, damping=SCENARIO2_DAMPING),
