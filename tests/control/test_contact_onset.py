@@ -398,3 +398,35 @@ def test_the_guard_goes_on_from_the_approach_clearance_to_guard_depth_past_the_s
     first = mpc._guarded(t_ins, np.zeros(3), t5, mpc._refs_at(t_ins, t5)).p_ref[0]
     np.testing.assert_allclose(first, mpc._refs_at(t_ins - 1e-9, t5).p_ref[0], atol=1e-6)
     assert t5.n @ (refs.p_ref[-1] - t5.seat) == pytest.approx(-s.guard_depth)
+
+
+def test_descent_velocity_moves_the_tip_along_its_reference(robot, workpiece, task):
+    """MPCSettings.descent_velocity: during the pre-contact descent the joint velocity reference is the velocity that
+    moves the tip at its reference's rate (J v = dp/dt to the damping's few per cent, no rotation), zero without; the
+    trajectory phase's reference (the path's own velocity) is left alone."""
+    import pinocchio as pin
+
+    scene, cm = workpiece
+    tm = task.timing
+    t_mid = task.t0 + task.bounds[Phase.PRE_CONTACT] + 0.75 * tm.precontact  # the descent's fastest instant
+    q = np.array(scene.start_q, dtype=float)
+    off = _mpc(robot, cm, q)
+    on = _mpc(robot, cm, q, descent_velocity=True)
+    free = np.zeros(3)
+    r0 = off._task_refs(t_mid, q, free, task)
+    r1 = on._task_refs(t_mid, q, free, task)
+    assert np.all(r0.phase == Phase.PRE_CONTACT) and np.allclose(r0.v_ref, 0.0)
+    dp = np.gradient(r1.p_ref, on.settings.dt, axis=0)
+    assert np.linalg.norm(dp[0]) > 0.03  # moving at a few cm/s
+    data = robot.model.createData()
+    pin.computeJointJacobians(robot.model, data, q)
+    pin.framesForwardKinematics(robot.model, data, q)
+    J = pin.getFrameJacobian(robot.model, data, robot.tip_frame, pin.LOCAL_WORLD_ALIGNED)
+    for k in range(len(dp)):
+        twist = J @ r1.v_ref[k]
+        assert np.linalg.norm(twist[:3] - dp[k]) < 0.1 * np.linalg.norm(dp[k])
+        assert np.linalg.norm(twist[3:]) < 0.05  # [rad/s] next to no rotation
+    # in trajectory following the task's own (path) velocity stays
+    t_traj = task.t0 + 0.5 * task.bounds[Phase.PRE_CONTACT]
+    a, b = off._task_refs(t_traj, q, free, task), on._task_refs(t_traj, q, free, task)
+    assert np.array_equal(a.v_ref, b.v_ref)

@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import pinocchio as pin
 
 from deburr.contact.soft import ContactParams
 from deburr.control.interp import TorquePlan
@@ -69,6 +70,7 @@ COLLISION_BRAKE_ACC = 1.0
 # trajectory following, and the retract, whose posture weight brings the arm back to the pre-contact configuration
 # (switched on at once, it swung joint 1 up to its speed limit 0.14 s into Scenario 1's retract: 0.83-1.00 of it)
 ANCHORED_PHASES = (Phase.TRAJECTORY, Phase.RETRACT)
+DESCENT_DAMPING = 0.05  # [m] damping of the tip Jacobian's least-squares inverse (MPCSettings.descent_velocity)
 # [-] the largest share of a joint's speed limit the fading offset of an anchored reference may ask
 ANCHOR_SPEED_SHARE = 0.5
 # [s] step of the latency prediction: the loop commands one torque per millisecond (1 kHz interpolation)
@@ -110,6 +112,12 @@ class MPCSettings:
     # [s] the joint reference of a trajectory-following phase starts at the measured configuration and blends into
     # the task's path over this time (see ForceFeedbackMPC._anchored); 0: the path as it is
     reference_blend_s: float = 1.0
+    # While the tip reference moves in the pre-contact phase (the descent to the seat, and the guarded move after
+    # it), the joint velocity reference of those nodes is the velocity that moves the tip along it at the measured
+    # configuration (the damped least-squares inverse of the tip Jacobian applied to the reference's rate, with no
+    # rotation), instead of zero: the velocity term of the pre-contact weights otherwise brakes the descent (Scenario 3,
+    # far holes: the tip 6 mm behind and 3.8 mm beside its reference at the touch). False: zero (the task's own).
+    descent_velocity: bool = False
     contact_onset_N: float = 2.0
     guard_speed: float = 0.01
     guard_depth: float = 0.01
@@ -428,6 +436,25 @@ class ForceFeedbackMPC:
         on = (refs.phase == phase)[:, None]
         return replace(refs, q_ref=refs.q_ref + on * w[:, None] * dq, v_ref=refs.v_ref + on * dw[:, None] * dq)
 
+    def _descent_velocity(self, q: np.ndarray, refs: TaskRefs) -> TaskRefs:
+        """MPCSettings.descent_velocity: v_ref of the pre-contact nodes from the rate of their tip reference."""
+        pre = refs.phase == int(Phase.PRE_CONTACT)
+        if not self.settings.descent_velocity or not pre.any():
+            return refs
+        dp = np.gradient(refs.p_ref, self.settings.dt, axis=0)  # (N+1, 3) [m/s]
+        if float(np.max(np.abs(dp[pre]))) < 1e-6:
+            return refs
+        model, data = self.robot.model, self._fk_data
+        pin.computeJointJacobians(model, data, q)
+        pin.framesForwardKinematics(model, data, q)
+        J = pin.getFrameJacobian(model, data, self.robot.tip_frame, pin.LOCAL_WORLD_ALIGNED)  # (6, 7)
+        # damped least squares (the far holes' arm is near a singularity): v = J^T (J J^T + mu^2 I)^-1 [dp; 0]
+        A = J @ J.T + DESCENT_DAMPING ** 2 * np.eye(6)
+        twist = np.zeros((len(dp), 6))
+        twist[:, :3] = dp
+        v = np.linalg.solve(A, twist.T).T @ J  # (N+1, 7)
+        return replace(refs, v_ref=np.where(pre[:, None], refs.v_ref + v, refs.v_ref))
+
     def _guarded(self, t: float, force_world: np.ndarray, task, refs: TaskRefs) -> TaskRefs:
         """The task's references with the guarded contact onset applied (see MPCSettings.contact_onset_N)."""
         s = self.settings
@@ -500,7 +527,8 @@ class ForceFeedbackMPC:
 
     def _task_refs(self, t: float, q: np.ndarray, force_world: np.ndarray, task) -> TaskRefs:
         """The task's references at the N+1 nodes from t, anchored and guarded (the references a step solves for)."""
-        return self._guarded(t, force_world, task, self._anchored(t, q, task, self._refs_at(t, task)))
+        return self._descent_velocity(q, self._guarded(t, force_world, task,
+                                                       self._anchored(t, q, task, self._refs_at(t, task))))
 
     def _set_references(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task,
                         arr: TaskRefs | None = None) -> list[TaskRef]:

@@ -89,12 +89,20 @@ SCENARIO2_LATENCY = 0.002
 # 10 nodes 4/5, 2/5, 3/5, 15 nodes 1/5, 2/5, 2/5 (and 2/5 before this round): with fewer nodes more steps fit a
 # second SQP iteration into the budget (README, "Scenario 2 under measured timing").
 SCENARIO2_NODES = 10
+# Scenario 2's pre-contact descent with a joint velocity reference (MPCSettings.descent_velocity): at the far holes the
+# zero velocity reference braked the 30 ms horizon's descent (Scenario 3, hole 2: the tip 6 mm behind and 3.8 mm
+# beside its reference at the touch; with it 3 mm and 2.6 mm). Ideal timing: Scenario 2 5/5 (RMSE within 0.05 N),
+# Scenario 3 3/5 with the prior instead of 2/5 (hole 1 seated); measured timing, 10 nodes: 4/5 and 4/5 (a 0.04-0.05 s
+# slip each) against 4/5, 2/5, 3/5 without. Scenario 1 keeps it off (3D with wall, ideal: true-force RMSE 1.67 against
+# 1.15 N).
+SCENARIO2_DESCENT_VELOCITY = True
 MPC_PRESETS: dict[str, MPCSettings] = {
     "scenario1": MPCSettings(native_step=True, stiffness=SCENARIO1_STIFFNESS),
     "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, n_nodes=SCENARIO2_NODES, max_qp_iters=25, rho_update_interval=25,
                          equality_qp_initial_guess=True, force_rate=SCENARIO2_FORCE_RATE, collision="wholebody",
                          native_step=True, solve_budget=SCENARIO2_STEP_BUDGET, latency_s=SCENARIO2_LATENCY,
-                         stiffness=SCENARIO2_STIFFNESS, damping=SCENARIO2_DAMPING),
+                         stiffness=SCENARIO2_STIFFNESS, damping=SCENARIO2_DAMPING,
+                         descent_velocity=SCENARIO2_DESCENT_VELOCITY),
 }
 
 SECTIONS = ("mpc", "world", "sensor", "timing")
