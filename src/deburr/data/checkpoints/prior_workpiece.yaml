@@ -3,3 +3,4 @@ model:
   n_holes: 5          # a hole-id conditioning token beside x0 and the target pose
 train:
   steps: 12000
+  threads: 1          # the result is deterministic given the seed and the thread count
