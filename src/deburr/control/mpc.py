@@ -526,7 +526,8 @@ class ForceFeedbackMPC:
         return shifted_warm_start(t, t_prev, res.xs, res.us, self.settings.dt, x0)
 
     def _task_refs(self, t: float, q: np.ndarray, force_world: np.ndarray, task) -> TaskRefs:
-        """The task's references at the N+1 nodes from t, anchored and guarded (the references a step solves for)."""
+        """The task's references at the N+1 nodes from t, anchored, guarded and with the descent's velocity (the
+        references a step solves for)."""
         return self._descent_velocity(q, self._guarded(t, force_world, task,
                                                        self._anchored(t, q, task, self._refs_at(t, task))))
 

@@ -221,7 +221,7 @@ def pin_start(q: np.ndarray, q0: np.ndarray) -> np.ndarray:
 
 def prior_time_to_reference(prior, robot, checker, qr: Query, axis: np.ndarray, seed: int, data=None) -> dict:
     """The prior as a run-time reference source for query ``qr``: {ok, time_s, candidate} (see the module doc)."""
-    target = precontact_pose(qr.scene.holes[qr.hole_id], 0.03)
+    target = precontact_pose(qr.scene.holes[qr.hole_id], GenConfig.standoff)
     t0 = time.perf_counter()
     cands = prior.sample(qr.q0, qr.v0, qr.target_pos, qr.target_rot, n_samples=N_SAMPLES, steps=STEPS, seed=seed,
                          hole_id=qr.hole_id)
@@ -324,7 +324,7 @@ def evaluate(ckpt: str | Path | None = None, scene=None, n_queries: int = 40, se
     prior = Prior.load(ckpt)
     torch.set_num_threads(threads)
     robot = build_robot()
-    standoff = 0.03
+    standoff = GenConfig.standoff  # the pre-contact pose the dataset's approaches end at
 
     val, val_note = validation_queries(ck, scene, data, n_val)
     queries = val + fresh_queries(robot, scene, n_queries, seed)
