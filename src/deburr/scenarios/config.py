@@ -92,8 +92,8 @@ SCENARIO2_NODES = 10
 # Scenario 2's pre-contact descent with a joint velocity reference (MPCSettings.descent_velocity): at the far holes the
 # zero velocity reference braked the 30 ms horizon's descent (Scenario 3, hole 2: the tip 6 mm behind and 3.8 mm
 # beside its reference at the touch; with it 3 mm and 2.6 mm). Ideal timing: Scenario 2 5/5 (RMSE within 0.05 N),
-# Scenario 3 3/5 with the prior instead of 2/5 (hole 1 seated); measured timing, 10 nodes: 4/5 and 4/5 (a 0.04-0.05 s
-# slip each) against 4/5, 2/5, 3/5 without. Scenario 1 keeps it off (3D with wall, ideal: true-force RMSE 1.67 against
+# Scenario 3 3/5 with the prior instead of 2/5 (hole 1 seated); measured timing, 10 nodes: 4/5, 4/5, 4/5 (one slip
+# each) against 4/5, 2/5, 3/5 without. Scenario 1 keeps it off (3D with wall, ideal: true-force RMSE 1.67 against
 # 1.15 N).
 SCENARIO2_DESCENT_VELOCITY = True
 MPC_PRESETS: dict[str, MPCSettings] = {
