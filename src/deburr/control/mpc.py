@@ -14,7 +14,6 @@ import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-import pinocchio as pin
 
 from deburr.contact.soft import ContactParams
 from deburr.control.interp import TorquePlan
@@ -444,10 +443,7 @@ class ForceFeedbackMPC:
         dp = np.gradient(refs.p_ref, self.settings.dt, axis=0)  # (N+1, 3) [m/s]
         if float(np.max(np.abs(dp[pre]))) < 1e-6:
             return refs
-        model, data = self.robot.model, self._fk_data
-        pin.computeJointJacobians(model, data, q)
-        pin.framesForwardKinematics(model, data, q)
-        J = pin.getFrameJacobian(model, data, self.robot.tip_frame, pin.LOCAL_WORLD_ALIGNED)  # (6, 7)
+        J = self.robot.tip_jacobian(q, self._fk_data, angular=True)  # (6, 7)
         # damped least squares (the far holes' arm is near a singularity): v = J^T (J J^T + mu^2 I)^-1 [dp; 0]
         A = J @ J.T + DESCENT_DAMPING ** 2 * np.eye(6)
         twist = np.zeros((len(dp), 6))

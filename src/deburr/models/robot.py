@@ -262,12 +262,14 @@ class RobotModel:
         pin.framesForwardKinematics(self.model, data, q)
         return data.oMf[self.tip_frame].copy()
 
-    def tip_jacobian(self, q: np.ndarray, data: pin.Data | None = None) -> np.ndarray:
-        """Linear Jacobian (3, 7) of the tool tip at q, world axes (d tip / d q) [m/rad]."""
+    def tip_jacobian(self, q: np.ndarray, data: pin.Data | None = None, angular: bool = False) -> np.ndarray:
+        """Linear Jacobian (3, 7) of the tool tip at q, world axes (d tip / d q) [m/rad]; with ``angular`` the whole
+        (6, 7) one, the angular rows [1] below the linear ones."""
         data = data or self.model.createData()
         pin.computeJointJacobians(self.model, data, q)
         pin.framesForwardKinematics(self.model, data, q)
-        return pin.getFrameJacobian(self.model, data, self.tip_frame, pin.LOCAL_WORLD_ALIGNED)[:3].copy()
+        J = pin.getFrameJacobian(self.model, data, self.tip_frame, pin.LOCAL_WORLD_ALIGNED)
+        return J.copy() if angular else J[:3].copy()
 
 
 def build_robot(tool: ToolSpec | None = None) -> RobotModel:

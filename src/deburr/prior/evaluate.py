@@ -58,7 +58,7 @@ from deburr.planning.ik import precontact_pose, solve_ik
 from deburr.planning.refine import resample
 from deburr.prior.checkpoint import load_checkpoint, shipped_checkpoint
 from deburr.prior.data import load_dataset
-from deburr.prior.sampler import Prior, measure_latency, refine_candidate
+from deburr.prior.sampler import Prior, measure_latency, pin_start, refine_candidate
 
 N_SAMPLES = 8
 STEPS = 25
@@ -208,11 +208,6 @@ def baseline_path(robot, q0: np.ndarray, target, data=None) -> tuple[np.ndarray,
     q_goal, ok = solve_ik(robot, target, q0, data=data)
     s = np.linspace(0.0, 1.0, N_WP)[:, None]
     return q0[None, :] + s * (q_goal - q0)[None, :], ok
-
-
-def pin_start(q: np.ndarray, q0: np.ndarray) -> np.ndarray:
-    """The candidate as Scenario 3 uses it: the start offset blended out linearly along the path."""
-    return q + np.linspace(1.0, 0.0, len(q))[:, None] * (q0 - q[0])
 
 
 # ---------------------------------------------------------------------------------------------

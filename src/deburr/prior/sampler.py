@@ -108,13 +108,17 @@ class Prior:
         return m.denormalize_q(x0).double().numpy()  # (n, T, 7) [rad]
 
 
+def pin_start(q: np.ndarray, q0: np.ndarray) -> np.ndarray:
+    """A sampled path (T, 7) started exactly at q0: the start offset blended out linearly along the path."""
+    return q + np.linspace(1.0, 0.0, len(q))[:, None] * (q0 - q[0])
+
+
 def refine_candidate(robot, q: np.ndarray, q_rest: np.ndarray, target) -> np.ndarray:
-    """A sampled path made exact at both ends, keeping its shape: the start pinned to the rest state,
-    the end moved to the IK solution nearest to the sample's own last waypoint (a local solve from
-    there, so the sample's approach strategy is kept), the corrections blended in linearly."""
-    q = np.array(q, dtype=float)
+    """A sampled path made exact at both ends, keeping its shape: the start pinned to the rest state
+    (:func:`pin_start`), the end moved to the IK solution nearest to the sample's own last waypoint (a local solve
+    from there, so the sample's approach strategy is kept), that correction blended in linearly."""
+    q = pin_start(np.asarray(q, dtype=float), q_rest)
     n = len(q)
-    q += np.linspace(1.0, 0.0, n)[:, None] * (q_rest - q[0])
     q_end, ok = solve_ik(robot, target, q[-1], max_iter=50)
     if ok:
         q += np.linspace(0.0, 1.0, n)[:, None] * (q_end - q[-1])
