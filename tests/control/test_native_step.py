@@ -12,10 +12,12 @@ import pytest
 import deburr.control.mpc as mpc_module
 from deburr.bench.replay import deburring_pass
 from deburr.control.mpc import ForceFeedbackMPC, MPCSettings
+from deburr.models.errors import ConfigError
 from deburr.models.geometry import build_collision_model
 from deburr.models.scene import load_scene
 from deburr.ocp.constraints import BIG, FrictionConeConstraint
-from deburr.ocp.phases import FORCE_RATE, PHASE_WEIGHTS, WEIGHT_COLUMNS, Phase, blend, node_weight_matrix
+from deburr.ocp.phases import (FORCE_RATE, PHASE_WEIGHTS, WEIGHT_COLUMNS, Phase, blend, node_weight_matrix,
+                               phase_weights)
 from deburr.scenarios.config import MPC_PRESETS, SCENARIO2_FORCE_RATE
 from deburr.task.timeline import INSERTION, PRE_CONTACT
 
@@ -293,6 +295,19 @@ def test_node_weight_matrix_equals_the_blend():
         np.testing.assert_allclose(W[k], row, rtol=1e-15, atol=0)
         np.testing.assert_allclose(W3[k], row[:-1] + [3.0 * row[-1]], rtol=1e-15, atol=0)
     assert np.any(W[:-1, -1] > 0)
+    # the contact posture weight (MPCSettings.contact_posture) raises state_q of the insertion and the deburring only
+    Wp = node_weight_matrix(prev, phase, s, contact_posture=40.0)
+    table = phase_weights(40.0)
+    for k in range(9):
+        w = blend(table[Phase(prev[k])], table[Phase(phase[k])], s[k])
+        c = w.state_terminal_scale if k == 8 else 1.0
+        np.testing.assert_allclose(Wp[k, WEIGHT_COLUMNS.index("state_q")], c * w.state_q, rtol=1e-15, atol=0)
+    other = [j for j, name in enumerate(WEIGHT_COLUMNS) if name != "state_q"]
+    np.testing.assert_array_equal(Wp[:, other], W[:, other])
+    assert table[Phase.DEBURRING].state_q == PHASE_WEIGHTS[Phase.DEBURRING].state_q + 40.0
+    assert table[Phase.RETRACT] == PHASE_WEIGHTS[Phase.RETRACT] and table[Phase.TRAJECTORY] == PHASE_WEIGHTS[Phase.TRAJECTORY]
+    with pytest.raises(ConfigError, match="contact_posture"):
+        phase_weights(-1.0)
 
 
 def test_the_native_no_bound_is_the_python_one():

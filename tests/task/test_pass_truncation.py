@@ -11,7 +11,7 @@ import pytest
 from deburr.models.scene import load_scene
 from deburr.planning.collision import CollisionChecker
 from deburr.planning.ik import arm_pairs
-from deburr.planning.passes import plan_passes, seated_posture, truncated_tilts
+from deburr.planning.passes import DEXTERITY_MIN, dexterity, hole_passes, plan_passes, seated_posture
 from deburr.scenarios.scenario2 import load_motions, shipped_motions
 from deburr.task.timeline import DEBURRING, HoleTask, TaskTiming
 
@@ -111,9 +111,9 @@ def test_without_obstacles_nothing_is_truncated(robot, workpiece):
     bare = replace(scene, obstacles=())
     checker = CollisionChecker(robot, bare, margin=0.0)
     tool_x = robot.tip_pose(motions[h]["q"][-1]).rotation[:, 0]
-    tilts = truncated_tilts(robot, checker, bare.holes[h], motions[h]["q"][-1], TaskTiming(), 0.007, tool_x)
+    tilts = hole_passes(robot, checker, bare.holes[h], motions[h]["q"][-1], TaskTiming(), 0.007, tool_x).tilt_deg
     assert np.allclose(tilts, np.array(TaskTiming().tilts_deg)[:, None], atol=0.1)
-    assert truncated_tilts(robot, checker, bare.holes[h], motions[h]["q"][-1], TaskTiming(), None, tool_x) is None
+    assert hole_passes(robot, checker, bare.holes[h], motions[h]["q"][-1], TaskTiming(), None, tool_x) is None
 
 
 def test_unreachable_seat_leaves_the_nominal_circles(robot, workpiece):
@@ -124,7 +124,7 @@ def test_unreachable_seat_leaves_the_nominal_circles(robot, workpiece):
     assert seated_posture(robot, far, motions[0]["q"][-1], TaskTiming().standoff) is None
     checker = CollisionChecker(robot, scene, margin=0.0)
     tool_x = robot.tip_pose(motions[0]["q"][-1]).rotation[:, 0]
-    assert truncated_tilts(robot, checker, far, motions[0]["q"][-1], TaskTiming(), 0.007, tool_x) is None
+    assert hole_passes(robot, checker, far, motions[0]["q"][-1], TaskTiming(), 0.007, tool_x) is None
 
 
 def test_retract_tilts_back_to_upright_without_a_jump():
@@ -143,3 +143,23 @@ def test_retract_tilts_back_to_upright_without_a_jump():
         assert tilt[-1] == pytest.approx(0.0, abs=1e-6)
         for j in (0, 300, 500, 800):
             assert np.allclose(task.at(float(ts[j])).R_ref, refs.R_ref[j], atol=1e-12)
+
+
+def test_planned_joint_path_stays_dexterous_and_closes(robot, workpiece):
+    """Hole 3 of the workpiece: left to the IK continuation, its 15 deg pass went through a wrist near-singularity
+    (smallest singular value of the tip Jacobian 0.014) and the path came back round in another null-space posture.
+    Planned, every posture keeps DEXTERITY_MIN (within the solver's tolerance), and the step across the end of each
+    circle is no larger than the steps along it."""
+    scene, motions = workpiece
+    h = 2
+    tool_x = robot.tip_pose(motions[h]["q"][-1]).rotation[:, 0]
+    checker = CollisionChecker(robot, scene, margin=0.0)
+    q_seated = seated_posture(robot, scene.holes[h], motions[h]["q"][-1], TaskTiming().standoff)
+    plan = plan_passes(robot, checker, scene.holes[h], q_seated, margin=0.008, n_azimuth=24, tool_x=tool_x)
+    assert plan.dexterity.shape == (2, 24)
+    assert plan.dexterity.min() >= DEXTERITY_MIN - 0.003
+    for k in range(2):
+        np.testing.assert_allclose(plan.dexterity[k], [dexterity(robot, q) for q in plan.q[k]], rtol=1e-9)
+        steps = np.linalg.norm(np.diff(plan.q[k], axis=0), axis=1)
+        wrap = np.linalg.norm(plan.q[k, 0] - plan.q[k, -1])
+        assert wrap <= 1.2 * steps.max() + 1e-3

@@ -144,3 +144,56 @@ def test_at_many_equals_at(task):
         np.testing.assert_allclose(refs.q_ref[k], r.q_ref, atol=1e-12)
         np.testing.assert_allclose(refs.v_ref[k], r.v_ref, atol=1e-12)
         assert refs.row(k).phase == r.phase
+
+
+def _posture_task(task):
+    """``task`` with a made-up joint path of its passes: 12 azimuths per pass, smooth and periodic."""
+    phi = np.linspace(0.0, 2 * math.pi, 12, endpoint=False)
+    ring = 0.05 * np.stack([np.cos(phi + j) for j in range(7)], axis=1)
+    pass_q = np.stack([Q_HOME + 0.3 + ring, Q_HOME + 0.35 + 2.0 * ring])
+    return replace(task, tilt_limit_deg=np.full((2, 12), 20.0), pass_q=pass_q, seated_q=Q_HOME + 0.3)
+
+
+def test_contact_phases_follow_the_joint_path_of_the_passes(task):
+    """With a pass plan's joint path, the insertion's joint reference is the seated posture at rest and the
+    deburring's the path at its azimuth (from the seated posture over the first tilt ramp): continuous, its velocity
+    the rate of its position, the single-instant path equal to the vectorised one; without one, the pre-contact
+    configuration at rest."""
+    tp = _posture_task(task)
+    tm = tp.timing
+    ins = tp.bounds[INSERTION] + np.array([0.01, 0.7, tm.insertion - 1e-6])
+    r = tp.at_many(ins)
+    np.testing.assert_array_equal(r.q_ref, np.tile(tp.seated_q, (3, 1)))
+    np.testing.assert_array_equal(r.v_ref, 0.0)
+    ts = tp.bounds[DEBURRING] + np.linspace(0.0, tm.deburring - 1e-6, 4001)
+    r = tp.at_many(ts)
+    assert np.max(np.abs(np.diff(r.q_ref, axis=0))) < 5e-3  # no jump, the pass boundary and the wrap included
+    np.testing.assert_allclose(r.q_ref[0], tp.seated_q, atol=1e-12)
+    # the velocity is the rate of the position (central differences at instants off the samples' kinks)
+    h = 1e-6
+    tc = ts[1:-1:7] + 1.3e-4
+    fd = (tp.at_many(tc + h).q_ref - tp.at_many(tc - h).q_ref) / (2 * h)
+    np.testing.assert_allclose(tp.at_many(tc).v_ref, fd, atol=1e-5)
+    assert np.abs(fd).max() > 0.05
+    # past the tilt ramp of pass 1, the reference is the path sample at its azimuth
+    j = 5
+    t_j = tp.bounds[DEBURRING] + tm.pass_duration + tm.pass_duration * j / 12
+    np.testing.assert_allclose(tp.at(float(t_j)).q_ref, tp.pass_q[1, j], atol=1e-9)
+    for k in (0, 900, 2000, 3999):
+        np.testing.assert_allclose(tp.at(float(ts[k])).q_ref, r.q_ref[k], atol=1e-12)
+        np.testing.assert_allclose(tp.at(float(ts[k])).v_ref, r.v_ref[k], atol=1e-12)
+    plain = task.at_many(ts)
+    np.testing.assert_array_equal(plain.q_ref, np.tile(task.q_path[-1], (len(ts), 1)))
+    assert not task.has_contact_posture and tp.has_contact_posture
+
+
+def test_a_bad_joint_path_of_the_passes_is_refused(task):
+    tp = _posture_task(task)
+    with pytest.raises(ValueError, match="come together"):
+        replace(task, tilt_limit_deg=tp.tilt_limit_deg, pass_q=tp.pass_q)
+    with pytest.raises(ValueError, match="pass_q"):
+        replace(tp, pass_q=tp.pass_q[:, :6])
+    bad = tp.pass_q.copy()
+    bad[0, 3, 2] = np.nan
+    with pytest.raises(ValueError, match="pass_q"):
+        replace(tp, pass_q=bad)

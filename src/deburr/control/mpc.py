@@ -20,8 +20,9 @@ from deburr.control.interp import TorquePlan
 from deburr.models.errors import ConfigError
 from deburr.models.proximity import NearPair, PairRanker, assign_slots
 from deburr.models.robot import RobotModel
-from deburr.ocp import PHASE_WEIGHTS, OCPConfig, SolveResult, blend, build_ocp
-from deburr.ocp.phases import DEBURRING_WEIGHTS, FORCE_RATE, WEIGHT_COLUMNS, Phase, node_weight_matrix
+from deburr.ocp import OCPConfig, SolveResult, blend, build_ocp
+from deburr.ocp.phases import (DEBURRING_WEIGHTS, FORCE_RATE, WEIGHT_COLUMNS, Phase, node_weight_matrix,
+                               phase_weights)
 from deburr.task.timeline import TaskRef, TaskRefs
 
 
@@ -117,6 +118,14 @@ class MPCSettings:
     # rotation), instead of zero: the velocity term of the pre-contact weights otherwise brakes the descent (Scenario 3,
     # far holes: the tip 6 mm behind and 3.8 mm beside its reference at the touch). False: zero (the task's own).
     descent_velocity: bool = False
+    # [1/(rad^2 s)] posture weight of the insertion and the deburring towards the joint path of a task's planned passes
+    # (HoleTask.pass_q: the postures of the planned tilts, kept dexterous and clear, deburr.planning.passes), with the
+    # path's rate as the velocity reference; the insertion's reference starts at the measured configuration and fades
+    # into the seated posture (as ANCHORED_PHASES). Without it the contact phases leave the arm's redundant degree of
+    # freedom free: in Scenario 2 it drifted up to 0.9 rad from the seated posture over the passes, into a wrist
+    # near-singularity where the tool lagged its tilted reference by 14 deg and caught up at 1.6 rad/s, bouncing the
+    # tip off its seat (README, "The passes' joint path"). 0: off; tasks without a pass plan are not affected.
+    contact_posture: float = 0.0
     contact_onset_N: float = 2.0
     guard_speed: float = 0.01
     guard_depth: float = 0.01
@@ -186,6 +195,8 @@ class MPCSettings:
             raise ConfigError("MPC rate_hz, horizon_s and n_nodes must be positive")
         if self.friction_cone and self.contact != "3d":
             raise ConfigError("the friction cone needs the 3D contact model (contact='3d')")
+        if not (np.isfinite(self.contact_posture) and self.contact_posture >= 0):
+            raise ConfigError(f"MPC contact_posture must be a number >= 0 [1/(rad^2 s)], got {self.contact_posture!r}")
         if not (np.isfinite(self.reference_blend_s) and self.reference_blend_s >= 0):
             raise ConfigError(f"MPC reference_blend_s must be a number >= 0 [s], got {self.reference_blend_s!r}")
         if not all(np.isfinite(x) and x >= 0 for x in (self.contact_onset_N, self.guard_speed, self.guard_depth)):
@@ -416,7 +427,7 @@ class ForceFeedbackMPC:
         at 4-18 x the joint speed limits (Scenario 2, the starts of holes 3 and 5)."""
         T = self.settings.reference_blend_s
         phase = refs.phase[0]
-        if phase not in ANCHORED_PHASES:
+        if phase not in ANCHORED_PHASES and not (phase == Phase.INSERTION and self._contact_posture(task) > 0):
             self._anchor = None
             return refs
         if self._anchor is None or self._anchor[0] is not task or self._anchor[3] != phase:
@@ -434,6 +445,11 @@ class ForceFeedbackMPC:
         dw = -6.0 * s * (1.0 - s) / T
         on = (refs.phase == phase)[:, None]
         return replace(refs, q_ref=refs.q_ref + on * w[:, None] * dq, v_ref=refs.v_ref + on * dw[:, None] * dq)
+
+    def _contact_posture(self, task) -> float:
+        """The posture weight MPCSettings.contact_posture adds to the contact phases for ``task``: 0 for a task without
+        a joint path of its passes."""
+        return self.settings.contact_posture if getattr(task, "has_contact_posture", False) else 0.0
 
     def _descent_velocity(self, q: np.ndarray, refs: TaskRefs) -> TaskRefs:
         """MPCSettings.descent_velocity: v_ref of the pre-contact nodes from the rate of their tip reference."""
@@ -562,9 +578,11 @@ class ForceFeedbackMPC:
             p_ref=p_ref, R_ref=np.array([r.R_ref for r in refs]), f_ref=np.array([r.f_ref for r in refs]), n=n,
             x_ref=x_ref,
         )
-        key = tuple((r.prev_phase, r.phase, r.blend) for r in refs)
+        posture = self._contact_posture(task)
+        key = (posture, tuple((r.prev_phase, r.phase, r.blend) for r in refs))
         if key != self._weights_key:  # weights change only while phases blend: skip the update otherwise
-            weights = [blend(PHASE_WEIGHTS[r.prev_phase], PHASE_WEIGHTS[r.phase], r.blend) for r in refs]
+            table = phase_weights(posture)
+            weights = [blend(table[r.prev_phase], table[r.phase], r.blend) for r in refs]
             if self.settings.force_rate != FORCE_RATE:  # the blend is linear: scaling it blends the preset's value
                 k = self.settings.force_rate / FORCE_RATE
                 weights = [replace(w, force_rate=k * w.force_rate) for w in weights]
@@ -589,11 +607,13 @@ class ForceFeedbackMPC:
         x_ref[:, :7] = refs.q_ref
         x_ref[:, 7:14] = refs.v_ref
         x_ref[:, 14:] = refs.f_ref[:, None] if self.m == 1 else refs.f_ref[:, None] * n
-        key = (refs.prev_phase.tobytes(), refs.phase.tobytes(), refs.blend.tobytes())
+        posture = self._contact_posture(task)
+        key = (posture, refs.prev_phase.tobytes(), refs.phase.tobytes(), refs.blend.tobytes())
         W = self._no_weights
         if key != self._weights_key:  # weights change only while phases blend: skip the update otherwise
             # the force-rate column scaled to this controller's force rate, as _set_references scales the blend
-            W = node_weight_matrix(refs.prev_phase, refs.phase, refs.blend, self.settings.force_rate / FORCE_RATE)
+            W = node_weight_matrix(refs.prev_phase, refs.phase, refs.blend, self.settings.force_rate / FORCE_RATE,
+                                   posture)
             self._weights_key = key
         step = self._native_step
         self._budget_solver(time.perf_counter() if t_in is None else t_in)

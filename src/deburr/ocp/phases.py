@@ -193,20 +193,41 @@ _PHASE_TABLE = np.array([[getattr(PHASE_WEIGHTS[p], name) for name in _FIELD_NAM
 _COL = {name: i for i, name in enumerate(_FIELD_NAMES)}
 
 
-def node_weight_matrix(prev_phase, phase, s, force_rate_scale: float = 1.0) -> np.ndarray:
+# The phases whose posture weight MPCSettings.contact_posture raises, towards a task's joint path of its passes
+CONTACT_POSTURE_PHASES = (Phase.INSERTION, Phase.DEBURRING)
+
+
+def phase_weights(contact_posture: float = 0.0) -> dict[Phase, PhaseWeights]:
+    """:data:`PHASE_WEIGHTS`, with ``contact_posture`` [1/(rad^2 s)] added to the posture weight (``state_q``) of the
+    insertion and the deburring (the phases whose joint reference a task's pass plan gives)."""
+    if contact_posture == 0.0:
+        return PHASE_WEIGHTS
+    if not np.isfinite(contact_posture) or contact_posture < 0.0:
+        raise ConfigError(f"contact_posture must be a finite number >= 0, got {contact_posture!r}")
+    return {p: replace(w, state_q=w.state_q + contact_posture) if p in CONTACT_POSTURE_PHASES else w
+            for p, w in PHASE_WEIGHTS.items()}
+
+
+def node_weight_matrix(prev_phase, phase, s, force_rate_scale: float = 1.0,
+                       contact_posture: float = 0.0) -> np.ndarray:
     """The weights of N+1 nodes as an (N+1, 9) matrix (columns :data:`WEIGHT_COLUMNS`), vectorised.
 
     Node k uses ``blend(PHASE_WEIGHTS[prev_phase[k]], PHASE_WEIGHTS[phase[k]], s[k])`` as
     :meth:`deburr.ocp.builder.NodeTerms.apply` applies it: the running rates on rows 0..N-1, the terminal
     weights on row N (state: ``state_terminal_scale`` x the rates; no control and no force-rate term). The
     force-rate column is multiplied by ``force_rate_scale`` (a controller's force rate / :data:`FORCE_RATE`, as
-    :class:`deburr.control.mpc.ForceFeedbackMPC` scales the blended weights)."""
+    :class:`deburr.control.mpc.ForceFeedbackMPC` scales the blended weights); the phases are those of
+    :func:`phase_weights` (``contact_posture``)."""
     prev_phase, phase = np.asarray(prev_phase, dtype=int), np.asarray(phase, dtype=int)
     s = np.asarray(s, dtype=float)
     if np.any(~np.isfinite(s)) or np.any(s < 0.0) or np.any(s > 1.0):
         raise ConfigError("blend parameters must be in [0, 1]")
     t = (s * s * (3.0 - 2.0 * s))[:, None]  # the smoothstep of blend()
-    w = (1.0 - t) * _PHASE_TABLE[prev_phase] + t * _PHASE_TABLE[phase]  # (N+1, fields)
+    table = _PHASE_TABLE
+    if contact_posture != 0.0:
+        weights = phase_weights(contact_posture)
+        table = np.array([[getattr(weights[p], name) for name in _FIELD_NAMES] for p in Phase])
+    w = (1.0 - t) * table[prev_phase] + t * table[phase]  # (N+1, fields)
     W = np.empty((w.shape[0], len(WEIGHT_COLUMNS)))
     for j, name in enumerate(WEIGHT_COLUMNS):
         W[:-1, j] = w[:-1, _COL[name]]

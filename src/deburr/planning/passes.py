@@ -34,6 +34,22 @@ TILT_SCALE = math.radians(15.0)  # [rad] ... the whole nominal tilt: tilt is giv
 POSE_TOL = 1e-3  # [m] a planned posture is accepted with its tip within this of the seat ...
 AXIS_TOL = math.radians(1.0)  # [rad] ... and its tool rotation within this of the planned one
 CLEAR_TOL = 5e-4  # [m] ... and its links at most this inside ``margin``
+# Dexterity: the smallest singular value of the (6, 7) tip Jacobian (world axes; linear rows [m/rad], angular [1]).
+# Left to the IK continuation, the 15 deg pass of holes 2-4 of the workpiece went through a wrist near-singularity
+# (0.000-0.014, against 0.055-0.175 seated): the MPC's tool then lagged its reference by up to 14 deg, caught up at
+# 1.6 rad/s and bounced the tip off its seat (Scenario 2, hole 3). A posture below DEXTERITY_MIN is penalised, a
+# deficit of DEXTERITY_SCALE weighing as much as the whole nominal tilt: the tilt is given up before the dexterity.
+# Scenario 2, ideal timing, with the joint path as the contact phases' reference (MPCSettings.contact_posture 50):
+# 0.04: 4/5 (hole 3's path asks 1.5-2 rad/s of the wrist near 0.04, and the tip slipped); 0.05: 3/5; 0.06: 5/5, no
+# slip, fastest joint 0.68 of its limit (holes 2 and 3 then tilt 4.6-8.3 deg on average instead of 7.5-15).
+DEXTERITY_MIN = 0.06
+DEXTERITY_SCALE = 0.01
+# [rad] Redundancy of the joint path (the postures at the planned tilts): a weak pull of every posture towards the
+# seated one, this far from it weighing as much as 0.5 mm of tip position. It makes the posture a function of the
+# tool's pose alone, so the joint path closes at the end of each circle; continued from the previous azimuth without
+# it, the arm came back round 0.3 rad away in the null space and the joint reference jumped there. (In the search for
+# the tilt it is left out: there it traded the tilt for posture, 2-3.5 deg instead of 7.5 at hole 2.)
+POSTURE_SCALE = 2.0
 
 
 @dataclass
@@ -43,9 +59,10 @@ class PassPlan:
     azimuth: np.ndarray  # (M,) [rad] evenly spaced over [0, 2 pi), from the task's e1 towards e2
     tilt_deg: np.ndarray  # (passes, M) planned tilt [deg] (at most the nominal one)
     nominal_deg: np.ndarray  # (passes,) the nominal tilts
-    q: np.ndarray  # (passes, M, 7) the postures (at the tilt found at each azimuth, before the smoothing of tilt_deg)
+    q: np.ndarray  # (passes, M, 7) the postures at the planned tilt_deg: the joint path of the passes
     q_seated: np.ndarray  # (7,) the seated posture the passes start from (tool upright, as clear as the null space lets)
     clearance: np.ndarray  # (passes, M) [m] the arm links' smallest distance to the scene at q
+    dexterity: np.ndarray  # (passes, M) [-] the smallest singular value of the tip Jacobian at q (see DEXTERITY_MIN)
     margin: float  # [m] the clearance kept: the asked margin, or less where the seated posture itself has less
 
     @property
@@ -67,6 +84,12 @@ def seated_posture(robot: RobotModel, hole: Hole, q_precontact: np.ndarray, stan
     return q if ok else None
 
 
+def dexterity(robot: RobotModel, q: np.ndarray, data=None) -> float:
+    """The smallest singular value of the (6, 7) tip Jacobian at ``q`` (world axes): how far the posture is from a
+    configuration where some tool motion needs unbounded joint speed (see DEXTERITY_MIN)."""
+    return float(np.linalg.svd(robot.tip_jacobian(q, data, angular=True), compute_uv=False)[-1])
+
+
 def _smooth_limit(tilt: np.ndarray, erode: int, average: int) -> np.ndarray:
     """A periodic lower envelope of ``tilt`` (M,): the minimum over +-``erode`` samples (the reference lowers
     its tilt before it reaches the place that needs it), then a moving average over +-``average`` samples."""
@@ -78,14 +101,15 @@ def _smooth_limit(tilt: np.ndarray, erode: int, average: int) -> np.ndarray:
 
 def plan_passes(robot: RobotModel, checker: CollisionChecker, hole: Hole, q_seated: np.ndarray, timing=None,
                 margin: float = 0.007, n_azimuth: int = 48, tool_x: np.ndarray | None = None,
-                smooth_deg: float = 15.0) -> PassPlan:
+                smooth_deg: float = 15.0, dexterity_min: float = DEXTERITY_MIN) -> PassPlan:
     """Plan the passes of ``timing`` (default TaskTiming()) from the seated posture ``q_seated`` of ``hole``.
 
     ``checker``'s collision model is the controller's (capsules); the arm's links (not the tool, whose place
     the hole fixes) are kept ``margin`` [m] clear. Azimuths are followed in order (IK continuation), pass after
     pass. The tool's rotation about its axis is that of ``tool_x`` (default: the seated posture's), as the
     timeline sets it. ``smooth_deg``: the planned tilt is lowered ``smooth_deg`` of azimuth ahead of where it must
-    be and averaged over as much (:func:`_smooth_limit`), so that the reference changes slowly."""
+    be and averaged over as much (:func:`_smooth_limit`), so that the reference changes slowly. ``dexterity_min``: the
+    dexterity floor of the postures (DEXTERITY_MIN; 0: none, the tilts planned for clearance alone)."""
     from deburr.task.timeline import HoleTask, TaskTiming
 
     tm = timing or TaskTiming()
@@ -98,17 +122,23 @@ def plan_passes(robot: RobotModel, checker: CollisionChecker, hole: Hole, q_seat
     lo, hi = robot.q_lower, robot.q_upper
     frame = robot.tip_frame
 
-    def residual(z: np.ndarray, phi: float, nominal: float, need: float) -> np.ndarray:
-        q, tilt = z[:7], (z[7] if z.shape[0] > 7 else 0.0)
-        pin.framesForwardKinematics(robot.model, data, q)
+    def residual(z: np.ndarray, phi: float, nominal: float, need: float, home: np.ndarray | None = None,
+                 fixed_tilt: float = 0.0) -> np.ndarray:
+        """z: the posture, and the tilt as an eighth unknown (pulled towards ``nominal``); or the posture alone, at
+        ``fixed_tilt``; ``home``: the posture the null space is pulled towards (POSTURE_SCALE), None: no pull."""
+        q, tilt = z[:7], (z[7] if z.shape[0] > 7 else fixed_tilt)
+        J = robot.tip_jacobian(q, data, angular=True)  # also places the frames (forward kinematics)
         cur = data.oMf[frame]
         R = task.tilted(tilt, phi)
         d = checker.distances(q)[arm]
+        sv = float(np.linalg.svd(J, compute_uv=False)[-1])
         return np.concatenate([
             (cur.translation - task.seat) / POS_SCALE,
             (cur.rotation[:, 2] - R[:, 2]) / AXIS_SCALE, (cur.rotation[:, 0] - R[:, 0]) / AXIS_SCALE,
             np.maximum(0.0, need - d) / CLEAR_SCALE,
-            [(nominal - tilt) / TILT_SCALE],
+            [max(0.0, dexterity_min - sv) / DEXTERITY_SCALE],
+            (q - home) / POSTURE_SCALE if home is not None else [],
+            [(nominal - tilt) / TILT_SCALE if z.shape[0] > 7 else 0.0],
         ])
 
     def accepted(q: np.ndarray, tilt: float, phi: float, need: float) -> tuple[bool, float]:
@@ -149,18 +179,45 @@ def plan_passes(robot: RobotModel, checker: CollisionChecker, hole: Hole, q_seat
     step = 2.0 * math.pi / n_azimuth
     w = max(0, int(round(math.radians(smooth_deg) / step)))
     planned = np.array([np.minimum(_smooth_limit(tilts[k], w, w), nominal[k]) for k in range(P)])
-    return PassPlan(azimuth, planned, nominal, qs, q_start, clear, float(need))
+    # the joint path at the planned (smoothed) tilts, by the same continuation; where a posture is not accepted there,
+    # the one found at the unsmoothed tilt stays
+    q_prev = q_start.copy()
+    for k in range(P):
+        for j, phi in enumerate(azimuth):
+            tilt = math.radians(planned[k, j])
+            res = least_squares(residual, np.clip(q_prev, lo + 1e-9, hi - 1e-9), args=(phi, 0.0, need, q_start, tilt),
+                                bounds=(lo, hi), method="trf", diff_step=1e-6, xtol=1e-8, ftol=1e-10, max_nfev=60)
+            q = np.clip(res.x, lo, hi)
+            ok, d = accepted(q, tilt, phi, need)
+            if ok:
+                qs[k, j], clear[k, j] = q, d
+            q_prev = qs[k, j]
+    dex = np.array([[dexterity(robot, q, data) for q in qs[k]] for k in range(P)])
+    return PassPlan(azimuth, planned, nominal, qs, q_start, clear, dex, float(need))
 
 
-def truncated_tilts(robot: RobotModel, checker: CollisionChecker | None, hole: Hole, q_precontact: np.ndarray, timing,
-                    margin: float | None, tool_x: np.ndarray) -> np.ndarray | None:
-    """The planned tilt of each pass (:attr:`PassPlan.tilt_deg`, a timeline's ``tilt_limit_deg``) for a hole approached
-    at the pre-contact configuration ``q_precontact``: the passes planned from its straight insertion's seated posture
-    with the links ``margin`` [m] clear in ``checker``'s model; None (the nominal circles) when ``margin`` is None or
-    no seated posture is reached from ``q_precontact`` (the run meta then lists no plan for the hole)."""
+def hole_passes(robot: RobotModel, checker: CollisionChecker | None, hole: Hole, q_precontact: np.ndarray, timing,
+                margin: float | None, tool_x: np.ndarray, dexterity_min: float = DEXTERITY_MIN) -> PassPlan | None:
+    """The planned passes (:class:`PassPlan`: the tilt of each pass, a timeline's ``tilt_limit_deg``, and their joint
+    path) of a hole approached at the pre-contact configuration ``q_precontact``: planned from its straight insertion's
+    seated posture with the links ``margin`` [m] clear in ``checker``'s model; None (the nominal circles) when
+    ``margin`` is None or no seated posture is reached from ``q_precontact`` (the run meta then lists no plan for the
+    hole). ``dexterity_min``: as :func:`plan_passes`."""
     if margin is None:
         return None
     q_seated = seated_posture(robot, hole, q_precontact, timing.standoff)
     if q_seated is None:
         return None
-    return plan_passes(robot, checker, hole, q_seated, timing, margin=margin, tool_x=tool_x).tilt_deg
+    return plan_passes(robot, checker, hole, q_seated, timing, margin=margin, tool_x=tool_x,
+                       dexterity_min=dexterity_min)
+
+
+def task_passes(plan: PassPlan | None, posture: bool) -> dict:
+    """The :class:`deburr.task.timeline.HoleTask` fields of ``plan``: its tilts (``tilt_limit_deg``) and, with
+    ``posture``, its joint path (``pass_q``, ``seated_q``); none without a plan."""
+    if plan is None:
+        return {}
+    fields = {"tilt_limit_deg": plan.tilt_deg}
+    if posture:
+        fields.update(pass_q=plan.q, seated_q=plan.q_seated)
+    return fields

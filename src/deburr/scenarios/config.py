@@ -96,13 +96,19 @@ SCENARIO2_NODES = 10
 # each) against 4/5, 2/5, 3/5 without. Scenario 1 keeps it off (3D with wall, ideal: true-force RMSE 1.67 against
 # 1.15 N).
 SCENARIO2_DESCENT_VELOCITY = True
+# [1/(rad^2 s)] MPCSettings.contact_posture: the insertion and the deburring track the joint path of the planned
+# passes (kept dexterous and clear, deburr.planning.passes) with this posture weight. Ideal timing, 50 with the
+# dexterity floor 0.06: 5/5, no slip; but measured timing (one run each, a slower host than the runs that gave the
+# preset's 4/5): 3/5, 0/5, against 1/5 without it in the same hour (README, "The passes' joint path"). Off until it
+# measures better where it counts.
+SCENARIO2_CONTACT_POSTURE = 0.0
 MPC_PRESETS: dict[str, MPCSettings] = {
     "scenario1": MPCSettings(native_step=True, stiffness=SCENARIO1_STIFFNESS),
     "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, n_nodes=SCENARIO2_NODES, max_qp_iters=25, rho_update_interval=25,
                          equality_qp_initial_guess=True, force_rate=SCENARIO2_FORCE_RATE, collision="wholebody",
                          native_step=True, solve_budget=SCENARIO2_STEP_BUDGET, latency_s=SCENARIO2_LATENCY,
                          stiffness=SCENARIO2_STIFFNESS, damping=SCENARIO2_DAMPING,
-                         descent_velocity=SCENARIO2_DESCENT_VELOCITY),
+                         descent_velocity=SCENARIO2_DESCENT_VELOCITY, contact_posture=SCENARIO2_CONTACT_POSTURE),
 }
 
 SECTIONS = ("mpc", "world", "sensor", "timing")

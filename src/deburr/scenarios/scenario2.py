@@ -26,7 +26,7 @@ from deburr.models.errors import ConfigError
 from deburr.models.robot import FOREARM, Q_HOME, build_robot
 from deburr.models.scene import Scene, load_scene
 from deburr.planning.collision import CollisionChecker
-from deburr.planning.passes import truncated_tilts
+from deburr.planning.passes import DEXTERITY_MIN, hole_passes, task_passes
 from deburr.scenarios.config import RunConfig
 from deburr.scenarios.perturb import WorldPerturbation
 from deburr.scenarios.runner import run_episode
@@ -118,12 +118,13 @@ def rest_transfer(checker, qa: np.ndarray, qb: np.ndarray, duration: float = 1.0
 
 
 def sequence_tasks(robot, scene: Scene, motions: list[dict], order: list[int], timing: TaskTiming,
-                   pass_margin: float | None = None) -> list[HoleTask]:
+                   pass_margin: float | None = None, pass_posture: bool = False) -> list[HoleTask]:
     """Chain the holes. The first approach is the first motion; each later approach is the previous
     motion's return (from its pre-contact configuration) to its rest configuration, a checked transfer to the next motion's rest
     configuration, and the next motion's approach. ``pass_margin`` [m]: each hole's passes are truncated to the tilt
     its seated posture reaches with the arm's links that far from the scene (:func:`deburr.planning.passes.plan_passes`;
-    the task's ``tilt_limit_deg``); None: the nominal circles."""
+    the task's ``tilt_limit_deg``); None: the nominal circles. ``pass_posture``: the tasks also carry the passes' joint
+    path (``pass_q``, the joint reference of the contact phases; MPCSettings.contact_posture)."""
     checker = CollisionChecker(robot, scene, margin=0.01)
     pass_checker = CollisionChecker(robot, scene, margin=0.0) if pass_margin is not None else None
     tasks, t0, prev = [], 0.0, None
@@ -143,9 +144,11 @@ def sequence_tasks(robot, scene: Scene, motions: list[dict], order: list[int], t
             t_path = np.concatenate([t_path, t_path[-1] + t_p[1:]])
         tm = replace(timing, approach=float(t_path[-1]) + 0.5)
         tool_x = robot.tip_pose(q_path[-1]).rotation[:, 0]
+        # the dexterity floor matters where the MPC tracks the planned postures (MPCSettings.contact_posture)
+        plan = hole_passes(robot, pass_checker, scene.holes[i], q_path[-1], tm, pass_margin, tool_x,
+                           DEXTERITY_MIN if pass_posture else 0.0)
         task = HoleTask(scene.holes[i], robot.tool.tip_radius, q_path, t_path, tm, t0=t0, tool_x=tool_x,
-                        tilt_limit_deg=truncated_tilts(robot, pass_checker, scene.holes[i], q_path[-1], tm, pass_margin,
-                                                       tool_x))
+                        **task_passes(plan, pass_posture))
         tasks.append(task)
         t0 += task.duration
         prev = m
@@ -171,7 +174,7 @@ def run_scenario2(out: Path, dataset: str | Path | None = None, scene: Scene | s
         raise ConfigError(f"scene '{scene.name}' has holes 1-{len(scene.holes)}; asked for {[h + 1 for h in bad] or 'none'}")
     config = config or RunConfig.preset("scenario2")
     margin = planned_pass_margin(config.mpc)
-    tasks = sequence_tasks(robot, scene, motions, order, config.timing, margin)
+    tasks = sequence_tasks(robot, scene, motions, order, config.timing, margin, config.mpc.contact_posture > 0)
     q_start = motions[order[0]]["q0"]  # the robot starts at rest where the first motion starts
     pairs = tuple((FOREARM, o.name) for o in scene.obstacles if o.tag == BASE_PLANE_TAG)
     config = replace(config, mpc=replace(config.mpc, collision_pairs=pairs))

@@ -31,7 +31,7 @@ from deburr.models.robot import FOREARM, Q_HOME, RobotModel, build_robot
 from deburr.models.scene import Scene, load_scene
 from deburr.planning.collision import CollisionChecker
 from deburr.planning.ik import pose_errors, precontact_pose
-from deburr.planning.passes import truncated_tilts
+from deburr.planning.passes import DEXTERITY_MIN, hole_passes, task_passes
 from deburr.prior.checkpoint import shipped_checkpoint
 from deburr.prior.sampler import Prior, refine_candidate
 from deburr.scenarios.config import RunConfig
@@ -103,10 +103,11 @@ def baseline_reference(robot, scene, hole_index, q_rest, timing) -> Reference:
 
 
 def build_sequence(robot, scene: Scene, order: list[int], use_prior: bool, prior, timing: TaskTiming,
-                   q_rest: np.ndarray, seed: int = 0,
-                   pass_margin: float | None = None) -> tuple[list[HoleTask], list[Reference]]:
+                   q_rest: np.ndarray, seed: int = 0, pass_margin: float | None = None,
+                   pass_posture: bool = False) -> tuple[list[HoleTask], list[Reference]]:
     """The holes of ``order`` in turn, each approached along the prior's reference (or the baseline's) and left along
-    it reversed; ``pass_margin`` [m]: each hole's passes truncated as in Scenario 2 (:func:`truncated_tilts`)."""
+    it reversed; ``pass_margin`` [m], ``pass_posture``: each hole's passes planned as in Scenario 2
+    (:func:`deburr.scenarios.scenario2.sequence_tasks`)."""
     checker = CollisionChecker(robot, scene, margin=0.005)
     pass_checker = CollisionChecker(robot, scene, margin=0.0) if pass_margin is not None else None
     tasks, refs, t0, back = [], [], 0.0, None
@@ -128,9 +129,11 @@ def build_sequence(robot, scene: Scene, order: list[int], use_prior: bool, prior
             t_path = np.concatenate([back[1], back[1][-1] + t_path[1:]])
         tm = replace(timing, approach=float(t_path[-1]) + 0.5)
         tool_x = robot.tip_pose(q_path[-1]).rotation[:, 0]
-        tilts = truncated_tilts(robot, pass_checker, scene.holes[i], q_path[-1], tm, pass_margin, tool_x)
+        # the dexterity floor matters where the MPC tracks the planned postures (MPCSettings.contact_posture)
+        plan = hole_passes(robot, pass_checker, scene.holes[i], q_path[-1], tm, pass_margin, tool_x,
+                           DEXTERITY_MIN if pass_posture else 0.0)
         tasks.append(HoleTask(scene.holes[i], robot.tool.tip_radius, q_path, t_path, tm, t0=t0, tool_x=tool_x,
-                              tilt_limit_deg=tilts))
+                              **task_passes(plan, pass_posture)))
         t0 += tasks[-1].duration
         back = (ref.q_path[::-1].copy(), ref.t_path[-1] - ref.t_path[::-1])
         refs.append(ref)
@@ -149,7 +152,8 @@ def run_one(out: Path, use_prior: bool, ckpt: str | Path | None, scene: Scene, o
             raise ConfigError(f"prior checkpoint '{ckpt}' not found (train one with `deburr train`)")
         prior = Prior.load(ckpt)
     margin = planned_pass_margin(config.mpc)
-    tasks, refs = build_sequence(robot, scene, order, use_prior, prior, timing, q_rest, config.seed, margin)
+    tasks, refs = build_sequence(robot, scene, order, use_prior, prior, timing, q_rest, config.seed, margin,
+                                 config.mpc.contact_posture > 0)
     centroid = np.mean([h.center for h in scene.holes], axis=0)
     world_scene = scene.transformed(pin.exp3(np.array([0.0, 0.0, math.radians(POSE_ERROR_YAW_DEG)])),
                                     POSE_ERROR_SHIFT, pivot=centroid)

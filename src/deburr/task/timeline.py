@@ -102,6 +102,13 @@ class HoleTask:
     # (:func:`deburr.planning.passes.plan_passes`: what the posture reaches with its links clear of the scene);
     # the reference tilt is the smaller of it and the pass's nominal tilt. None: the nominal circles.
     tilt_limit_deg: np.ndarray | None = None
+    # (passes, M, 7) [rad]: the joint path of the passes, the posture at each pass's planned tilt at the azimuths of
+    # tilt_limit_deg (:attr:`deburr.planning.passes.PassPlan.q`), and (7,) the seated posture they start from
+    # (``PassPlan.q_seated``): the joint reference of the insertion (the seated posture) and of the deburring (the path,
+    # blended from the previous pass's over each tilt ramp, with its rate as the velocity reference). None: the
+    # pre-contact configuration at rest, as in the other phases.
+    pass_q: np.ndarray | None = None
+    seated_q: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.n = np.asarray(self.hole.axis, float)
@@ -122,6 +129,56 @@ class HoleTask:
                 raise ValueError(f"tilt_limit_deg must be a finite ({len(tm.tilts_deg)}, M >= 2) array, got shape "
                                  f"{lim.shape}")
             self.tilt_limit_deg = lim
+        if (self.pass_q is None) != (self.seated_q is None):
+            raise ValueError("pass_q and seated_q come together")
+        if self.pass_q is not None:
+            pq, sq = np.asarray(self.pass_q, dtype=float), np.asarray(self.seated_q, dtype=float)
+            if self.tilt_limit_deg is None or pq.shape != (*self.tilt_limit_deg.shape, 7) or sq.shape != (7,) \
+                    or not (np.all(np.isfinite(pq)) and np.all(np.isfinite(sq))):
+                raise ValueError(f"pass_q must be a finite (passes, M, 7) array on the azimuths of tilt_limit_deg and "
+                                 f"seated_q a finite (7,) one, got shapes {pq.shape} and {sq.shape}")
+            self.pass_q, self.seated_q = pq, sq
+
+    @property
+    def has_contact_posture(self) -> bool:
+        """The task carries a joint path for its contact phases (``pass_q``)."""
+        return self.pass_q is not None
+
+    def contact_posture(self, phase: np.ndarray, s_phase: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(q_ref (M, 7), v_ref (M, 7)) of the contact phases from ``pass_q``, at the instants ``s_phase`` [s] into
+        their ``phase`` (INSERTION or DEBURRING, int arrays): the seated posture at rest in the insertion; in the
+        deburring the path at each pass's azimuth (periodic linear interpolation between the samples), blended from
+        the previous pass's (the seated posture before the first) with the tilt ramp's smoothstep."""
+        tm = self.timing
+        s_phase = np.asarray(s_phase, dtype=float)
+        M = s_phase.shape[0]
+        q, v = np.tile(self.seated_q, (M, 1)), np.zeros((M, 7))
+        deb = np.asarray(phase) == DEBURRING
+        if not deb.any():
+            return q, v
+        sd = s_phase[deb]
+        k = np.minimum((sd // tm.pass_duration).astype(int), len(tm.tilts_deg) - 1)
+        s_pass = sd - k * tm.pass_duration
+        m = self.pass_q.shape[1]
+        x = np.mod(s_pass / tm.pass_duration, 1.0) * m
+        j = np.floor(x).astype(int) % m
+        a = (x - np.floor(x))[:, None]
+        rate = m / tm.pass_duration  # [samples/s]
+
+        def path(kk):
+            lo, hi = self.pass_q[kk, j], self.pass_q[kk, (j + 1) % m]
+            return (1.0 - a) * lo + a * hi, (hi - lo) * rate
+
+        q_cur, v_cur = path(k)
+        q_prev, v_prev = path(np.maximum(k - 1, 0))
+        first = (k == 0)[:, None]
+        q_prev, v_prev = np.where(first, self.seated_q, q_prev), np.where(first, 0.0, v_prev)
+        r = np.clip(s_pass / tm.tilt_ramp, 0.0, 1.0)
+        b = (r * r * (3.0 - 2.0 * r))[:, None]
+        db = np.where(s_pass < tm.tilt_ramp, 6.0 * r * (1.0 - r) / tm.tilt_ramp, 0.0)[:, None]
+        q[deb] = q_prev + b * (q_cur - q_prev)
+        v[deb] = v_prev + b * (v_cur - v_prev) + db * (q_cur - q_prev)
+        return q, v
 
     def pass_tilts(self, k: np.ndarray, phi: np.ndarray) -> np.ndarray:
         """[deg] The tilt of pass ``k`` (int array, -1: before the first pass, 0 deg) at azimuth ``phi`` [rad]: the
@@ -227,7 +284,10 @@ class HoleTask:
             lift = smoothstep((s_phase - tm.force / tm.force_rate) / max(tm.retract - tm.force / tm.force_rate, 1e-3))
             p = self.seat + (standoff_point - self.seat) * lift
         in_contact = phase in (INSERTION, DEBURRING) or (phase == RETRACT and f > 0.0)
-        q_ref, v_ref = self._q_ref(s)
+        if self.pass_q is not None and phase in (INSERTION, DEBURRING):
+            q_ref, v_ref = (a[0] for a in self.contact_posture(np.array([int(phase)]), np.array([s_phase])))
+        else:
+            q_ref, v_ref = self._q_ref(s)
         return TaskRef(phase, prev, blend, p, R, f, q_ref, v_ref, in_contact)
 
     def at_many(self, ts) -> "TaskRefs":
@@ -342,4 +402,8 @@ def _at_many(self: "HoleTask", ts) -> TaskRefs:
         before, after = s <= tp[0], s >= tp[-1]
         q_ref[before], v_ref[before] = qp[0], 0.0
         q_ref[after], v_ref[after] = qp[-1], 0.0
+    if self.pass_q is not None:
+        sel = (phase == _INS) | (phase == _DEB)
+        if sel.any():
+            q_ref[sel], v_ref[sel] = self.contact_posture(phase[sel], s_phase[sel])
     return TaskRefs(phase, prev, blend_, p, R, f, q_ref, v_ref, in_contact)
