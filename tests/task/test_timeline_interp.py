@@ -169,16 +169,22 @@ def test_contact_phases_follow_the_joint_path_of_the_passes(task):
     r = tp.at_many(ts)
     assert np.max(np.abs(np.diff(r.q_ref, axis=0))) < 5e-3  # no jump, the pass boundary and the wrap included
     np.testing.assert_allclose(r.q_ref[0], tp.seated_q, atol=1e-12)
-    # the velocity is the rate of the position (central differences at instants off the samples' kinks)
+    # the exact path: its velocity is the rate of its position (central differences off the samples' kinks), and
+    # past the tilt ramp of pass 1 it is the path sample at its azimuth
+    deb = np.full(len(ts), int(DEBURRING))
     h = 1e-6
-    tc = ts[1:-1:7] + 1.3e-4
-    fd = (tp.at_many(tc + h).q_ref - tp.at_many(tc - h).q_ref) / (2 * h)
-    np.testing.assert_allclose(tp.at_many(tc).v_ref, fd, atol=1e-5)
+    tc = (ts - tp.bounds[DEBURRING])[1:-1:7] + 1.3e-4
+    one = deb[: len(tc)]
+    fd = (tp.contact_posture_exact(one, tc + h)[0] - tp.contact_posture_exact(one, tc - h)[0]) / (2 * h)
+    np.testing.assert_allclose(tp.contact_posture_exact(one, tc)[1], fd, atol=1e-5)
     assert np.abs(fd).max() > 0.05
-    # past the tilt ramp of pass 1, the reference is the path sample at its azimuth
     j = 5
-    t_j = tp.bounds[DEBURRING] + tm.pass_duration + tm.pass_duration * j / 12
-    np.testing.assert_allclose(tp.at(float(t_j)).q_ref, tp.pass_q[1, j], atol=1e-9)
+    s_j = np.array([tm.pass_duration + tm.pass_duration * j / 12])
+    np.testing.assert_allclose(tp.contact_posture_exact(deb[:1], s_j)[0][0], tp.pass_q[1, j], atol=1e-12)
+    # the references read the tabulated path: within the table's interpolation error of the exact one
+    q_x, v_x = tp.contact_posture_exact(deb, ts - tp.bounds[DEBURRING])
+    assert np.abs(r.q_ref - q_x).max() < 1e-4
+    assert np.median(np.abs(r.v_ref - v_x)) < 1e-6
     for k in (0, 900, 2000, 3999):
         np.testing.assert_allclose(tp.at(float(ts[k])).q_ref, r.q_ref[k], atol=1e-12)
         np.testing.assert_allclose(tp.at(float(ts[k])).v_ref, r.v_ref[k], atol=1e-12)

@@ -31,6 +31,9 @@ from deburr.ocp.phases import Phase
 TRAJECTORY, PRE_CONTACT, INSERTION, DEBURRING, RETRACT = Phase  # the phases, by their short names
 
 
+POSTURE_TABLE_STEP = 1e-3  # [s] sampling of a task's tabulated deburring joint path (HoleTask.contact_posture)
+
+
 def smoothstep(s: float) -> float:
     s = min(max(s, 0.0), 1.0)
     return s * s * (3.0 - 2.0 * s)
@@ -138,6 +141,10 @@ class HoleTask:
                 raise ValueError(f"pass_q must be a finite (passes, M, 7) array on the azimuths of tilt_limit_deg and "
                                  f"seated_q a finite (7,) one, got shapes {pq.shape} and {sq.shape}")
             self.pass_q, self.seated_q = pq, sq
+            # the deburring's joint path tabulated every POSTURE_TABLE_STEP (a controller step reads it by one linear
+            # interpolation: 11 nodes in about a third of the time of the exact path)
+            s_tab = np.arange(int(math.ceil(tm.deburring / POSTURE_TABLE_STEP)) + 2) * POSTURE_TABLE_STEP
+            self._posture_table = self.contact_posture_exact(np.full(s_tab.shape, int(DEBURRING)), s_tab)
 
     @property
     def has_contact_posture(self) -> bool:
@@ -145,6 +152,24 @@ class HoleTask:
         return self.pass_q is not None
 
     def contact_posture(self, phase: np.ndarray, s_phase: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(q_ref (M, 7), v_ref (M, 7)) of the contact phases from ``pass_q``, at the instants ``s_phase`` [s] into
+        their ``phase`` (INSERTION or DEBURRING, int arrays), as :meth:`contact_posture_exact` gives them, the
+        deburring's read from its table (linear interpolation every POSTURE_TABLE_STEP)."""
+        s_phase = np.asarray(s_phase, dtype=float)
+        M = s_phase.shape[0]
+        q, v = np.empty((M, 7)), np.zeros((M, 7))
+        q[:] = self.seated_q
+        deb = np.asarray(phase) == DEBURRING
+        if deb.any():
+            Q, V = self._posture_table
+            x = np.clip(s_phase[deb] / POSTURE_TABLE_STEP, 0.0, Q.shape[0] - 1.000001)
+            i = x.astype(int)
+            a = (x - i)[:, None]
+            q[deb] = Q[i] + a * (Q[i + 1] - Q[i])
+            v[deb] = V[i] + a * (V[i + 1] - V[i])
+        return q, v
+
+    def contact_posture_exact(self, phase: np.ndarray, s_phase: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(q_ref (M, 7), v_ref (M, 7)) of the contact phases from ``pass_q``, at the instants ``s_phase`` [s] into
         their ``phase`` (INSERTION or DEBURRING, int arrays): the seated posture at rest in the insertion; in the
         deburring the path at each pass's azimuth (periodic linear interpolation between the samples), blended from
