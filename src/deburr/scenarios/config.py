@@ -75,8 +75,12 @@ SCENARIO2_STIFFNESS = 4500.0
 SCENARIO2_DAMPING = 300.0
 # Share of the 2 ms period the whole Scenario 2 step may use (the solver stops at what is left after ranking the pairs
 # and building the references): with 0.6 of the period for the solver alone the step took 2.1-2.3 ms at the median
-# (native step, idle machine) and 4055-4696 of about 5000 steps per hole missed the deadline.
-SCENARIO2_STEP_BUDGET = 0.8
+# (native step, idle machine) and 4055-4696 of about 5000 steps per hole missed the deadline. 0.8 kept most steps
+# within the period with a second SQP iteration just fitting (4/5 in three runs), so that a host 4 % slower collapsed
+# it: the same code 1/5, 0/5, 2/5, one step in four left with a single SQP iteration. 0.95 gives the second iteration
+# room at the cost of the deadline (most steps take 2-3 ms, so a plan comes every 3 ms and 1 ms later than predicted):
+# 4/5 and 4/5 in the same hour (README, "Why measured timing swung between runs").
+SCENARIO2_STEP_BUDGET = 0.95
 # [s] Scenario 2's latency compensation: one period (each plan is solved from the state predicted at the next tick and
 # applied there). Hole 1, first 8 s (approach into insertion), plans applied exactly 2 ms after their measurement (no
 # budget, no deadline miss), joint-space distance to the reference p50 / p99: 0.42 / 0.93 rad without (the first
