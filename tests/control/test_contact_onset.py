@@ -430,3 +430,26 @@ def test_descent_velocity_moves_the_tip_along_its_reference(robot, workpiece, ta
     t_traj = task.t0 + 0.5 * task.bounds[Phase.PRE_CONTACT]
     a, b = off._task_refs(t_traj, q, free, task), on._task_refs(t_traj, q, free, task)
     assert np.array_equal(a.v_ref, b.v_ref)
+
+
+def test_contact_posture_weighs_the_pass_path_from_the_measured_configuration(robot, workpiece, task):
+    """MPCSettings.contact_posture: only for a task with a joint path of its passes; its insertion reference starts
+    at the measured configuration and fades into the seated posture; without the setting the task's own reference."""
+    from dataclasses import replace as dc_replace
+
+    scene, cm = workpiece
+    q = np.array(scene.start_q, dtype=float)
+    seated = q + 0.2
+    path = dc_replace(task, tilt_limit_deg=np.full((2, 12), 20.0), pass_q=np.tile(seated, (2, 12, 1)),
+                      seated_q=seated)
+    on, off = _mpc(robot, cm, q, contact_posture=50.0), _mpc(robot, cm, q)
+    assert on._contact_posture(path) == 50.0 and on._contact_posture(task) == 0.0 and off._contact_posture(path) == 0.0
+    t_ins = path.t0 + path.bounds[Phase.INSERTION] + 0.01
+    free = np.zeros(3)
+    r_on = on._task_refs(t_ins, q, free, path)
+    np.testing.assert_allclose(r_on.q_ref[0], q, atol=1e-6)  # anchored: from where the arm is
+    assert np.all(np.abs(r_on.v_ref[1:] @ (seated - q)) > 0)  # ... moving towards the seated posture
+    later = on._task_refs(t_ins + 1.2, q + 0.2, free, path)  # past the fade
+    np.testing.assert_allclose(later.q_ref[0], seated, atol=1e-9)
+    r_off = off._task_refs(t_ins, q, free, path)  # not anchored without the setting: the task's own reference
+    np.testing.assert_allclose(r_off.q_ref[0], seated, atol=1e-12)
