@@ -163,3 +163,9 @@ def test_planned_joint_path_stays_dexterous_and_closes(robot, workpiece):
         steps = np.linalg.norm(np.diff(plan.q[k], axis=0), axis=1)
         wrap = np.linalg.norm(plan.q[k, 0] - plan.q[k, -1])
         assert wrap <= 1.2 * steps.max() + 1e-3
+    # without the joint path (a controller that does not track it) the tilts are planned for clearance alone: more
+    # tilt, through postures below the floor
+    free = plan_passes(robot, checker, scene.holes[h], q_seated, margin=0.008, n_azimuth=24, tool_x=tool_x,
+                       joint_path=False)
+    assert free.dexterity.min() < DEXTERITY_MIN - 0.01
+    assert free.tilt_deg.mean() > plan.tilt_deg.mean() + 0.5

@@ -101,15 +101,17 @@ def _smooth_limit(tilt: np.ndarray, erode: int, average: int) -> np.ndarray:
 
 def plan_passes(robot: RobotModel, checker: CollisionChecker, hole: Hole, q_seated: np.ndarray, timing=None,
                 margin: float = 0.007, n_azimuth: int = 48, tool_x: np.ndarray | None = None,
-                smooth_deg: float = 15.0, dexterity_min: float = DEXTERITY_MIN) -> PassPlan:
+                smooth_deg: float = 15.0, joint_path: bool = True) -> PassPlan:
     """Plan the passes of ``timing`` (default TaskTiming()) from the seated posture ``q_seated`` of ``hole``.
 
     ``checker``'s collision model is the controller's (capsules); the arm's links (not the tool, whose place
     the hole fixes) are kept ``margin`` [m] clear. Azimuths are followed in order (IK continuation), pass after
     pass. The tool's rotation about its axis is that of ``tool_x`` (default: the seated posture's), as the
     timeline sets it. ``smooth_deg``: the planned tilt is lowered ``smooth_deg`` of azimuth ahead of where it must
-    be and averaged over as much (:func:`_smooth_limit`), so that the reference changes slowly. ``dexterity_min``: the
-    dexterity floor of the postures (DEXTERITY_MIN; 0: none, the tilts planned for clearance alone)."""
+    be and averaged over as much (:func:`_smooth_limit`), so that the reference changes slowly. ``joint_path``: the
+    postures keep the dexterity floor DEXTERITY_MIN and ``q`` is the joint path at the planned tilts (for a controller
+    that tracks it); False: the tilts planned for clearance alone, ``q`` the postures found at the unsmoothed tilts."""
+    dexterity_min = DEXTERITY_MIN if joint_path else 0.0
     from deburr.task.timeline import HoleTask, TaskTiming
 
     tm = timing or TaskTiming()
@@ -127,16 +129,19 @@ def plan_passes(robot: RobotModel, checker: CollisionChecker, hole: Hole, q_seat
         """z: the posture, and the tilt as an eighth unknown (pulled towards ``nominal``); or the posture alone, at
         ``fixed_tilt``; ``home``: the posture the null space is pulled towards (POSTURE_SCALE), None: no pull."""
         q, tilt = z[:7], (z[7] if z.shape[0] > 7 else fixed_tilt)
-        J = robot.tip_jacobian(q, data, angular=True)  # also places the frames (forward kinematics)
+        if dexterity_min > 0.0:
+            dex = [max(0.0, dexterity_min - dexterity(robot, q, data)) / DEXTERITY_SCALE]  # (places the frames too)
+        else:  # the residual of the clearance-only plan, exactly
+            pin.framesForwardKinematics(robot.model, data, q)
+            dex = []
         cur = data.oMf[frame]
         R = task.tilted(tilt, phi)
         d = checker.distances(q)[arm]
-        sv = float(np.linalg.svd(J, compute_uv=False)[-1])
         return np.concatenate([
             (cur.translation - task.seat) / POS_SCALE,
             (cur.rotation[:, 2] - R[:, 2]) / AXIS_SCALE, (cur.rotation[:, 0] - R[:, 0]) / AXIS_SCALE,
             np.maximum(0.0, need - d) / CLEAR_SCALE,
-            [max(0.0, dexterity_min - sv) / DEXTERITY_SCALE],
+            dex,
             (q - home) / POSTURE_SCALE if home is not None else [],
             [(nominal - tilt) / TILT_SCALE if z.shape[0] > 7 else 0.0],
         ])
@@ -182,7 +187,7 @@ def plan_passes(robot: RobotModel, checker: CollisionChecker, hole: Hole, q_seat
     # the joint path at the planned (smoothed) tilts, by the same continuation; where a posture is not accepted there,
     # the one found at the unsmoothed tilt stays
     q_prev = q_start.copy()
-    for k in range(P):
+    for k in range(P if joint_path else 0):
         for j, phi in enumerate(azimuth):
             tilt = math.radians(planned[k, j])
             res = least_squares(residual, np.clip(q_prev, lo + 1e-9, hi - 1e-9), args=(phi, 0.0, need, q_start, tilt),
@@ -197,19 +202,18 @@ def plan_passes(robot: RobotModel, checker: CollisionChecker, hole: Hole, q_seat
 
 
 def hole_passes(robot: RobotModel, checker: CollisionChecker | None, hole: Hole, q_precontact: np.ndarray, timing,
-                margin: float | None, tool_x: np.ndarray, dexterity_min: float = DEXTERITY_MIN) -> PassPlan | None:
+                margin: float | None, tool_x: np.ndarray, joint_path: bool = True) -> PassPlan | None:
     """The planned passes (:class:`PassPlan`: the tilt of each pass, a timeline's ``tilt_limit_deg``, and their joint
     path) of a hole approached at the pre-contact configuration ``q_precontact``: planned from its straight insertion's
     seated posture with the links ``margin`` [m] clear in ``checker``'s model; None (the nominal circles) when
     ``margin`` is None or no seated posture is reached from ``q_precontact`` (the run meta then lists no plan for the
-    hole). ``dexterity_min``: as :func:`plan_passes`."""
+    hole). ``joint_path``: as :func:`plan_passes`."""
     if margin is None:
         return None
     q_seated = seated_posture(robot, hole, q_precontact, timing.standoff)
     if q_seated is None:
         return None
-    return plan_passes(robot, checker, hole, q_seated, timing, margin=margin, tool_x=tool_x,
-                       dexterity_min=dexterity_min)
+    return plan_passes(robot, checker, hole, q_seated, timing, margin=margin, tool_x=tool_x, joint_path=joint_path)
 
 
 def task_passes(plan: PassPlan | None, posture: bool) -> dict:

@@ -26,7 +26,7 @@ from deburr.models.errors import ConfigError
 from deburr.models.robot import FOREARM, Q_HOME, build_robot
 from deburr.models.scene import Scene, load_scene
 from deburr.planning.collision import CollisionChecker
-from deburr.planning.passes import DEXTERITY_MIN, hole_passes, task_passes
+from deburr.planning.passes import hole_passes, task_passes
 from deburr.scenarios.config import RunConfig
 from deburr.scenarios.perturb import WorldPerturbation
 from deburr.scenarios.runner import run_episode
@@ -144,9 +144,8 @@ def sequence_tasks(robot, scene: Scene, motions: list[dict], order: list[int], t
             t_path = np.concatenate([t_path, t_path[-1] + t_p[1:]])
         tm = replace(timing, approach=float(t_path[-1]) + 0.5)
         tool_x = robot.tip_pose(q_path[-1]).rotation[:, 0]
-        # the dexterity floor matters where the MPC tracks the planned postures (MPCSettings.contact_posture)
-        plan = hole_passes(robot, pass_checker, scene.holes[i], q_path[-1], tm, pass_margin, tool_x,
-                           DEXTERITY_MIN if pass_posture else 0.0)
+        # the joint path (and its dexterity floor) only where the MPC tracks it (MPCSettings.contact_posture)
+        plan = hole_passes(robot, pass_checker, scene.holes[i], q_path[-1], tm, pass_margin, tool_x, pass_posture)
         task = HoleTask(scene.holes[i], robot.tool.tip_radius, q_path, t_path, tm, t0=t0, tool_x=tool_x,
                         **task_passes(plan, pass_posture))
         tasks.append(task)

@@ -31,7 +31,7 @@ from deburr.models.robot import FOREARM, Q_HOME, RobotModel, build_robot
 from deburr.models.scene import Scene, load_scene
 from deburr.planning.collision import CollisionChecker
 from deburr.planning.ik import pose_errors, precontact_pose
-from deburr.planning.passes import DEXTERITY_MIN, hole_passes, task_passes
+from deburr.planning.passes import hole_passes, task_passes
 from deburr.prior.checkpoint import shipped_checkpoint
 from deburr.prior.sampler import Prior, refine_candidate
 from deburr.scenarios.config import RunConfig
@@ -129,9 +129,8 @@ def build_sequence(robot, scene: Scene, order: list[int], use_prior: bool, prior
             t_path = np.concatenate([back[1], back[1][-1] + t_path[1:]])
         tm = replace(timing, approach=float(t_path[-1]) + 0.5)
         tool_x = robot.tip_pose(q_path[-1]).rotation[:, 0]
-        # the dexterity floor matters where the MPC tracks the planned postures (MPCSettings.contact_posture)
-        plan = hole_passes(robot, pass_checker, scene.holes[i], q_path[-1], tm, pass_margin, tool_x,
-                           DEXTERITY_MIN if pass_posture else 0.0)
+        # the joint path (and its dexterity floor) only where the MPC tracks it (MPCSettings.contact_posture)
+        plan = hole_passes(robot, pass_checker, scene.holes[i], q_path[-1], tm, pass_margin, tool_x, pass_posture)
         tasks.append(HoleTask(scene.holes[i], robot.tool.tip_radius, q_path, t_path, tm, t0=t0, tool_x=tool_x,
                               **task_passes(plan, pass_posture)))
         t0 += tasks[-1].duration
