@@ -79,7 +79,7 @@ SCENARIO2_DAMPING = 300.0
 # within the period with a second SQP iteration just fitting (4/5 in three runs), so that a host 4 % slower collapsed
 # it: the same code 1/5, 0/5, 2/5, one step in four left with a single SQP iteration. 0.95 gives the second iteration
 # room at the cost of the deadline (most steps take 2-3 ms, so a plan comes every 3 ms and 1 ms later than predicted):
-# 4/5, 4/5 and 4/5; 0.9 gave 4/5, 3/5 and 1.0 2/5, 2/5 in the same session (README, "Why measured timing swung
+# 4/5, 4/5, 4/5 and 3/5; 0.9 gave 4/5, 3/5 and 1.0 2/5, 2/5 in the same session (README, "Why measured timing swung
 # between runs").
 SCENARIO2_STEP_BUDGET = 0.95
 # [s] Scenario 2's latency compensation: one period (each plan is solved from the state predicted at the next tick and
