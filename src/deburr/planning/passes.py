@@ -111,8 +111,9 @@ def plan_passes(robot: RobotModel, checker: CollisionChecker, hole: Hole, q_seat
     be and averaged over as much (:func:`_smooth_limit`), so that the reference changes slowly. ``joint_path``: the
     postures keep the dexterity floor DEXTERITY_MIN and ``q`` is the joint path at the planned tilts (for a controller
     that tracks it); False: the tilts planned for clearance alone, ``q`` the postures found at the unsmoothed tilts."""
-    dexterity_min = DEXTERITY_MIN if joint_path else 0.0
     from deburr.task.timeline import HoleTask, TaskTiming
+
+    dexterity_min = DEXTERITY_MIN if joint_path else 0.0
 
     tm = timing or TaskTiming()
     data = robot.model.createData()

@@ -162,8 +162,8 @@ class HoleTask:
         deb = np.asarray(phase) == DEBURRING
         if deb.any():
             Q, V = self._posture_table
-            x = np.clip(s_phase[deb] / POSTURE_TABLE_STEP, 0.0, Q.shape[0] - 1.000001)
-            i = x.astype(int)
+            x = np.clip(s_phase[deb] / POSTURE_TABLE_STEP, 0.0, Q.shape[0] - 1)
+            i = np.minimum(x.astype(int), Q.shape[0] - 2)
             a = (x - i)[:, None]
             q[deb] = Q[i] + a * (Q[i + 1] - Q[i])
             v[deb] = V[i] + a * (V[i + 1] - V[i])
@@ -181,17 +181,14 @@ class HoleTask:
         deb = np.asarray(phase) == DEBURRING
         if not deb.any():
             return q, v
-        sd = s_phase[deb]
-        k = np.minimum((sd // tm.pass_duration).astype(int), len(tm.tilts_deg) - 1)
-        s_pass = sd - k * tm.pass_duration
+        k, s_pass, phi = self._pass_clock(s_phase[deb])
         m = self.pass_q.shape[1]
-        x = np.mod(s_pass / tm.pass_duration, 1.0) * m
-        j = np.floor(x).astype(int) % m
-        a = (x - np.floor(x))[:, None]
+        j, j1, a = _periodic_samples(phi, m)
+        a = a[:, None]
         rate = m / tm.pass_duration  # [samples/s]
 
         def path(kk):
-            lo, hi = self.pass_q[kk, j], self.pass_q[kk, (j + 1) % m]
+            lo, hi = self.pass_q[kk, j], self.pass_q[kk, j1]
             return (1.0 - a) * lo + a * hi, (hi - lo) * rate
 
         q_cur, v_cur = path(k)
@@ -199,7 +196,7 @@ class HoleTask:
         first = (k == 0)[:, None]
         q_prev, v_prev = np.where(first, self.seated_q, q_prev), np.where(first, 0.0, v_prev)
         r = np.clip(s_pass / tm.tilt_ramp, 0.0, 1.0)
-        b = (r * r * (3.0 - 2.0 * r))[:, None]
+        b = _smoothstep_v(r)[:, None]  # the tilt ramp's blend (_tilt_deg), and its rate
         db = np.where(s_pass < tm.tilt_ramp, 6.0 * r * (1.0 - r) / tm.tilt_ramp, 0.0)[:, None]
         q[deb] = q_prev + b * (q_cur - q_prev)
         v[deb] = v_prev + b * (v_cur - v_prev) + db * (q_cur - q_prev)
@@ -213,24 +210,25 @@ class HoleTask:
         if self.tilt_limit_deg is None:
             return nominal
         lim = self.tilt_limit_deg
-        m = lim.shape[1]
-        x = np.mod(phi, 2.0 * math.pi) / (2.0 * math.pi) * m
-        j = np.floor(x).astype(int) % m
-        a = x - np.floor(x)
+        j, j1, a = _periodic_samples(phi, lim.shape[1])
         kk = np.maximum(k, 0)
-        planned = (1.0 - a) * lim[kk, j] + a * lim[kk, (j + 1) % m]
+        planned = (1.0 - a) * lim[kk, j] + a * lim[kk, j1]
         return np.where(k < 0, 0.0, np.minimum(nominal, planned))
 
     def _tilt_deg(self, s_deb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(tilt [deg], azimuth [rad]) of the tool, ``s_deb`` [s] into the deburring phase: each pass ramps from the
         previous pass's tilt (at the same azimuth) to its own over ``tilt_ramp`` and precesses once around n."""
+        k, s_pass, phi = self._pass_clock(s_deb)
+        prev, cur = self.pass_tilts(k - 1, phi), self.pass_tilts(k, phi)
+        return prev + (cur - prev) * _smoothstep_v(s_pass / self.timing.tilt_ramp), phi
+
+    def _pass_clock(self, s_deb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(pass index, seconds into that pass, azimuth [rad]) ``s_deb`` [s] into the deburring phase."""
         tm = self.timing
         s_deb = np.asarray(s_deb, dtype=float)
         k = np.minimum((s_deb // tm.pass_duration).astype(int), len(tm.tilts_deg) - 1)
         s_pass = s_deb - k * tm.pass_duration
-        phi = 2.0 * math.pi * s_pass / tm.pass_duration
-        prev, cur = self.pass_tilts(k - 1, phi), self.pass_tilts(k, phi)
-        return prev + (cur - prev) * _smoothstep_v(s_pass / tm.tilt_ramp), phi
+        return k, s_pass, 2.0 * math.pi * s_pass / tm.pass_duration
 
     @property
     def duration(self) -> float:
@@ -342,6 +340,14 @@ class TaskRefs:
         return TaskRef(Phase(int(self.phase[k])), Phase(int(self.prev_phase[k])), float(self.blend[k]),
                        self.p_ref[k].copy(), self.R_ref[k].copy(), float(self.f_ref[k]), self.q_ref[k].copy(),
                        self.v_ref[k].copy(), bool(self.in_contact[k]))
+
+
+def _periodic_samples(phi: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(j, j + 1 mod m, weight of j + 1) of the azimuths ``phi`` [rad] among m samples evenly spaced over the circle
+    from 0: the periodic linear interpolation of a per-azimuth array."""
+    x = np.mod(phi, 2.0 * math.pi) / (2.0 * math.pi) * m
+    j = np.floor(x).astype(int) % m
+    return j, (j + 1) % m, x - np.floor(x)
 
 
 def _smoothstep_v(s: np.ndarray) -> np.ndarray:
