@@ -16,6 +16,8 @@ from deburr.models.robot import Q_HOME
 from deburr.models.scene import load_scene
 from deburr.scenarios.campaign import RANGES, base_config, draw_trial, summarise, survived, wilson
 from deburr.scenarios.config import RunConfig
+from deburr.scenarios.loop import ComputeStall
+from deburr.scenarios.perturb import WorldPerturbation
 from deburr.scenarios.runner import run_episode
 from deburr.scenarios.scenario1 import plan_hole
 from deburr.sim.world import SensorDropout, World
@@ -153,3 +155,24 @@ def test_sensor_dropout_reads_nan_and_the_loop_holds_safely(robot, tmp_path):
     assert np.all(np.isfinite(log["tau"])) and np.all(np.isfinite(log["force_meas"]))
     assert not meta["interrupted"]
     assert math.isfinite(float(log["q"][-1][0]))
+
+
+def test_a_perturbation_places_its_compute_stall_in_the_deburring_phase(robot):
+    """stall_at (a fraction of the room left in the deburring phase of the chosen hole, < 0: none) becomes one
+    ComputeStall of stall_s there; it travels through the trial's JSON and is refused out of range."""
+    from deburr.task.timeline import DEBURRING
+
+    scene = load_scene("scenario1").without_tag("wall")
+    task = plan_hole(robot, scene, 0, Q_HOME, RunConfig().timing)
+    assert WorldPerturbation().stalls([task]) == ()
+    pert = WorldPerturbation(stall_at=0.5, stall_s=0.1)
+    (stall,) = pert.stalls([task])
+    start = task.t0 + float(task.bounds[DEBURRING])
+    assert isinstance(stall, ComputeStall) and stall.duration == 0.1
+    assert stall.t == pytest.approx(start + 0.5 * (task.timing.deburring - 0.1))
+    assert WorldPerturbation.from_dict(json.loads(json.dumps(pert.to_dict()))) == pert
+    for bad in ({"stall_at": 1.5}, {"stall_s": 0.0}):
+        with pytest.raises(Exception, match="perturbation"):
+            WorldPerturbation(**bad)
+    with pytest.raises(ValueError, match="compute stall"):
+        ComputeStall(1.0, float("nan"))

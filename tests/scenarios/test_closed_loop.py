@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from deburr.scenarios.loop import run_closed_loop
+from deburr.scenarios.loop import ComputeStall, run_closed_loop
 from deburr.control.interp import TorquePlan
 from deburr.control.mpc import ForceFeedbackMPC, MPCSettings, StepOutput
 from deburr.eval.runlog import RunLogRecorder
@@ -236,3 +236,28 @@ def test_the_velocity_reflex_stops_the_arm_for_the_rest_of_the_hole():
     assert np.all(log.solve_t < t_stop) and ratio[-50:].max() < 0.2  # no solve after it, the arm held
     m = hole_metrics(log, 0, include_unassigned=True)
     assert m["reflex_stop_s"] == t_stop and not m["success"]
+
+
+def test_a_compute_stall_delays_its_plan():
+    """A stall of the controller's computer (ComputeStall) holds back the plan of the first step at or after its
+    time by its duration, also with ideal timing, counted as a deadline miss; the previous plan runs on while its
+    horizon lasts, then the safe hold (which starts from the last command: test_timeline_interp)."""
+    robot = build_robot()
+    scene = load_scene("scenario1").without_tag("wall")
+    task = plan_hole(robot, scene, 0, Q_HOME, TaskTiming())
+    world = World(robot, scene, noise=SensorNoise.none())
+    world.reset(Q_HOME)
+    settings = replace(MPCSettings(solve_timing="ideal"), rate_hz=500.0, horizon_s=0.01, n_nodes=5)  # 10 ms plans
+    ctrl = LeadController(robot, settings, lead=0.0)
+    rec = RunLogRecorder()
+    run_closed_loop(world, ctrl, [task], rec, duration=0.08, progress=False, stalls=(ComputeStall(0.0099, 0.04),))
+    log = rec.finish()
+    k = int(np.flatnonzero(log.solve_t >= 0.0099)[0])  # the stalled step: t = 10 ms
+    assert log.solve_t[k] == pytest.approx(0.010) and log.deadline_miss[k] and not np.any(log.deadline_miss[:k])
+    assert log.solve_ms[k] >= 40.0 and log.solve_t[k + 1] == pytest.approx(0.050)  # the next step after the stall
+    tau6 = log.tau[:, 6]
+    end = int(round(1e3 * (log.solve_t[k - 1] + settings.horizon_s)))  # the previous plan's horizon ends (18 ms)
+    assert np.all(np.abs(tau6[10:end] - ctrl.plans[k - 1][6]) < 1e-9)  # it runs on through the stall till then
+    assert np.all(np.abs(tau6[end:50] - ctrl.plans[k - 1][6]) > 1e-6)  # then the safe hold
+    # the stalled plan reaches the motors at 10 + 40 ms, with the step made then (applied at once, ideal timing)
+    assert abs(tau6[50] - ctrl.plans[k + 1][6]) < 1e-9

@@ -84,6 +84,30 @@ def test_safe_hold_compensates_gravity_and_damps():
     assert np.all((hold.torque(Q_HOME, v) - g) < 0)  # opposes the motion
 
 
+def test_safe_hold_starts_from_the_last_command_and_fades_to_gravity():
+    """Engaged with the last torque the motors got, the hold gives exactly that torque at the latched posture and
+    fades linearly to gravity compensation over fade_s; the posture and damping terms act throughout."""
+    import pinocchio as pin
+
+    robot = build_robot()
+    hold = SafeHold(robot.model, torque_limit=robot.torque_limit, fade_s=0.2)
+    g = pin.computeGeneralizedGravity(robot.model, robot.model.createData(), Q_HOME)
+    tau_last = g + np.array([3.0, -2.0, 1.0, 4.0, -1.0, 0.5, 0.2])
+    hold.engage(Q_HOME, t=1.0, tau_last=tau_last)
+    np.testing.assert_allclose(hold.torque(Q_HOME, np.zeros(7), t=1.0), tau_last, atol=1e-12)
+    np.testing.assert_allclose(hold.torque(Q_HOME, np.zeros(7), t=1.1), 0.5 * (g + tau_last), atol=1e-12)
+    np.testing.assert_allclose(hold.torque(Q_HOME, np.zeros(7), t=1.2), g, atol=1e-12)
+    np.testing.assert_allclose(hold.torque(Q_HOME, np.zeros(7), t=5.0), g, atol=1e-12)
+    dq = np.full(7, 0.01)
+    np.testing.assert_allclose(hold.torque(Q_HOME + dq, np.zeros(7), t=1.2),
+                               pin.computeGeneralizedGravity(robot.model, robot.model.createData(), Q_HOME + dq)
+                               - hold.stiffness * dq, atol=1e-12)
+    hold.engage(Q_HOME, t=2.0, tau_last=np.full(7, np.nan))  # a non-finite command is not held
+    np.testing.assert_allclose(hold.torque(Q_HOME, np.zeros(7), t=2.0), g, atol=1e-12)
+    with pytest.raises(ValueError):
+        SafeHold(robot.model, fade_s=0.0)
+
+
 def test_shifted_warm_start_matches_per_column_interpolation():
     """The vectorised shift equals a slow, obvious reference (np.interp column by column)."""
     from deburr.control.mpc import shifted_warm_start

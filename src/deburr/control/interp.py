@@ -44,27 +44,47 @@ class TorquePlan:
 class SafeHold:
     """Safe command: gravity compensation plus joint damping, holding the arm where it is.
 
-    tau = g(q) - D v - K_p (q - q_hold), with q_hold latched when the fallback engages."""
+    tau = g(q) + w(t) tau_ff - D v - K_p (q - q_hold), with q_hold latched when the fallback engages. Engaged with
+    the last torque the motors received (``engage(q, t, tau_last)``), the hold starts from that command exactly:
+    tau_ff = tau_last - g(q_hold), faded out linearly over ``fade_s`` (w from 1 to 0), so a controller late by a few
+    tens of milliseconds does not drop the contact force it was pressing with; engaged without it, or once faded,
+    it is gravity compensation and damping alone."""
 
-    def __init__(self, model: pin.Model, damping: float = 5.0, stiffness: float = 50.0, torque_limit=None):
+    def __init__(self, model: pin.Model, damping: float = 5.0, stiffness: float = 50.0, torque_limit=None,
+                 fade_s: float = 0.2):
         self.model = model
         self.data = model.createData()
         self.damping = damping  # [N m s/rad]
         self.stiffness = stiffness  # [N m/rad]
         self.torque_limit = None if torque_limit is None else np.asarray(torque_limit, float)
+        if not (np.isfinite(fade_s) and fade_s > 0):
+            raise ValueError(f"SafeHold fade_s must be a number > 0 [s], got {fade_s!r}")
+        self.fade_s = float(fade_s)  # [s]
         self.q_hold: np.ndarray | None = None
+        self.t_hold = 0.0  # [s] when it engaged
+        self.tau_ff: np.ndarray | None = None  # [N m] feedforward at engagement (None: none)
 
-    def engage(self, q: np.ndarray) -> None:
+    def engage(self, q: np.ndarray, t: float = 0.0, tau_last: np.ndarray | None = None) -> None:
         self.q_hold = np.array(q, dtype=float)
+        self.t_hold = float(t)
+        self.tau_ff = None
+        if tau_last is not None and np.all(np.isfinite(tau_last)):
+            self.tau_ff = np.asarray(tau_last, dtype=float) - pin.computeGeneralizedGravity(
+                self.model, self.data, self.q_hold)
 
     def release(self) -> None:
         self.q_hold = None
+        self.tau_ff = None
 
-    def torque(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def torque(self, q: np.ndarray, v: np.ndarray, t: float | None = None) -> np.ndarray:
         if self.q_hold is None:
             self.engage(q)
         tau = pin.computeGeneralizedGravity(self.model, self.data, q) - self.damping * v
         tau -= self.stiffness * (q - self.q_hold)
+        if self.tau_ff is not None and t is not None:
+            w = 1.0 - (t - self.t_hold) / self.fade_s
+            if w > 0.0:
+                tau += min(w, 1.0) * self.tau_ff
         if self.torque_limit is not None:
             tau = np.clip(tau, -self.torque_limit, self.torque_limit)
         return tau

@@ -13,7 +13,8 @@ Per physics step (1 ms) (besides the seat, checked every step by :class:`~deburr
    libfranka's limit; the steps it acted on are counted); a failed, non-finite or out-of-limit
    solve never reaches the motors (it is counted as a fallback) and the MPC retries at its next tick:
    the last accepted plan runs on while its horizon lasts (as it would between two solves), for at most
-   ``STALE_PLAN_MAX_S``, and only beyond that the safe hold (gravity compensation + damping) takes over. (Holding at once stopped the
+   ``STALE_PLAN_MAX_S``, and only beyond that the safe hold takes over (gravity compensation + damping, starting from
+   the last command and fading from it: :class:`~deburr.control.interp.SafeHold`). (Holding at once stopped the
    arm while its reference moved on, so the next plans asked for more than the torque limits and were
    rejected in turn.)
 
@@ -78,6 +79,21 @@ REFLEX_SPEED_RATIO = 1.0
 # 300 ms: that long open loop is not a fallback)
 STALE_PLAN_MAX_S = 0.05
 
+
+@dataclass(frozen=True)
+class ComputeStall:
+    """The controller's computer stalls: the first controller step that starts at or after ``t`` [s] takes
+    ``duration`` [s] longer, so its plan reaches the motors that much later (also with ideal solve timing). The host
+    this project is measured on pauses now and then for 20-160 ms (README, "Host stalls"); a stall makes such a
+    pause happen at a chosen moment, so its effect can be reproduced."""
+
+    t: float
+    duration: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.t) and self.t >= 0 and math.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(f"a compute stall needs t >= 0 and duration > 0 [s], got {self.t!r}, {self.duration!r}")
+
 def _overlay(t: float, ref, task: HoleTask, f_normal: float) -> tuple[str, str]:
     """The video's text overlay: (labels, values), one line each."""
     phase = ref.phase.name.lower().replace("_", " ")
@@ -107,7 +123,8 @@ def _active_task(tasks: list[HoleTask], t: float) -> tuple[int, HoleTask]:
 def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], recorder: RunLogRecorder,
                     duration: float | None = None, video=None, clearance_every: int = 10,
                     progress: bool = True, label: str = "closed loop", collision_model=None,
-                    clearance_cutoff: float = 0.10, clearance_pairs=None) -> LoopStats:
+                    clearance_cutoff: float = 0.10, clearance_pairs=None,
+                    stalls: tuple[ComputeStall, ...] = ()) -> LoopStats:
     settings = mpc.settings
     dt_sim = world.dt
     period_steps = max(1, int(round(settings.period / dt_sim)))
@@ -136,6 +153,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     touched: list[float | None] = [None for _ in tasks]  # per hole: the tip's first touch of its countersink [s]
     ft_site = world.model.site("ft_site").id
     lever = world.robot.tool.shaft_length  # [m] tip centre -> sensor frame, along the tool axis
+    stalls = sorted(stalls, key=lambda x: x.t)
     wall0 = time.perf_counter()
     for step in range(n_steps):
         t = step * dt_sim
@@ -159,7 +177,12 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
             out = mpc.compute(t, meas.q, meas.v, lam, task)
             ms = (time.perf_counter() - c0) * 1e3
             delay = 0 if settings.solve_timing == "ideal" else max(1, math.ceil(ms * 1e-3 / dt_sim - 1e-9))
-            miss = settings.solve_timing == "measured" and delay > period_steps
+            stalled = bool(stalls) and t >= stalls[0].t - 1e-12
+            if stalled:
+                extra = stalls.pop(0).duration
+                ms += 1e3 * extra
+                delay += max(1, math.ceil(extra / dt_sim - 1e-9))
+            miss = (settings.solve_timing == "measured" or stalled) and delay > period_steps
             fallback = out.plan is None
             recorder.solve(t, ms, out.result.iters if out.result else 0, out.result.qp_iters if out.result else 0,
                            deadline_miss=miss, fallback=fallback)
@@ -171,9 +194,9 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
         if pending is not None and step >= pending[0]:  # a plan ready at once (ideal timing)
             plan, pending = _take(pending, plan, hold), None
         if plan is not None and t >= min(plan.t_end, plan.t_solve + STALE_PLAN_MAX_S) - 1e-12:
-            plan = None  # no accepted plan covers t: hold where the arm is
-            hold.engage(q_good)
-        tau = limiter(plan.torque(t) if plan is not None else hold.torque(q_good, v_good))
+            plan = None  # no accepted plan covers t: hold where the arm is, from the last command (faded)
+            hold.engage(q_good, t, limiter.prev)
+        tau = limiter(plan.torque(t) if plan is not None else hold.torque(q_good, v_good, t))
         # -- record (state of this step, before it advances) ----------------------------------
         ref = task.at(t)
         if step % clearance_every == 0:

@@ -1,7 +1,7 @@
 """What a trial of the robustness campaign changes in the simulated world beyond its physics parameters:
 the workpiece pose error (the controller keeps the nominal scene), a push on a robot link and an F/T sensor
-dropout, both timed as fractions of one hole's deburring phase (resolved to seconds once the tasks are
-known, so that one description fits every timeline)."""
+dropout and a stall of the controller's computer, all timed as fractions of one hole's deburring phase (resolved to
+seconds once the tasks are known, so that one description fits every timeline)."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ import pinocchio as pin
 
 from deburr.models.errors import ConfigError
 from deburr.models.scene import Scene
+from deburr.scenarios.loop import ComputeStall
 from deburr.sim.world import Disturbance, SensorDropout
 from deburr.task.timeline import DEBURRING, HoleTask
 
@@ -26,6 +27,8 @@ class WorldPerturbation:
     push_duration_s: float = 0.3  # [s]
     dropout_at: float = -1.0  # [-] start of the F/T dropout, same convention (< 0: none)
     dropout_s: float = 0.01  # [s]
+    stall_at: float = -1.0  # [-] start of a stall of the controller's computer, same convention (< 0: none)
+    stall_s: float = 0.08  # [s] (ComputeStall: the plan of the step it hits reaches the motors that much later)
     hole: int = 0  # the task (position in the sequence) whose deburring phase the events fall in
 
     def __post_init__(self) -> None:
@@ -34,9 +37,9 @@ class WorldPerturbation:
             if v.shape != (3,) or not np.all(np.isfinite(v)):
                 raise ConfigError(f"perturbation {name} needs 3 finite numbers, got {getattr(self, name)!r}")
             object.__setattr__(self, name, tuple(float(x) for x in v))
-        if not (0.0 <= self.push_at <= 1.0 and self.dropout_at <= 1.0):
-            raise ConfigError("perturbation push_at must be in [0, 1] and dropout_at <= 1")
-        if not (self.push_duration_s > 0 and self.dropout_s > 0 and self.hole >= 0):
+        if not (0.0 <= self.push_at <= 1.0 and self.dropout_at <= 1.0 and self.stall_at <= 1.0):
+            raise ConfigError("perturbation push_at must be in [0, 1], dropout_at and stall_at <= 1")
+        if not (self.push_duration_s > 0 and self.dropout_s > 0 and self.stall_s > 0 and self.hole >= 0):
             raise ConfigError("perturbation durations must be > 0 and hole >= 0")
 
     def to_dict(self) -> dict:
@@ -56,17 +59,21 @@ class WorldPerturbation:
         R = pin.exp3(np.radians(np.asarray(self.rotvec_deg)))
         return scene.transformed(R, np.asarray(self.shift_m), pivot=np.asarray(pivot, float))
 
-    def events(self, tasks: list[HoleTask], duration: float | None = None) -> tuple[tuple, tuple]:
-        """(disturbances, dropouts) in seconds for this timeline: inside the deburring phase of task ``hole``
-        (cut at ``duration`` when the run stops earlier)."""
+    def _at(self, tasks: list[HoleTask], duration: float | None, frac: float, length: float) -> float:
+        """[s] an event of ``length`` at ``frac`` of the room left in the deburring phase of task ``hole`` (cut at
+        ``duration`` when the run stops earlier)."""
         task = tasks[min(self.hole, len(tasks) - 1)]
         start = task.t0 + float(task.bounds[DEBURRING])
         end = start + task.timing.deburring
         if duration is not None:
             end = min(end, duration)
+        return start + frac * max(end - start - length, 0.0)
 
+    def events(self, tasks: list[HoleTask], duration: float | None = None) -> tuple[tuple, tuple]:
+        """(disturbances, dropouts) in seconds for this timeline: inside the deburring phase of task ``hole``
+        (cut at ``duration`` when the run stops earlier)."""
         def at(frac: float, length: float) -> float:
-            return start + frac * max(end - start - length, 0.0)
+            return self._at(tasks, duration, frac, length)
 
         dist = ()
         if self.push_body and any(self.push_force_N):
@@ -78,6 +85,12 @@ class WorldPerturbation:
             t = at(self.dropout_at, self.dropout_s)
             drop = (SensorDropout(t, t + self.dropout_s),)
         return dist, drop
+
+    def stalls(self, tasks: list[HoleTask], duration: float | None = None) -> tuple[ComputeStall, ...]:
+        """The stall of the controller's computer in seconds for this timeline (none when ``stall_at`` < 0)."""
+        if self.stall_at < 0:
+            return ()
+        return (ComputeStall(self._at(tasks, duration, self.stall_at, self.stall_s), self.stall_s),)
 
     def describe(self) -> dict:
         """Magnitudes, for tables: shift [mm], rotation [deg], push [N]."""

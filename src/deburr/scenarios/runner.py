@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from deburr.scenarios.loop import run_closed_loop
+from deburr.scenarios.loop import ComputeStall, run_closed_loop
 from deburr.control.classical import make_controller
 from deburr.eval.metrics import force_manipulability, run_metrics
 from deburr.eval.runlog import RunLogRecorder, to_jsonable
@@ -55,7 +55,7 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: 
                 progress: bool = True, duration: float | None = None, label: str = "closed loop",
                 world_scene: Scene | None = None, watch_pairs: tuple = (), watch_scene: Scene | None = None,
                 controller: str = "ffmpc", controller_options: dict | None = None,
-                dropouts: tuple[SensorDropout, ...] = ()) -> Path:
+                dropouts: tuple[SensorDropout, ...] = (), stalls: tuple[ComputeStall, ...] = ()) -> Path:
     """Run ``tasks`` from ``q_start`` under ``config`` and save the run log, ``manifest.json`` (and video) into
     ``out``.
 
@@ -65,7 +65,8 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: 
     ``watch_scene``, default ``scene``; e.g. the forearm and a wall that this run leaves out), in the
     controller's collision model. ``controller`` names the controller
     (:func:`deburr.control.classical.make_controller`: "ffmpc", the force-feedback MPC, or "classical", the rigid
-    pose-tracking baseline, with ``controller_options``). ``dropouts``: windows in which the F/T sensor gives no reading.
+    pose-tracking baseline, with ``controller_options``). ``dropouts``: windows in which the F/T sensor gives no reading; ``stalls``: pauses of the controller's
+    computer (:class:`~deburr.scenarios.loop.ComputeStall`).
 
     Interrupted (KeyboardInterrupt), the run keeps what it recorded: the partial run log, ``metrics.json``
     and ``manifest.json``, each marked ``"interrupted": true``; then the interrupt goes on up."""
@@ -101,6 +102,7 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: 
         "collision_eps": settings.collision_eps,
         "clearance_pairs": [[a, b, (a, b) in constrained] for a, b in watched],
         "sensor_dropouts": [[d.t_start, d.t_end] for d in dropouts],
+        "compute_stalls": [[c.t, c.duration] for c in stalls],
     })
     full = float(tasks[-1].t0 + tasks[-1].duration)
     total = duration if duration is not None else full
@@ -127,7 +129,7 @@ def run_episode(robot: RobotModel, scene: Scene, tasks: list[HoleTask], config: 
     interrupted = False
     try:
         run_closed_loop(world, mpc, tasks, rec, duration=duration, video=recorder, progress=progress, label=label,
-                        collision_model=watch_cm, clearance_pairs=watched)
+                        collision_model=watch_cm, clearance_pairs=watched, stalls=stalls)
     except KeyboardInterrupt:
         interrupted = True
     except BaseException:

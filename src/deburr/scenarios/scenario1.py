@@ -121,16 +121,17 @@ def run_condition(cond: Condition, out: Path, config: RunConfig | None = None, s
             "reference": "baseline joint interpolation to an IK solution"}
     # without the wall, its distance to the forearm is still logged (where the wall would stand)
     watch = tuple((FOREARM, o.name) for o in full_scene.obstacles if o.tag == WALL_TAG) if not cond.obstacle else ()
-    world_scene, dist, drop = scene, (), ()
+    world_scene, dist, drop, stalls = scene, (), (), ()
     if perturbation is not None:
         world_scene = perturbation.world_scene(scene, scene.holes[0].center)
         dist, drop = perturbation.events([task], duration)
+        stalls = perturbation.stalls([task], duration)
         meta["perturbation"] = perturbation.to_dict()
     return run_episode(robot, scene, [task], config, out, meta, q_start, video=video, progress=progress,
                        duration=duration, label=cond.name, watch_pairs=watch,
                        watch_scene=full_scene if watch else None, controller=cond.controller,
                        controller_options=controller_options, world_scene=world_scene, disturbances=dist,
-                       dropouts=drop)
+                       dropouts=drop, stalls=stalls)
 
 
 def write_scenario1_report(out: Path, runs: dict[str, Path], video: Path | None = None) -> dict:

@@ -181,14 +181,16 @@ def run_scenario2(out: Path, dataset: str | Path | None = None, scene: Scene | s
     meta = {"scenario": 2, "condition": f"workpiece, five holes, MPC {settings.rate_hz:.0f} Hz / {1e3 * settings.horizon_s:.0f} ms",
             "reference": f"planner motions ({dataset or 'shipped library'})"}
     meta.update(planned_passes(tasks, margin))
-    world_scene, dist, drop = scene, (), ()
+    world_scene, dist, drop, stalls = scene, (), (), ()
     if perturbation is not None:
         world_scene = perturbation.world_scene(scene, np.mean([h.center for h in scene.holes], axis=0))
         dist, drop = perturbation.events(tasks, duration)
+        stalls = perturbation.stalls(tasks, duration)
         meta["perturbation"] = perturbation.to_dict()
     run_dir = out / "run"
     run_episode(robot, scene, tasks, config, run_dir, meta, q_start, video=video, progress=progress,
-                duration=duration, label="scenario 2", world_scene=world_scene, disturbances=dist, dropouts=drop)
+                duration=duration, label="scenario 2", world_scene=world_scene, disturbances=dist, dropouts=drop,
+                stalls=stalls)
     if not report:
         return run_metrics(RunLog.load(run_dir))
     report_from_runs(out, "Scenario 2: five holes of the workpiece (simulated)", {"scenario 2": str(run_dir)},
