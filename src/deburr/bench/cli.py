@@ -1,4 +1,4 @@
-"""``deburr bench``: benchmark subcommands (``deburr bench mpc [--json FILE]``)."""
+"""``deburr bench``: benchmark subcommands (``deburr bench mpc [--json FILE]``, ``deburr bench host``)."""
 
 from __future__ import annotations
 
@@ -83,6 +83,17 @@ def _cmd_bench_mpc(args) -> int:
     return 0
 
 
+def _cmd_bench_host(args) -> int:
+    from deburr.bench.host import measure_host
+
+    if args.json:
+        check_writable_file(args.json, "--json")
+    result = measure_host(seconds=args.seconds)
+    if args.json:
+        _write_json(Path(args.json), result)
+    return 0
+
+
 def add_bench_parser(subparsers) -> argparse.ArgumentParser:
     """Add ``bench`` (with its ``mpc`` subcommand) to the ``deburr`` subparsers; each sets ``handler``."""
     p = subparsers.add_parser("bench", help="benchmarks (step times against a baseline measured in the same run)")
@@ -123,4 +134,12 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
     m.add_argument("--figure", metavar="PNG", default=None,
                    help="figure of --scaling (default: the --json FILE with .png, else bench_scaling.png)")
     m.set_defaults(handler=_cmd_bench_mpc)
+    h = sub.add_parser(
+        "host", help="how often the machine pauses a running program, and for how long (no controller code)",
+        description="Reads the monotonic clock in a tight loop and counts the gaps between readings (1, 5, 10, 20, "
+                    "30, 50, 100 ms): the pauses of the host that a measured-timing run counts as solve time. Run it "
+                    "on an otherwise idle machine, beside the runs it explains.")
+    h.add_argument("--seconds", type=positive_float, default=20.0, help="length of the measurement (default 20 s)")
+    h.add_argument("--json", metavar="FILE", help="also write the result as JSON")
+    h.set_defaults(handler=_cmd_bench_host)
     return p
