@@ -197,21 +197,37 @@ def test_recovery_bounds_never_let_the_arm_creep_in(robot, workpiece):
     """Re-based on the measured distance at every step, bounds below it anywhere but the first nodes would let each
     plan end closer than measured, and the arm crept into the scene at that much per horizon (Scenario 2, hole 1:
     link 5 13 mm into its margin from rib_left in 1.8 s). Beyond node 1 the bounds are at least the measured distance
-    (rising towards the margin), whatever the distance did before; nodes 0 and 1 have the tolerance below it."""
+    (rising towards the margin); nodes 0 and 1 have the tolerance below it. Without the floor (collision_floor=False)
+    that holds whatever the distance did before; with it (the default) the bounds of nodes 2.. also never go below
+    the lowest they have been since the pair came inside its margin, so an arm that a plan let slip closer is pushed
+    back instead of bounded from its new distance (ideal timing, unconverged QPs: link 5 went 11 mm past its margin
+    in 0.35 s); out of the margin the floor is forgotten."""
     scene, cm = workpiece
-    mpc = _mpc(robot, cm, scene.start_q, collision="wholebody", collision_slots=2)
     eps, tol = [0.005, 0.005], COLLISION_RECOVERY_TOL
     slots = [7, None]
-    for d in (0.003, 0.0031, 0.0024, 0.004, -0.002):
-        mpc.ranker.first_distances = {7: d}
-        b = mpc._recovery_bounds(slots, eps)[:, 0]
+    for floor in (False, True):
+        mpc = _mpc(robot, cm, scene.start_q, collision="wholebody", collision_slots=2, collision_floor=floor)
         tk = np.arange(mpc.N + 1) * mpc.settings.dt
-        recovery = 0.005 - (0.005 - d) * np.exp(-((tk / mpc.settings.collision_recovery_s) ** 2))
-        np.testing.assert_allclose(b[2:], recovery[2:], atol=1e-12)
-        np.testing.assert_allclose(b[:2], recovery[:2] - tol, atol=1e-12)
-        assert np.all(b[2:] >= d) and np.all(np.diff(b[2:]) >= 0) and b[-1] < 0.005
-    mpc.ranker.first_distances = {7: 0.006}
-    assert mpc._recovery_bounds(slots, eps) is None  # out of the margin: plain bounds
+        lowest = np.inf
+        for d in (0.003, 0.0031, 0.0024, 0.004, -0.002, 0.006, 0.002):
+            mpc.ranker.first_distances = {7: d}
+            b = mpc._recovery_bounds(slots, eps)
+            if d >= 0.005:  # out of the margin: plain bounds, and the floor is forgotten
+                assert b is None
+                lowest = np.inf
+                continue
+            b = b[:, 0]
+            recovery = 0.005 - (0.005 - d) * np.exp(-((tk / mpc.settings.collision_recovery_s) ** 2))
+            np.testing.assert_allclose(b[:2], recovery[:2] - tol, atol=1e-12)
+            expect = np.maximum(recovery[2:], min(lowest, 0.005)) if floor and np.isfinite(lowest) else recovery[2:]
+            np.testing.assert_allclose(b[2:], expect, atol=1e-12)
+            assert np.all(b[2:] >= d) and np.all(np.diff(b[2:]) >= 0) and b[-1] <= 0.005
+            lowest = max(lowest if np.isfinite(lowest) else -np.inf, float(b[2:].min()))
+        if floor:  # the drop from 3.1 to 2.4 mm and to -2 mm kept the earlier floor
+            mpc.ranker.first_distances = {7: 0.004}
+            mpc._recovery_bounds(slots, eps)
+            mpc.ranker.first_distances = {7: 0.001}
+            assert mpc._recovery_bounds(slots, eps)[2, 0] >= 0.004
 
 
 def test_a_far_offset_fades_within_the_joint_speed_limits(robot, workpiece):

@@ -103,6 +103,12 @@ class MPCSettings:
     # [s] "wholebody": a pair inside its margin at the measured q is bounded by a margin recovered with this time
     # constant instead of the full margin on every node (an infeasible QP; ForceFeedbackMPC._recovery_bounds); 0: off
     collision_recovery_s: float = 0.1
+    # "wholebody": while a pair stays inside its margin, the bounds of nodes 2.. never go below the lowest they have
+    # been since it came inside (a floor), instead of following each step's measured distance down; nodes 0 and 1
+    # keep the measured one (they can hardly move). Re-based at every step, bounds that an unconverged QP misses by a
+    # few tenths of a millimetre let the arm creep on into the scene at that rate (Scenario 2, hole 1, link 5
+    # against rib_left: 11 mm past its margin over 0.35 s, ideal timing; _recovery_bounds)
+    collision_floor: bool = True
     # Guarded contact onset: in a contact phase the soft-contact model (and the force references) take over only once
     # the measured normal force reaches contact_onset_N [N]; until then the tip keeps the pre-contact weights and a
     # reference that goes on past the phase's own, along -n, at guard_speed [m/s] up to guard_depth [m], and the force
@@ -333,6 +339,7 @@ class ForceFeedbackMPC:
         self.recovery_steps = 0  # steps with a pair inside its margin at the measured q (recovery bounds)
         self._recovering = False
         self._pair_d_prev: dict[int, tuple] = {}  # pair index -> (t, measured distance) of the last step, inside
+        self._pair_floor: dict[int, float] = {}  # pair index -> lowest bound of nodes 2.. so far, while inside [m]
         if self.ranker is not None:
             names = self.ranker.robot_names
             self._pair_eps = np.array([s.collision_eps_tool if names[k] in ("tool_shaft", "tool_tip")
@@ -397,6 +404,7 @@ class ForceFeedbackMPC:
         d0 = self.ranker.first_distances
         inside = [(i, k, d0[k]) for i, k in enumerate(slots) if k is not None and d0.get(k, np.inf) < eps[i]]
         prev, self._pair_d_prev = self._pair_d_prev, {k: (t, d) for _, k, d in inside} if t is not None else {}
+        floors, self._pair_floor = self._pair_floor, {}
         if not inside:
             return None
         bounds = np.tile(np.asarray(eps, dtype=float), (self.N + 1, 1))
@@ -410,6 +418,11 @@ class ForceFeedbackMPC:
                     t_stop = -rate / COLLISION_BRAKE_ACC
                     tb = np.minimum(tk, t_stop)
                     bounds[:, i] = np.minimum(bounds[:, i], d + rate * tb + 0.5 * COLLISION_BRAKE_ACC * tb * tb)
+            if self.settings.collision_floor:
+                # nodes 2.. never below where this pair's bounds have been since it came inside its margin
+                if k in floors:
+                    bounds[2:, i] = np.maximum(bounds[2:, i], min(floors[k], eps[i]))
+                self._pair_floor[k] = float(bounds[2:, i].min()) if self.N >= 2 else float(bounds[-1, i])
             bounds[:2, i] -= COLLISION_RECOVERY_TOL
         return bounds
 
