@@ -289,37 +289,51 @@ def test_trajectory_reference_starts_at_the_measured_configuration(robot, workpi
 
 
 def test_a_pair_still_closing_in_may_brake(robot, workpiece):
-    """Inside the margin and closing in at 20 mm/s (from the last step's distance), the bounds let the distance
-    brake at COLLISION_BRAKE_ACC from that speed: a flat bound would be infeasible on the next nodes."""
+    """Coming inside the margin while closing in at 20 mm/s (from the last step's distance, taken outside the margin),
+    the bounds let the distance brake at COLLISION_BRAKE_ACC from that speed: a flat bound would be infeasible on
+    the next nodes. With the floor (the default) the braking allowance of that first step is as deep as the pair may
+    ever go while it stays inside: a later step closing in again is bounded by it, not by its own allowance."""
     from deburr.control.mpc import COLLISION_BRAKE_ACC
 
     scene, cm = workpiece
-    mpc = _mpc(robot, cm, scene.start_q, collision="wholebody", collision_slots=2)
-    eps, tol, slots = [0.005, 0.005], COLLISION_RECOVERY_TOL, [7, None]
-    dt = mpc.settings.period
-    mpc.ranker.first_distances = {7: 0.003}
-    flat = mpc._recovery_bounds(slots, eps, 0.0)[:, 0]
-    mpc.ranker.first_distances = {7: 0.003 - 0.02 * dt}
-    b = mpc._recovery_bounds(slots, eps, dt)[:, 0]
-    tk = np.arange(mpc.N + 1) * mpc.settings.dt
-    t_stop = 0.02 / COLLISION_BRAKE_ACC
-    tb = np.minimum(tk, t_stop)
-    d = 0.003 - 0.02 * dt
-    brake = d - 0.02 * tb + 0.5 * COLLISION_BRAKE_ACC * tb**2
-    recovery = 0.005 - (0.005 - d) * np.exp(-((tk / mpc.settings.collision_recovery_s) ** 2))
-    want = np.minimum(recovery, brake)
-    want[:2] -= tol
-    np.testing.assert_allclose(b, want, atol=1e-12)
-    assert np.all(b[2:] >= d - 0.02**2 / (2 * COLLISION_BRAKE_ACC) - 1e-12)  # at most the braking distance closer
-    assert b[0] == pytest.approx(0.003 - 0.02 * dt - tol)  # met at node 0 by the measured distance
-    assert np.all(np.diff(b[(tk <= t_stop) & (tk > tk[1])]) < 0)  # going on closing in while it brakes
-    # moving away: no braking allowance
-    mpc.ranker.first_distances = {7: 0.0035}
-    b = mpc._recovery_bounds(slots, eps, 2 * dt)[:, 0]
-    assert np.all(np.diff(b) >= 0)
-    # no time given: no rate
-    mpc.ranker.first_distances = {7: 0.0030}
-    assert np.all(np.diff(mpc._recovery_bounds(slots, eps)[:, 0]) >= 0)
+    for floor in (False, True):
+        mpc = _mpc(robot, cm, scene.start_q, collision="wholebody", collision_slots=2, collision_floor=floor)
+        eps, tol, slots = [0.005, 0.005], COLLISION_RECOVERY_TOL, [7, None]
+        dt = mpc.settings.period
+        d_out = 0.005 + 0.01 * dt  # just outside the margin
+        mpc.ranker.first_distances = {7: d_out}
+        assert mpc._recovery_bounds(slots, eps, 0.0) is None
+        d = d_out - 0.02 * dt  # inside, 20 mm/s closer
+        mpc.ranker.first_distances = {7: d}
+        b = mpc._recovery_bounds(slots, eps, dt)[:, 0]
+        tk = np.arange(mpc.N + 1) * mpc.settings.dt
+        t_stop = 0.02 / COLLISION_BRAKE_ACC
+        tb = np.minimum(tk, t_stop)
+        brake = d - 0.02 * tb + 0.5 * COLLISION_BRAKE_ACC * tb**2
+        recovery = 0.005 - (0.005 - d) * np.exp(-((tk / mpc.settings.collision_recovery_s) ** 2))
+        want = np.minimum(recovery, brake)
+        want[:2] -= tol
+        np.testing.assert_allclose(b, want, atol=1e-12)
+        assert np.all(b[2:] >= d - 0.02**2 / (2 * COLLISION_BRAKE_ACC) - 1e-12)  # at most the braking distance closer
+        assert b[0] == pytest.approx(d - tol)  # met at node 0 by the measured distance
+        assert np.all(np.diff(b[(tk <= t_stop) & (tk > tk[1])]) < 0)  # going on closing in while it brakes
+        lowest = float(b[2:].min())
+        # a plan that missed: 1 mm closer one step later, still closing in
+        d2 = d - 0.001
+        mpc.ranker.first_distances = {7: d2}
+        b2 = mpc._recovery_bounds(slots, eps, 2 * dt)[:, 0]
+        assert b2[0] == pytest.approx(d2 - tol)
+        if floor:
+            assert np.all(b2[2:] >= lowest - 1e-12)  # pushed back up to the first step's allowance
+        else:
+            assert b2[-1] < d2  # re-based: its own braking allowance below the new distance
+        # moving away: no braking allowance
+        mpc.ranker.first_distances = {7: d2 + 0.0005}
+        b = mpc._recovery_bounds(slots, eps, 3 * dt)[:, 0]
+        assert np.all(np.diff(b) >= 0)
+        # no time given: no rate
+        mpc.ranker.first_distances = {7: 0.0030}
+        assert np.all(np.diff(mpc._recovery_bounds(slots, eps)[:, 0]) >= 0)
 
 
 def test_the_seat_is_registered_at_the_first_deburring_step_and_each_task_has_its_own(robot, workpiece, task):

@@ -338,7 +338,7 @@ class ForceFeedbackMPC:
         self._fk_data = robot.model.createData()
         self.recovery_steps = 0  # steps with a pair inside its margin at the measured q (recovery bounds)
         self._recovering = False
-        self._pair_d_prev: dict[int, tuple] = {}  # pair index -> (t, measured distance) of the last step, inside
+        self._pair_d_prev: dict[int, tuple] = {}  # pair index -> (t, measured distance) of the last step, every slot pair
         self._pair_floor: dict[int, float] = {}  # pair index -> lowest bound of nodes 2.. so far, while inside [m]
         if self.ranker is not None:
             names = self.ranker.robot_names
@@ -397,13 +397,18 @@ class ForceFeedbackMPC:
         the tolerance on every node (and in the braking allowance), each plan could end the horizon that much closer
         than measured, and re-based at every step the arm crept on into the scene at tol / horizon (measured: Scenario
         2, hole 1, link 5 from 3.1 mm to -10 mm of rib_left over the first 1.8 s of the 7.5 deg pass, converged QPs,
-        then a contact in the simulator). tests/control/test_contact_onset.py holds the bounds met."""
+        then a contact in the simulator). With ``collision_floor`` the bounds of nodes 2.. also never go below the
+        lowest they had since the pair came inside (MPCSettings.collision_floor). tests/control/test_contact_onset.py
+        holds the bounds met."""
         tau = self.settings.collision_recovery_s
         if tau <= 0:
             return None
         d0 = self.ranker.first_distances
         inside = [(i, k, d0[k]) for i, k in enumerate(slots) if k is not None and d0.get(k, np.inf) < eps[i]]
-        prev, self._pair_d_prev = self._pair_d_prev, {k: (t, d) for _, k, d in inside} if t is not None else {}
+        # every slot pair's distance is kept (not only those inside), so a pair coming inside while it closes in has
+        # its rate, and its braking allowance, at that first step
+        prev = self._pair_d_prev
+        self._pair_d_prev = {k: (t, d0[k]) for k in slots if k is not None and k in d0} if t is not None else {}
         floors, self._pair_floor = self._pair_floor, {}
         if not inside:
             return None
@@ -419,7 +424,8 @@ class ForceFeedbackMPC:
                     tb = np.minimum(tk, t_stop)
                     bounds[:, i] = np.minimum(bounds[:, i], d + rate * tb + 0.5 * COLLISION_BRAKE_ACC * tb * tb)
             if self.settings.collision_floor:
-                # nodes 2.. never below where this pair's bounds have been since it came inside its margin
+                # nodes 2.. never below where this pair's bounds have been since it came inside its margin (the
+                # braking allowance of that first step included)
                 if k in floors:
                     bounds[2:, i] = np.maximum(bounds[2:, i], min(floors[k], eps[i]))
                 self._pair_floor[k] = float(bounds[2:, i].min()) if self.N >= 2 else float(bounds[-1, i])
