@@ -2,5 +2,5 @@
 model:
   n_holes: 5          # a hole-id conditioning token beside x0 and the target pose
 train:
-  steps: 12000
+  steps: 20000
   threads: 1          # the result is deterministic given the seed and the thread count
