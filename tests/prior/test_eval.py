@@ -128,3 +128,31 @@ def test_validation_split_queries(tmp_path):
     assert r["planner"] is None and r["prior_reference"] is None
     assert r["by_source"]["fresh"] is None and r["by_source"]["val"]["n_paths"] == 8
     assert r["baseline"]["by_source"]["val"]["n_paths"] == 1
+
+def test_a_refined_candidate_ends_exact_with_its_roll_inside_the_limits():
+    """refine_candidate pins the start, makes the end the exact pre-contact pose, and moves the last joint (the
+    tool's free roll: the tip lies on its axis) ROLL_MARGIN inside its limits, blended along the path; the tip's
+    pose at the end is the target's whatever the roll (the IK, roll-free, may move that joint anywhere: from 0.3 it
+    went to -2.40 here)."""
+    from deburr.models.robot import Q_HOME, build_robot
+    from deburr.models.scene import load_scene
+    from deburr.planning.ik import pose_errors, precontact_pose, solve_ik
+    from deburr.prior.sampler import ROLL_MARGIN, refine_candidate
+
+    robot = build_robot()
+    hole = load_scene("workpiece").holes[0]
+    target = precontact_pose(hole, 0.03)
+    q_goal, ok = solve_ik(robot, target, np.asarray(Q_HOME, float))
+    assert ok
+    q_rest = np.asarray(Q_HOME, float)
+    for q7 in (robot.q_upper[6] - 0.01, robot.q_lower[6] + 0.2, 0.3):
+        end = q_goal.copy()
+        end[6] = q7  # the same tip pose: only the roll differs
+        path = np.linspace(q_rest, end, 16) + 1e-3  # a sample slightly off at both ends
+        q = refine_candidate(robot, path, q_rest, target)
+        np.testing.assert_allclose(q[0], q_rest, atol=1e-12)
+        e_pos, e_axis, _ = pose_errors(robot, q[-1], target)
+        assert e_pos < 1e-4 and e_axis < 1e-3
+        margin = min(q[-1, 6] - robot.q_lower[6], robot.q_upper[6] - q[-1, 6])
+        assert margin >= ROLL_MARGIN - 1e-9
+        assert np.all(np.abs(np.diff(q, axis=0)) < 0.5)  # blended, no jump

@@ -113,15 +113,27 @@ def pin_start(q: np.ndarray, q0: np.ndarray) -> np.ndarray:
     return q + np.linspace(1.0, 0.0, len(q))[:, None] * (q0 - q[0])
 
 
+# [rad] the end of a refined candidate keeps the last joint this far from its limits: the tool's roll about its axis
+# is free (the tip lies on the axis of joint 7), and the contact phases that follow move joint 7 with the rest of the
+# wrist. Ending at a limit, the descent of Scenario 3's hole 3 drifted 10-19 mm off its axis (every usable
+# candidate of the prior there ended within 0.013 rad of joint 7's limit)
+ROLL_MARGIN = 0.5
+
+
 def refine_candidate(robot, q: np.ndarray, q_rest: np.ndarray, target) -> np.ndarray:
     """A sampled path made exact at both ends, keeping its shape: the start pinned to the rest state
     (:func:`pin_start`), the end moved to the IK solution nearest to the sample's own last waypoint (a local solve
-    from there, so the sample's approach strategy is kept), that correction blended in linearly."""
+    from there, so the sample's approach strategy is kept), and its last joint (the tool's free roll) brought
+    ROLL_MARGIN inside its limits where it ended closer; those corrections blended in linearly."""
     q = pin_start(np.asarray(q, dtype=float), q_rest)
     n = len(q)
     q_end, ok = solve_ik(robot, target, q[-1], max_iter=50)
-    if ok:
-        q += np.linspace(0.0, 1.0, n)[:, None] * (q_end - q[-1])
+    if not ok:
+        q_end = q[-1].copy()
+    lo, hi = robot.q_lower[-1] + ROLL_MARGIN, robot.q_upper[-1] - ROLL_MARGIN
+    if lo < hi:
+        q_end[-1] = min(max(q_end[-1], lo), hi)
+    q += np.linspace(0.0, 1.0, n)[:, None] * (q_end - q[-1])
     return q
 
 
