@@ -76,3 +76,33 @@ def test_iteration_fit_ends_a_solve_before_an_iteration_it_cannot_finish(robot):
         assert len(m.ocp.solver.getCallbacks()) == 1  # the rule's callback is gone again
     assert iters[0.0] == (3, False, 3)
     assert iters[1e9][:2] == (1, True) and iters[1e9][2] == 1
+
+
+def test_adaptive_latency_follows_the_median_step_time(robot):
+    """MPCSettings.latency_adaptive: with measured timing the step predicts as far ahead as its recent steps took (the
+    median of the last LATENCY_WINDOW, rounded up to PREDICT_STEP_S), never less than latency_s; off, or with ideal
+    timing, latency_s. Each compute() adds its own wall time to the window."""
+    from deburr.control.mpc import LATENCY_WINDOW, PREDICT_STEP_S
+
+    scene = load_scene("workpiece")
+    kw = dict(rate_hz=500.0, horizon_s=0.03, latency_s=0.002)
+    m = ForceFeedbackMPC(robot, None, MPCSettings(latency_adaptive=True, **kw), scene.start_q)
+    assert m.latency() == 0.002  # no step yet
+    m._step_s = [0.0021] * 20 + [0.050] * 5  # mostly 2.1 ms, a few stalls: the median is not moved by them
+    assert m.latency() == pytest.approx(3 * PREDICT_STEP_S)
+    m._step_s = [0.0012] * LATENCY_WINDOW  # faster than latency_s: latency_s
+    assert m.latency() == 0.002
+    m._step_s = [0.0031] * LATENCY_WINDOW
+    assert m.latency() == pytest.approx(4 * PREDICT_STEP_S)
+    m._step_s = [1.0] * LATENCY_WINDOW  # never beyond the horizon's last node
+    assert m.latency() == pytest.approx(0.03 - m.settings.dt)
+    for s in (MPCSettings(**kw), MPCSettings(latency_adaptive=True, solve_timing="ideal", **kw)):
+        other = ForceFeedbackMPC(robot, None, s, scene.start_q)
+        other._step_s = [0.0031] * LATENCY_WINDOW
+        assert other.latency() == 0.002
+    # compute() keeps the window: a non-finite measurement returns at once, and still counts
+    m._step_s = []
+    for _ in range(LATENCY_WINDOW + 3):
+        out = m.compute(0.0, np.full(7, np.nan), np.zeros(7), np.zeros(3), None)
+        assert out.plan is None
+    assert len(m._step_s) == LATENCY_WINDOW and max(m._step_s) < 0.01

@@ -75,6 +75,7 @@ DESCENT_DAMPING = 0.05  # [m] damping of the tip Jacobian's least-squares invers
 ANCHOR_SPEED_SHARE = 0.5
 # [s] step of the latency prediction: the loop commands one torque per millisecond (1 kHz interpolation)
 PREDICT_STEP_S = 1e-3
+LATENCY_WINDOW = 25  # [steps] MPCSettings.latency_adaptive: the steps whose median wall time sets the latency
 # mu_c of the friction cone = this factor times the friction coefficient the controller is told (the paper's 0.6)
 CONE_SAFETY_FACTOR = 0.8
 
@@ -149,6 +150,11 @@ class MPCSettings:
     # under the torques already committed (the plan running), and its plan starts there (the loop applies it then, or
     # when it is ready if later). 0: off, the plan starts at the measurement. Scenario 2 (one period): README, "Latency"
     latency_s: float = 0.0
+    # measured timing: the latency compensation predicts to where the plan will start, the median wall time of the
+    # last LATENCY_WINDOW controller steps rounded up to PREDICT_STEP_S (at least latency_s), instead of latency_s
+    # alone: on a host where most steps take 2-3 ms a plan predicted 2 ms ahead reached the motors 1 ms later than its
+    # prediction (README, "Latency that follows the step time"). False: latency_s
+    latency_adaptive: bool = False
     solve_timing: str = "measured"  # "measured": a plan reaches the motors after its solve time; "ideal": at once
     # [-] share of the MPC period the whole controller step may use: the solver stops at what the step has left of it
     # when it starts (at least MIN_SOLVE_SHARE of the period); 0: no budget. Measured timing only (budget_s)
@@ -355,6 +361,8 @@ class ForceFeedbackMPC:
         self._no_weights = np.zeros((0, len(WEIGHT_COLUMNS)))
         self._predict_ctx = None  # Python path: the node context of predict
         self.predicted_steps = 0  # steps solved from the predicted state (latency_s)
+        self._step_s: list[float] = []  # wall time [s] of the last LATENCY_WINDOW steps (latency_adaptive)
+        self.latency_used: dict[float, int] = {}  # latency [s] -> steps predicted that far (latency_adaptive)
 
     # ------------------------------------------------------------------------------------------
     def select_pairs(self, q: np.ndarray, hole: str | None, t: float | None = None) -> list[int | None]:
@@ -722,12 +730,33 @@ class ForceFeedbackMPC:
         it, a plan that reaches the motors a node late never applies its first control, which carries the feedback
         of the measurement (README, "Latency")."""
         t_in = time.perf_counter()
+        try:
+            return self._compute(t_in, t, q, v, force_world, task)
+        finally:
+            if self.settings.latency_adaptive:
+                self._step_s = self._step_s[-(LATENCY_WINDOW - 1):] + [time.perf_counter() - t_in]
+
+    def latency(self) -> float:
+        """[s] How far ahead of its measurement the next step solves: ``latency_s``, or with ``latency_adaptive`` (and
+        measured timing) the median wall time of the last LATENCY_WINDOW steps rounded up to PREDICT_STEP_S if that is
+        longer (kept below the horizon)."""
+        s = self.settings
+        if not s.latency_adaptive or s.solve_timing != "measured" or not self._step_s:
+            return s.latency_s
+        k = math.ceil(float(np.median(self._step_s)) / PREDICT_STEP_S - 1e-9)
+        return min(max(s.latency_s, k * PREDICT_STEP_S), s.horizon_s - s.dt)
+
+    def _compute(self, t_in: float, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray,
+                 task) -> StepOutput:
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(np.isfinite(force_world))):
             return StepOutput(None, None, "non-finite measurement")
-        U = self._committed(t, t + self.settings.latency_s) if self.settings.latency_s > 0 else None
+        lat = self.latency()
+        U = self._committed(t, t + lat) if lat > 0 else None
         t_meas = t
         if U is not None:
-            t = t + self.settings.latency_s
+            t = t + lat
+            if self.settings.latency_adaptive:
+                self.latency_used[lat] = self.latency_used.get(lat, 0) + 1
         refs = self._task_refs(t, q, force_world, task)
         if U is not None:
             contact = bool(refs.in_contact[0])

@@ -254,6 +254,8 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     ]
     recorder.meta["collision_slot_changes"] = getattr(mpc, "slot_changes", 0)
     recorder.meta["latency_predicted_steps"] = getattr(mpc, "predicted_steps", 0)
+    # MPCSettings.latency_adaptive: how many steps predicted how far ahead ("3 ms": 4120, ...)
+    recorder.meta["latency_steps"] = {f"{k * 1e3:g} ms": n for k, n in sorted(getattr(mpc, "latency_used", {}).items())}
     recorder.meta["seat_offsets_m"] = list(getattr(mpc, "seat_offsets", []))  # per task (MPCSettings.seat_stiffness)
     recorder.meta["rate_limited_steps"] = limiter.limited_steps
     recorder.meta["clipped_plans"] = mpc.clipped_plans
