@@ -17,6 +17,7 @@ import numpy as np
 
 from deburr.contact.soft import ContactParams
 from deburr.control.interp import TorquePlan
+from deburr.control.localise import PartLocaliser
 from deburr.models.errors import ConfigError
 from deburr.models.proximity import NearPair, PairRanker, assign_slots
 from deburr.models.robot import RobotModel
@@ -75,6 +76,7 @@ DESCENT_DAMPING = 0.05  # [m] damping of the tip Jacobian's least-squares invers
 ANCHOR_SPEED_SHARE = 0.5
 # [s] step of the latency prediction: the loop commands one torque per millisecond (1 kHz interpolation)
 PREDICT_STEP_S = 1e-3
+LOCATE_MIN_STEPS = 50  # MPCSettings.part_localisation: deburring steps a seat's mean needs to be offered
 LATENCY_WINDOW = 25  # [steps] MPCSettings.latency_adaptive: the steps whose median wall time sets the latency
 # mu_c of the friction cone = this factor times the friction coefficient the controller is told (the paper's 0.6)
 CONE_SAFETY_FACTOR = 0.8
@@ -146,6 +148,12 @@ class MPCSettings:
     # force).
     seat_stiffness: float = 5000.0
     seat_deadband: float = 5e-4  # [m] the seat spring acts only beyond this in-plane distance from the seat
+    # Part localisation (deburr.control.localise): the tip centre averaged over each hole's deburring phase (forward
+    # kinematics of the measured joints; the tip pivots in its seat there) is offered, when that phase ends, to a fit
+    # of the workpiece's placement error (a rigid transform, from the model's seated tip centres to the measured ones),
+    # and each later task's hole is moved by the fit when that task starts, so the tip goes where the part is (README,
+    # "Part localisation"). False: the model's holes.
+    part_localisation: bool = False
     # [s] latency compensation: the step solves from the state its model predicts this far after the measurement
     # under the torques already committed (the plan running), and its plan starts there (the loop applies it then, or
     # when it is ready if later). 0: off, the plan starts at the measurement. Scenario 2 (one period): README, "Latency"
@@ -341,6 +349,10 @@ class ForceFeedbackMPC:
         self._touch_t: float | None = None  # when the measured normal force reached contact_onset_N [s]
         self._seat: tuple | None = None  # (task, tip position [m] registered as its seat), see MPCSettings.seat_stiffness
         self.seat_offsets: list[list[float]] = []  # per registered seat: its in-plane offset from the nominal one [m]
+        # MPCSettings.part_localisation: the fit, and (task given, the task solved for) of the task under way
+        self.localiser = PartLocaliser() if s.part_localisation else None
+        self._localised_task: tuple | None = None
+        self._seat_sum: list | None = None  # [task, sum of tip centres [m], steps] of the deburring under way
         self._fk_data = robot.model.createData()
         self.recovery_steps = 0  # steps with a pair inside its margin at the measured q (recovery bounds)
         self._recovering = False
@@ -746,8 +758,33 @@ class ForceFeedbackMPC:
         k = math.ceil(float(np.median(self._step_s)) / PREDICT_STEP_S - 1e-9)
         return min(max(s.latency_s, k * PREDICT_STEP_S), s.horizon_s - s.dt)
 
+    def solved_task(self, task):
+        """The task the controller solves for: ``task`` with its hole moved by the part localisation's fit as it
+        stood at the task's first step (MPCSettings.part_localisation; ``task`` itself without)."""
+        if self.localiser is None or not hasattr(task, "hole"):
+            return task
+        if self._localised_task is None or self._localised_task[0] is not task:
+            self._localised_task = (task, self.localiser.corrected_task(task))
+        return self._localised_task[1]
+
+    def _locate(self, task, q: np.ndarray, refs: TaskRefs) -> None:
+        """MPCSettings.part_localisation: sum the tip centre over ``task``'s deburring phase (after the touch) and
+        offer the mean as that hole's seat once the phase is over (after at least LOCATE_MIN_STEPS steps)."""
+        acc = self._seat_sum
+        deburring = refs.phase[0] == Phase.DEBURRING and bool(refs.in_contact[0]) and self._touch_t is not None
+        if acc is not None and (acc[0] is not task or not deburring):
+            if acc[2] >= LOCATE_MIN_STEPS:
+                self.localiser.observe(acc[0].hole.name, acc[0].seat, acc[1] / acc[2])
+            acc = self._seat_sum = None
+        if deburring:
+            if acc is None:
+                acc = self._seat_sum = [task, np.zeros(3), 0]
+            acc[1] = acc[1] + self.robot.tip_pose(q, self._fk_data).translation
+            acc[2] += 1
+
     def _compute(self, t_in: float, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray,
                  task) -> StepOutput:
+        given, task = task, self.solved_task(task)
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(np.isfinite(force_world))):
             return StepOutput(None, None, "non-finite measurement")
         lat = self.latency()
@@ -765,6 +802,8 @@ class ForceFeedbackMPC:
             force_world = (x[14:] * np.asarray(task.n, float) if self.m == 1 else x[14:]) if contact else np.zeros(3)
             self.predicted_steps += 1
         force_world = self._seat_spring(q, force_world, task, refs)  # at the state the step solves from
+        if self.localiser is not None:
+            self._locate(given, q, refs)
         if self.ranker is not None:
             self.select_pairs(q, task.hole.name, t)
         if self._native_step is not None:

@@ -198,7 +198,8 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
             hold.engage(q_good, t, limiter.prev)
         tau = limiter(plan.torque(t) if plan is not None else hold.torque(q_good, v_good, t))
         # -- record (state of this step, before it advances) ----------------------------------
-        ref = task.at(t)
+        # the references the controller tracks (with MPCSettings.part_localisation, of the hole where it found the part)
+        ref = (mpc.solved_task(task) if hasattr(mpc, "solved_task") else task).at(t)
         if step % clearance_every == 0:
             clearance, *clearance_pair = world.min_clearance(clearance_cutoff)
             if clearance < min_clear[hi][0]:
@@ -257,6 +258,8 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     # MPCSettings.latency_adaptive: how many steps predicted how far ahead ("3 ms": 4120, ...)
     recorder.meta["latency_steps"] = {f"{k * 1e3:g} ms": n for k, n in sorted(getattr(mpc, "latency_used", {}).items())}
     recorder.meta["seat_offsets_m"] = list(getattr(mpc, "seat_offsets", []))  # per task (MPCSettings.seat_stiffness)
+    loc = getattr(mpc, "localiser", None)  # MPCSettings.part_localisation: each seat offered, and the fit after it
+    recorder.meta["part_localisation"] = [dict(e) for e in loc.log] if loc is not None else []
     recorder.meta["rate_limited_steps"] = limiter.limited_steps
     recorder.meta["clipped_plans"] = mpc.clipped_plans
     if getattr(mpc, "settings", None) is not None and getattr(mpc.settings, "friction_cone", False):

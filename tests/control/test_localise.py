@@ -1,0 +1,137 @@
+"""Part localisation (deburr.control.localise): the workpiece's placement error fitted from the seats found, and the
+controller moving later holes by it (MPCSettings.part_localisation)."""
+
+import math
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from deburr.control.localise import PartLocaliser, rigid_fit
+from deburr.control.mpc import ForceFeedbackMPC, MPCSettings
+from deburr.models.geometry import build_collision_model
+from deburr.models.scene import load_scene
+from deburr.ocp.phases import Phase
+from deburr.planning.passes import seated_posture
+from deburr.scenarios.scenario2 import load_motions, shipped_motions
+from deburr.task.timeline import HoleTask, TaskTiming
+
+# the part's placement error: 1.5 deg about the vertical and a little about x and y, about the holes' centroid
+# (CENTROID), then a shift; as x_real = R_TRUE x + P_TRUE
+R_TRUE = pin.exp3(np.array([0.0, 0.0, math.radians(1.5)])) @ pin.exp3(np.array([0.003, -0.002, 0.0]))
+CENTROID = np.mean([h.center for h in load_scene("workpiece").holes], axis=0)
+P_TRUE = CENTROID - R_TRUE @ CENTROID + np.array([0.002, -0.0015, 0.001])
+
+
+@pytest.fixture(scope="module")
+def workpiece(robot):
+    scene = load_scene("workpiece")
+    return scene, build_collision_model(robot, scene, tip_plates=True)
+
+
+def _seats(robot, scene):
+    """(name, model's seated tip centre, where the moved part puts it) of every hole of the workpiece."""
+    r = robot.tool.tip_radius
+    return [(h.name, h.seated_tip_center(r), R_TRUE @ h.seated_tip_center(r) + P_TRUE) for h in scene.holes]
+
+
+def test_rigid_fit_recovers_a_placement_and_falls_back_to_the_mean_offset(robot, workpiece):
+    scene, _ = workpiece
+    seats = _seats(robot, scene)
+    a, b = np.array([s[1] for s in seats]), np.array([s[2] for s in seats])
+    R, p = rigid_fit(a[:3], b[:3])
+    np.testing.assert_allclose(R, R_TRUE, atol=1e-9)
+    np.testing.assert_allclose(p, P_TRUE, atol=1e-9)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    # one or two seats: the mean offset
+    R2, p2 = rigid_fit(a[:2], b[:2])
+    np.testing.assert_array_equal(R2, np.eye(3))
+    np.testing.assert_allclose(p2, (b[:2] - a[:2]).mean(axis=0))
+    # three seats on a line: no rotation is fitted
+    line = a[0] + np.outer([0.0, 0.05, 0.1], [1.0, 0.0, 0.0])
+    R3, p3 = rigid_fit(line, line + [0.001, 0.0, 0.0])
+    np.testing.assert_array_equal(R3, np.eye(3))
+    np.testing.assert_allclose(p3, [0.001, 0.0, 0.0], atol=1e-15)
+    R0, p0 = rigid_fit(np.zeros((0, 3)), np.zeros((0, 3)))
+    np.testing.assert_array_equal(R0, np.eye(3))
+    with pytest.raises(ValueError):
+        rigid_fit(a[:3], b[:2])
+
+
+def test_the_localiser_leaves_out_a_seat_that_misses_the_fit_and_refuses_a_far_one(robot, workpiece):
+    scene, _ = workpiece
+    seats = _seats(robot, scene)
+    loc = PartLocaliser()
+    for name, a, b in seats[:4]:
+        assert loc.observe(name, a, b)
+    # the fifth "seat" is the tip on the plate 7 mm beside the countersink: within the offset gate, off the fit
+    name, a, b = seats[4]
+    assert loc.observe(name, a, b + np.array([0.007, 0.0, 0.0]))
+    assert loc.used == [s[0] for s in seats[:4]]
+    np.testing.assert_allclose(loc.R, R_TRUE, atol=1e-9)
+    np.testing.assert_allclose(loc.p, P_TRUE, atol=1e-9)
+    # farther than max_offset_m from its model: not taken
+    assert not loc.observe("hole9", a, a + np.array([0.0, 0.02, 0.0]))
+    assert not loc.log[-1]["taken"] and loc.log[-2]["taken"]
+    # a hole seen again replaces its seat
+    loc.observe(name, a, b)
+    assert sorted(loc.used) == sorted(s[0] for s in seats)
+
+
+def test_a_corrected_task_puts_its_seat_where_the_fit_puts_the_part(robot, workpiece):
+    scene, _ = workpiece
+    q = np.array(scene.start_q, dtype=float)
+    task = HoleTask(scene.holes[2], robot.tool.tip_radius, np.array([q, q]), np.array([0.0, 1.0]), TaskTiming(),
+                    tool_x=np.array([1.0, 0.0, 0.0]))
+    loc = PartLocaliser()
+    assert loc.corrected_task(task) is task  # nothing known yet
+    for name, a, b in _seats(robot, scene)[:3]:
+        loc.observe(name, a, b)
+    moved = loc.corrected_task(task)
+    np.testing.assert_allclose(moved.seat, R_TRUE @ task.seat + P_TRUE, atol=1e-12)
+    np.testing.assert_allclose(moved.n, R_TRUE @ task.n, atol=1e-12)
+    np.testing.assert_allclose(moved.R0, R_TRUE @ task.R0, atol=1e-9)
+    assert moved.hole.name == task.hole.name and moved.t0 == task.t0
+    np.testing.assert_array_equal(moved.q_path, task.q_path)
+
+
+def test_the_controller_learns_the_part_from_a_seat_and_moves_the_next_task(robot, workpiece):
+    """Seated at hole 1 with the part 2 mm off along e1 (the tip where the moved part puts the seat): the tip centre
+    over the deburring steps is offered as the seat once the phase is over, and the localiser takes it; the next task's
+    hole is moved by that offset from its first step on, while the task under way keeps its own."""
+    from deburr.control.mpc import LOCATE_MIN_STEPS
+
+    scene, cm = workpiece
+    motions = load_motions(shipped_motions(), scene, np.array(scene.start_q))
+    hole = scene.holes[0]
+    qs = seated_posture(robot, hole, motions[0]["q"][-1], TaskTiming().standoff)
+    task = HoleTask(hole, robot.tool.tip_radius, np.array([qs, qs]), np.array([0.0, 1.0]), TaskTiming())
+    J = robot.tip_jacobian(qs)[:3]
+    q1 = qs + np.linalg.pinv(J) @ (2e-3 * task.e1)
+    tip = robot.tip_pose(q1).translation
+    t_deb = task.t0 + task.bounds[Phase.DEBURRING]
+    kw = dict(rate_hz=500.0, horizon_s=0.03, max_qp_iters=25, solve_timing="ideal", solve_budget=0.0)
+    off = ForceFeedbackMPC(robot, cm, MPCSettings(**kw), qs)
+    assert off.localiser is None and off.solved_task(task) is task
+    mpc = ForceFeedbackMPC(robot, cm, MPCSettings(part_localisation=True, **kw), qs)
+    mpc._touch_t = t_deb - 1.0
+    f, v = 30.0 * task.n, np.zeros(7)
+    for k in range(LOCATE_MIN_STEPS):
+        mpc.compute(t_deb + 0.1 + k * mpc.settings.period, q1, v, f, task)
+    assert mpc.localiser.log == []  # nothing offered while the passes go on
+    mpc.compute(task.t0 + task.bounds[Phase.RETRACT] + 1.2, q1, v, np.zeros(3), task)  # the retract, force off
+    assert [e["taken"] for e in mpc.localiser.log] == [True]
+    np.testing.assert_allclose(mpc.localiser.p, tip - task.seat, atol=1e-12)
+    assert mpc.solved_task(task) is task  # the task under way keeps the hole it started with
+    nxt = HoleTask(scene.holes[3], robot.tool.tip_radius, np.array([qs, qs]), np.array([0.0, 1.0]), TaskTiming(),
+                   t0=task.duration)
+    moved = mpc.solved_task(nxt)
+    np.testing.assert_allclose(moved.seat, nxt.seat + (tip - task.seat), atol=1e-12)
+    assert mpc.solved_task(nxt) is moved  # fixed for the rest of that task
+    # a deburring cut shorter than LOCATE_MIN_STEPS offers nothing
+    short = ForceFeedbackMPC(robot, cm, MPCSettings(part_localisation=True, **kw), qs)
+    short._touch_t = t_deb - 1.0
+    for k in range(3):
+        short.compute(t_deb + 0.1 + k * short.settings.period, q1, v, f, task)
+    short.compute(task.t0 + task.bounds[Phase.RETRACT] + 1.2, q1, v, np.zeros(3), task)
+    assert short.localiser.log == []
