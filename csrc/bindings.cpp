@@ -157,6 +157,8 @@ BOOST_PYTHON_MODULE(_native) {
       .def("add_slots", &CollisionSet::add_slots, bp::args("self", "n"))
       .def("set_slot", &CollisionSet::set_slot, bp::args("self", "slot", "pair_index", "robot_geom", "robot_first"))
       .def("clear_slot", &CollisionSet::clear_slot, bp::args("self", "slot"))
+      .def("set_placement", &CollisionSet::set_placement, bp::args("self", "gid", "placement"),
+           "Move scene solid gid (a geometry of the universe) to placement (pinocchio.SE3) in the set's copy.")
       .def("slot", &collision_slot, bp::args("self", "slot"))
       .def("__len__", &CollisionSet::size);
 

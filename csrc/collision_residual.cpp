@@ -53,6 +53,10 @@ class SignedDistanceResidual : public crocoddyl::ResidualModelAbstractTpl<double
     }
     for (std::size_t j = 0; j < collision_->pairs.size(); ++j) {
       const CollisionSet::Pair& pr = collision_->pairs[j];
+      // the scene side where the set holds it now (CollisionSet::set_placement moves a scene solid)
+      const pinocchio::CollisionPair& cp = gm.collisionPairs[pr.pair_index];
+      const std::size_t sg = pr.robot_first ? cp.second : cp.first;
+      d->gd.oMg[sg] = gm.geometryObjects[sg].placement;
       const coal::DistanceResult& res = pinocchio::computeDistance(gm, d->gd, pr.pair_index);
       d->r[static_cast<long>(j)] = res.min_distance;
       const Vector3d n12 = res.normal;

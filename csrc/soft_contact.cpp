@@ -83,6 +83,13 @@ CollisionSet::Pair CollisionSet::make_pair(std::size_t pair_index, std::size_t r
   return Pair{pair_index, robot_geom, robot_first, geom_model.geometryObjects[robot_geom].parentJoint, true};
 }
 
+void CollisionSet::set_placement(std::size_t gid, const pinocchio::SE3& M) {
+  if (gid >= geom_model.geometryObjects.size()) throw std::invalid_argument("set_placement: geometry index out of range");
+  if (geom_model.geometryObjects[gid].parentJoint != 0)
+    throw std::invalid_argument("set_placement: only scene solids (hanging from the universe) move");
+  geom_model.geometryObjects[gid].placement = M;
+}
+
 void CollisionSet::update_robot_geoms() {
   robot_geoms.clear();
   for (const Pair& p : pairs)

@@ -92,6 +92,8 @@ struct CollisionSet {
   // a joint; scene solids hang from the universe); returns whether the slot changed
   bool assign_slot(std::size_t slot, std::size_t pair_index);
   void clear_slot(std::size_t slot);
+  // moves scene solid gid (a geometry hanging from the universe) to placement M in the set's copy of the model
+  void set_placement(std::size_t gid, const pinocchio::SE3& M);
   std::size_t size() const { return pairs.size(); }
 
   pinocchio::GeometryModel geom_model;

@@ -10,6 +10,7 @@ import pytest
 from deburr.control.localise import PartLocaliser, rigid_fit
 from deburr.control.mpc import ForceFeedbackMPC, MPCSettings
 from deburr.models.geometry import build_collision_model
+from deburr.models.proximity import PairRanker
 from deburr.models.scene import load_scene
 from deburr.ocp.phases import Phase
 from deburr.planning.passes import seated_posture
@@ -135,3 +136,51 @@ def test_the_controller_learns_the_part_from_a_seat_and_moves_the_next_task(robo
         short.compute(t_deb + 0.1 + k * short.settings.period, q1, v, f, task)
     short.compute(task.t0 + task.bounds[Phase.RETRACT] + 1.2, q1, v, np.zeros(3), task)
     assert short.localiser.log == []
+
+
+def test_moving_the_scene_moves_every_copy_of_the_collision_model(robot):
+    """ForceFeedbackMPC.move_scene: after the move the pair ranking, the Python collision constraint and the native
+    collision sets all see the solids where a collision model built from the moved scene has them (the table stays);
+    the identity puts them back."""
+    scene = load_scene("workpiece")
+    cm = build_collision_model(robot, scene, tip_plates=True)
+    motions = load_motions(shipped_motions(), scene, np.array(scene.start_q))
+    q = np.asarray(motions[2]["q"][-1], dtype=float)  # hole 3's pre-contact posture, near its plates and the ribs
+    hole = scene.holes[2].name
+    kw = dict(rate_hz=500.0, horizon_s=0.03, n_nodes=10, max_qp_iters=25, collision="wholebody")
+    mpc = ForceFeedbackMPC(robot, cm, MPCSettings(**kw), q)
+    assert mpc.ocp.native_models is not None  # the native and the Python node models are both there
+    # the expectation: a second model of the scene, every solid but the table moved rigidly
+    ref = build_collision_model(robot, scene, tip_plates=True)
+    T = pin.SE3(R_TRUE, P_TRUE)
+    for go in ref.geom_model.geometryObjects:
+        if go.parentJoint == 0 and go.name != "table":
+            go.placement = T * go.placement
+    moved = PairRanker(robot, ref, mpc.settings.collision_activation)
+    before = {p.pair_index: p.distance for p in mpc.ranker.rank(q[None], hole, 8)}
+    x, u = np.concatenate([q, np.zeros(7), np.zeros(3)]), np.zeros(7)
+
+    def g(model):
+        data = model.createData()
+        model.calc(data, x, u)
+        return np.array(data.g, dtype=float)
+
+    mpc.move_scene(R_TRUE, P_TRUE)
+    near = mpc.ranker.rank(q[None], hole, 8)
+    expect = {p.pair_index: p.distance for p in moved.rank(q[None], hole, 8)}
+    assert near and {p.pair_index: p.distance for p in near} == pytest.approx(expect, abs=1e-9)
+    assert any(abs(before.get(k, np.inf) - d) > 1e-4 for k, d in expect.items())
+    # the native collision sets: each slot's row is the pair's distance in the rigidly moved model
+    mpc.select_pairs(q, hole, 0.0)
+    slots = [k for k in mpc.ocp.collision_slots() if k is not None]
+    data, gd = robot.model.createData(), pin.GeometryData(ref.geom_model)
+    pin.updateGeometryPlacements(robot.model, data, ref.geom_model, gd, q)
+    expect_g = [pin.computeDistance(ref.geom_model, gd, k).min_distance for k in slots]
+    nat = g(mpc.ocp.native_models[0])
+    np.testing.assert_allclose(nat[-len(slots):], expect_g, atol=1e-9)
+    mpc.move_scene(np.eye(3), np.zeros(3))
+    back = {p.pair_index: p.distance for p in mpc.ranker.rank(q[None], hole, 8)}
+    assert back == pytest.approx(before, abs=1e-12)
+    assert np.abs(g(mpc.ocp.native_models[0])[-len(slots):] - nat[-len(slots):]).max() > 1e-4
+    table = [gid for gid, go in enumerate(cm.geom_model.geometryObjects) if go.name == "table"]
+    assert all(gid not in mpc._scene_placements for gid in table)

@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import pinocchio as pin
 
 from deburr.contact.soft import ContactParams
 from deburr.control.interp import TorquePlan
@@ -151,8 +152,9 @@ class MPCSettings:
     # Part localisation (deburr.control.localise): the tip centre averaged over each hole's deburring phase (forward
     # kinematics of the measured joints; the tip pivots in its seat there) is offered, when that phase ends, to a fit
     # of the workpiece's placement error (a rigid transform, from the model's seated tip centres to the measured ones),
-    # and each later task's hole is moved by the fit when that task starts, so the tip goes where the part is (README,
-    # "Part localisation"). False: the model's holes.
+    # and each later task's hole, and every solid of the controller's collision model but the table, is moved by the
+    # fit when that task starts (ForceFeedbackMPC.move_scene), so the tip goes where the part is (README, "Part
+    # localisation"). False: the model's holes.
     part_localisation: bool = False
     # [s] latency compensation: the step solves from the state its model predicts this far after the measurement
     # under the torques already committed (the plan running), and its plan starts there (the loop applies it then, or
@@ -329,6 +331,8 @@ class ForceFeedbackMPC:
         )
         x0 = np.concatenate([q0, np.zeros(7), np.zeros(self.m)])
         self.ocp = build_ocp(robot, collision_model, cfg, x0)
+        self._collision_model = collision_model
+        self._scene_placements: dict | None = None  # scene solid -> its placement as built (move_scene)
         self.N = s.n_nodes
         self._last: tuple[float, SolveResult] | None = None  # the last accepted solve (the next warm start)
         self._last_duals: list | None = None  # its ADMM duals (Python path)
@@ -765,7 +769,32 @@ class ForceFeedbackMPC:
             return task
         if self._localised_task is None or self._localised_task[0] is not task:
             self._localised_task = (task, self.localiser.corrected_task(task))
+            if self.localiser.used:  # the collision model's solids go with the holes
+                self.move_scene(self.localiser.R, self.localiser.p)
         return self._localised_task[1]
+
+    def move_scene(self, R: np.ndarray, p: np.ndarray) -> None:
+        """Place every scene solid of the controller's collision model but the table at x -> R x + p of where it
+        was built (the part localisation's fit; the table stays, as in Scene.transformed): in the model the pair
+        ranking and the Python constraints read, and in the native collision sets' copies. The identity puts them
+        back."""
+        cm = self._collision_model
+        if cm is None:
+            return
+        gm = cm.geom_model
+        if self._scene_placements is None:
+            solids = getattr(cm, "solids", {})
+            self._scene_placements = {gid: pin.SE3(go.placement) for gid, go in enumerate(gm.geometryObjects)
+                                      if go.parentJoint == 0 and getattr(solids.get(go.name), "role", "") != "table"}
+        T = pin.SE3(np.asarray(R, dtype=float), np.asarray(p, dtype=float))
+        sets = getattr(self.ocp, "_collision_sets", [])
+        for gid, M0 in self._scene_placements.items():
+            M = T * M0
+            gm.geometryObjects[gid].placement = M
+            for cs in sets:
+                cs.set_placement(gid, M)
+        if self.ranker is not None:
+            self.ranker.refresh_scene()
 
     def _locate(self, task, q: np.ndarray, refs: TaskRefs) -> None:
         """MPCSettings.part_localisation: sum the tip centre over ``task``'s deburring phase (after the touch) and

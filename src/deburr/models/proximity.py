@@ -60,6 +60,7 @@ class PairRanker:
         self._c = np.zeros((n, 3))  # scene: bounding-sphere centre, or plane point
         self._nrm = np.zeros((n, 3))  # plane normal (occupied side behind it)
         self._sr = np.zeros(n)  # scene bounding radius
+        self._scene_gid = np.zeros(n, dtype=int)  # geometry index of each pair's scene side
         self.robot_names, self.scene_names, self.hole_of = [], [], []
         for k in range(n):
             ga, first = robot_side(gm, k)
@@ -67,12 +68,10 @@ class PairRanker:
             gb = int(cp.second if first else cp.first)
             go = gm.geometryObjects[gb]
             self._pr[k] = local[ga]
+            self._scene_gid[k] = gb
             if type(go.geometry).__name__ == "Halfspace":
                 self._is_plane[k] = True
-                self._c[k] = go.placement.translation
-                self._nrm[k] = go.placement.rotation @ np.asarray(go.geometry.n, dtype=float)
             else:
-                self._c[k] = go.placement.translation
                 self._sr[k] = self._bound_radius(go.geometry)
             self.robot_names.append(gm.geometryObjects[ga].name)
             self.scene_names.append(go.name)
@@ -86,11 +85,10 @@ class PairRanker:
         part = [f"plate:{h}" if h else s for h, s in zip(self.hole_of, self.scene_names)]
         self.group = [(r, g) for r, g in zip(self.robot_names, part)]
         self._hole_of = np.array(self.hole_of)
-        for gid, go in enumerate(gm.geometryObjects):  # the scene solids do not move
-            if go.parentJoint == 0:
-                self.gdata.oMg[gid] = go.placement
         self._pass = None  # the native distance pass (attach_native), else the Python loop of rank
+        self._pass_cls = None
         self.n_pairs = n
+        self.refresh_scene()
         self.last_exact = 0  # pairs whose exact distance the last rank computed
         # exact distance [m] at the first ranked configuration (the measured one) of the pairs whose bound there was
         # below the activation distance (any other pair is at least that far)
@@ -109,10 +107,26 @@ class PairRanker:
             return float(np.hypot(shape.radius, shape.halfLength))
         raise ConfigError(f"no bounding sphere for a {name} collision shape")
 
+    def refresh_scene(self) -> None:
+        """Read the scene solids' placements from the model again (bounding-sphere centres, plane points and
+        normals; the native pass rebuilt from them): after the solids moved (ForceFeedbackMPC.move_scene)."""
+        gm = self.gm
+        for k in range(self.n_pairs):
+            go = gm.geometryObjects[int(self._scene_gid[k])]
+            self._c[k] = go.placement.translation
+            if self._is_plane[k]:
+                self._nrm[k] = go.placement.rotation @ np.asarray(go.geometry.n, dtype=float)
+        for gid, go in enumerate(gm.geometryObjects):  # the scene solids, fixed between moves
+            if go.parentJoint == 0:
+                self.gdata.oMg[gid] = go.placement
+        if self._pass_cls is not None:
+            self.attach_native(self._pass_cls)
+
     def attach_native(self, pass_cls) -> None:
         """Run the distance pass of :meth:`rank` (bounds, then coal for the near pairs) in one native call:
         ``pass_cls`` is the compiled ``PairDistancePass``. The Python loop stays the reference (the tests hold the
         two equal); the ranking's choice (groups, nearest first) stays here."""
+        self._pass_cls = pass_cls
         self._pass = pass_cls(self.model, self.gm, np.array(self._robot_ids, dtype=np.int32), self._robot_radius,
                               self._pr.astype(np.int32), self._is_plane.astype(np.int32), self._c, self._nrm, self._sr)
 

@@ -166,6 +166,8 @@ class CollisionConstraint:
         for gid in self.robot_geoms:
             go = self.gm.geometryObjects[gid]
             gdata.oMg[gid] = d.oMi[go.parentJoint] * go.placement
+        for e in self.pairs:  # the scene side where the model holds it now (ForceFeedbackMPC.move_scene)
+            gdata.oMg[e[4]] = self.gm.geometryObjects[e[4]].placement
         return store, gdata
 
     def calc(self, ctx):
