@@ -787,12 +787,10 @@ class ForceFeedbackMPC:
             self._scene_placements = {gid: pin.SE3(go.placement) for gid, go in enumerate(gm.geometryObjects)
                                       if go.parentJoint == 0 and getattr(solids.get(go.name), "role", "") != "table"}
         T = pin.SE3(np.asarray(R, dtype=float), np.asarray(p, dtype=float))
-        sets = getattr(self.ocp, "_collision_sets", [])
         for gid, M0 in self._scene_placements.items():
             M = T * M0
             gm.geometryObjects[gid].placement = M
-            for cs in sets:
-                cs.set_placement(gid, M)
+            self.ocp.set_scene_placement(gid, M)
         if self.ranker is not None:
             self.ranker.refresh_scene()
 

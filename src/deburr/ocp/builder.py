@@ -372,6 +372,12 @@ class OCP:
             return list(self._pending_slots[0])
         return self.collision_constraints[0].slot_pairs() if self.collision_constraints else []
 
+    def set_scene_placement(self, gid: int, placement) -> None:
+        """Scene solid ``gid`` of the collision model is now at ``placement`` (pin.SE3): the native collision sets'
+        copies follow (the Python constraints read the collision model itself)."""
+        for cs in self._collision_sets:
+            cs.set_placement(gid, placement)
+
     def set_collision_slots(self, slots, eps=None) -> None:
         """Put pairs into the assignable collision slots of every node: ``slots`` has one entry per slot, a
         pair index or None (an empty slot: a zero row with infinite bounds); ``eps`` [m] per slot (None: the
