@@ -94,6 +94,7 @@ class ComputeStall:
         if not (math.isfinite(self.t) and self.t >= 0 and math.isfinite(self.duration) and self.duration > 0):
             raise ValueError(f"a compute stall needs t >= 0 and duration > 0 [s], got {self.t!r}, {self.duration!r}")
 
+
 def _overlay(t: float, ref, task: HoleTask, f_normal: float) -> tuple[str, str]:
     """The video's text overlay: (labels, values), one line each."""
     phase = ref.phase.name.lower().replace("_", " ")
