@@ -94,6 +94,57 @@ def test_dual_warm_start_options_solve(robot, cm, dpass, dual_warm_start):
         assert out.plan is not None and np.all(np.isfinite(out.result.us))
 
 
+_THREADS_CHECK = """
+from dataclasses import replace
+import numpy as np
+from deburr.bench.replay import deburring_pass
+from deburr.control.mpc import ForceFeedbackMPC
+from deburr.models.geometry import build_collision_model
+from deburr.models.robot import build_robot
+from deburr.models.scene import load_scene
+from deburr.scenarios.config import MPC_PRESETS
+robot = build_robot()
+scene = load_scene("scenario1")
+dp = deburring_pass(robot, scene, window_s=0.1, offset_s=0.05)
+cm = build_collision_model(robot, scene)
+s = replace(MPC_PRESETS["scenario2"], contact="3d", solve_budget=0.0, collision="paper",
+            collision_pairs=dp.wall_pairs)
+q0 = dp.spline(dp.t_start)
+one = ForceFeedbackMPC(robot, cm, s, q0)
+two = ForceFeedbackMPC(robot, cm, replace(s, solver_threads=2, adaptive_rho_tolerance=10**9), q0)
+same = ForceFeedbackMPC(robot, cm, replace(s, solver_threads=2), q0)
+assert one.ocp.problem.nthreads == 1 and two.ocp.problem.nthreads == 2
+assert one.ocp.solver.adaptive_rho_tolerance == 5 and two.ocp.solver.adaptive_rho_tolerance == 10**9
+rep = dp.replay(period=0.002, n=3, seed=0)
+for i in range(3):
+    a = one.compute(float(rep.t[i]), rep.q[i], rep.v[i], rep.force_world[i], dp.task)
+    b = same.compute(float(rep.t[i]), rep.q[i], rep.v[i], rep.force_world[i], dp.task)
+    assert a.plan is not None and b.plan is not None and a.result.iters == b.result.iters
+    assert np.max(np.abs(a.result.us - b.result.us)) < 1e-8, np.max(np.abs(a.result.us - b.result.us))
+print("ok")
+"""
+
+
+def test_solver_threads_and_fixed_rho_reach_the_solver():
+    """MPCSettings.solver_threads sets the problem's threads (calc/calcDiff over the nodes in parallel: the same
+    solution as one thread), adaptive_rho_tolerance the solver's. In a fresh process: Crocoddyl turns its
+    multithreading off for good once a Python action model exists, as the other tests here build."""
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-c", _THREADS_CHECK], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]
+
+
+def test_solver_threads_are_refused_where_they_cannot_run(robot, cm, dpass):
+    for bad in ({"solver_threads": 0}, {"adaptive_rho_tolerance": 0}, {"solver_threads": 1.5}):
+        with pytest.raises(ConfigError):
+            MPCSettings(**bad)
+    s = replace(MPC_PRESETS["scenario2"], contact="3d", collision="paper", backend="python", native_step=False,
+                solver_threads=2)
+    with pytest.raises(ConfigError, match="one thread"):
+        ForceFeedbackMPC(robot, cm, s, dpass.spline(dpass.t_start))
+
+
 class _TiltedTask:
     """The deburring pass's task with another contact direction (the references unchanged)."""
 

@@ -185,11 +185,18 @@ class MPCSettings:
     # an extra backward pass per SQP iteration that changed neither the KKT residual nor the tracking; shifting the
     # duals changed nothing (the constraints are inactive while deburring); rho and eps_abs: mim-solvers' defaults
     rho_update_interval: int = 25  # [QP iterations] between QP convergence checks / rho updates
+    # [-] a check changes rho only when CSQP's estimate is this factor off (mim-solvers' default 5); very large:
+    # rho stays fixed and the checks only end converged QPs
+    adaptive_rho_tolerance: int = 5
     rho: float = 0.1  # [-] initial ADMM penalty of every solve
     eps_abs: float = 1e-4  # QP absolute tolerance
     equality_qp_initial_guess: bool = False  # start each QP from the unconstrained solution (an extra pass)
     dual_warm_start: str = "keep"  # "keep" | "shift" | "reset": the ADMM duals at the start of a step
     backend: str = "native"  # "native": C++ models | "python": the Python reference models
+    # threads of the OCP's calc/calcDiff over the nodes and of CSQP's parallel loops (Crocoddyl's OpenMP, see
+    # deburr.ocp.OCPConfig.threads). 1: one thread. More only where the cores are the controller's: on shared cores
+    # OpenMP's threads stalled solves for seconds (README, "Solver threads")
+    solver_threads: int = 1
     # with the native backend: the whole step in one native call (the default; False: the Python path, the tested
     # reference, which sets every node's references and weights from Python). Both carry the force-rate weights,
     # the friction cone's switching and the whole-body slots (tests/control/test_native_step.py holds them equal);
@@ -209,6 +216,10 @@ class MPCSettings:
             raise ConfigError(f"MPC collision_slots must be an integer >= 1, got {self.collision_slots!r}")
         if self.dual_warm_start not in ("keep", "shift", "reset"):
             raise ConfigError(f"dual_warm_start must be 'keep', 'shift' or 'reset', got {self.dual_warm_start!r}")
+        if not (isinstance(self.solver_threads, int) and 1 <= self.solver_threads <= 64):
+            raise ConfigError(f"solver_threads must be an integer in [1, 64], got {self.solver_threads!r}")
+        if not (isinstance(self.adaptive_rho_tolerance, int) and self.adaptive_rho_tolerance >= 1):
+            raise ConfigError(f"adaptive_rho_tolerance must be an integer >= 1, got {self.adaptive_rho_tolerance!r}")
         if not (isinstance(self.rho_update_interval, int) and self.rho_update_interval >= 1):
             raise ConfigError(f"rho_update_interval must be an integer >= 1, got {self.rho_update_interval!r}")
         if not (self.rho > 0 and self.eps_abs >= 0):
@@ -323,9 +334,10 @@ class ForceFeedbackMPC:
             max_sqp_iters=s.max_sqp_iters, max_qp_iters=s.max_qp_iters,
             max_solve_time=s.budget_s,
             friction_cone=s.friction_cone, friction_cone_mu=s.friction_cone_mu,
-            rho_update_interval=s.rho_update_interval, rho=s.rho, eps_abs=s.eps_abs,
+            rho_update_interval=s.rho_update_interval, adaptive_rho_tolerance=s.adaptive_rho_tolerance, rho=s.rho,
+            eps_abs=s.eps_abs,
             equality_qp_initial_guess=s.equality_qp_initial_guess, dual_warm_start=s.dual_warm_start,
-            backend=s.backend,
+            backend=s.backend, threads=s.solver_threads,
             # the build-time weights carry this controller's force rate (the per-step weights scale it the same way)
             weights=replace(DEBURRING_WEIGHTS, force_rate=s.force_rate),
         )

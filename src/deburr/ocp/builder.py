@@ -49,6 +49,9 @@ class OCPConfig:
     max_solve_time: float = float("inf")  # [s] wall-time budget of one solve (the solver stops when reached)
     # CSQP's ADMM: it checks QP convergence (and may update rho) every rho_update_interval QP iterations
     rho_update_interval: int = 25
+    # CSQP changes rho at such a check only when its estimate differs from rho by more than this factor
+    # (mim-solvers' default 5); a very large value keeps rho fixed, so that the checks only end converged QPs
+    adaptive_rho_tolerance: int = 5
     rho: float = 0.1  # [-] ADMM penalty every solve starts from (mim-solvers' default 0.1)
     equality_qp_initial_guess: bool = True  # start each QP from the unconstrained LQR solution (an extra pass)
     # ADMM duals at the start of a controller step: "keep" (the solver's default: the last QP's, unshifted),
@@ -59,6 +62,8 @@ class OCPConfig:
     friction_cone: bool = False
     friction_cone_mu: float = 0.48  # [-] mu_c: the world's 0.6 times a safety factor 0.8
     friction_cone_faces: int = 8
+    # threads of the problem's calc/calcDiff and of CSQP's parallel loops (Crocoddyl's OpenMP; 1: none)
+    threads: int = 1
 
     def __post_init__(self) -> None:
         if self.contact not in ("1d", "3d"):
@@ -67,7 +72,7 @@ class OCPConfig:
             raise ConfigError(f"OCPConfig.dt must be in (0, 1] [s], got {self.dt!r}")
         if not (isinstance(self.n_nodes, int) and 1 <= self.n_nodes <= 1000):
             raise ConfigError(f"OCPConfig.n_nodes must be an integer in [1, 1000], got {self.n_nodes!r}")
-        for name in ("max_sqp_iters", "max_qp_iters", "rho_update_interval"):
+        for name in ("max_sqp_iters", "max_qp_iters", "rho_update_interval", "threads", "adaptive_rho_tolerance"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ConfigError(f"OCPConfig.{name} must be an integer >= 1, got {v!r}")
@@ -219,9 +224,14 @@ class OCP:
             self.problem = crocoddyl.ShootingProblem(x0, self.native_models[:-1], self.native_models[-1])
         else:
             self.problem = crocoddyl.ShootingProblem(x0, running, self.terminal_model)
-        # One thread for calc/calcDiff and CSQP's backward pass: Crocoddyl's default (2 here) runs OpenMP
-        # regions whose threads stalled solves for seconds when the cores were shared (measured).
-        self.problem.nthreads = 1
+        # One thread by default for calc/calcDiff and CSQP's backward pass: Crocoddyl's default (2 here) runs OpenMP
+        # regions whose threads stalled solves for seconds when the cores were shared (measured). MPCSettings'
+        # solver_threads sets more where the cores are the controller's.
+        self.problem.nthreads = config.threads
+        if self.problem.nthreads != config.threads:
+            raise ConfigError(f"OCPConfig.threads = {config.threads}: Crocoddyl runs this problem on one thread (its "
+                              "multithreading is off for good in a process once a Python action model exists in "
+                              "it: the Python backend, or any Python-backend OCP built before)")
         self.solver = mim_solvers.SolverCSQP(self.problem)
         self.solver.max_qp_iters = config.max_qp_iters
         self.solver.termination_tolerance = config.termination_tolerance
@@ -229,6 +239,7 @@ class OCP:
         self.solver.eps_rel = config.eps_rel
         self.solver.max_solve_time = config.max_solve_time
         self.solver.rho_update_interval = config.rho_update_interval
+        self.solver.adaptive_rho_tolerance = config.adaptive_rho_tolerance
         self.solver.equality_qp_initial_guess = config.equality_qp_initial_guess
         self._set_rho(config.rho)
         self.solver.with_callbacks = False
