@@ -96,6 +96,45 @@ def test_a_corrected_task_puts_its_seat_where_the_fit_puts_the_part(robot, workp
     np.testing.assert_array_equal(moved.q_path, task.q_path)
 
 
+def _moved_pose(robot, q):
+    T = robot.tip_pose(q)
+    return R_TRUE @ T.translation + P_TRUE, R_TRUE @ T.rotation[:, 2]
+
+
+def test_a_corrected_task_moves_its_joint_references_with_the_part(robot, workpiece):
+    """With the robot, the corrected task's seated posture and every posture of its passes' joint path put the tip
+    centre and the tool axis where the fit moves them (1e-8 m, 1e-8 rad), with a joint move of the order of the fit's
+    (not a jump to another posture), and the approach ends at such a posture while its start stays where it was (the
+    arm is there)."""
+    scene, _ = workpiece
+    motions = load_motions(shipped_motions(), scene, np.array(scene.start_q))
+    hole = scene.holes[2]
+    q_pre = motions[2]["q"][-1]
+    qs = seated_posture(robot, hole, q_pre, TaskTiming().standoff)
+    n_tilts = len(TaskTiming().tilts_deg)
+    J = robot.tip_jacobian(qs, angular=True)
+    pass_q = np.array([[qs + np.linalg.pinv(J) @ np.r_[0.0, 0.0, 0.0, 0.05 * k, 0.02 * j, 0.0] for k in range(3)]
+                       for j in range(n_tilts)])
+    q_path = np.array([scene.start_q, 0.5 * (np.array(scene.start_q) + q_pre), q_pre])
+    task = HoleTask(hole, robot.tool.tip_radius, q_path, np.array([0.0, 1.0, 2.0]), TaskTiming(),
+                    tilt_limit_deg=np.full((n_tilts, 3), 10.0), pass_q=pass_q, seated_q=qs)
+    loc = PartLocaliser()
+    for name, a, b in _seats(robot, scene)[:3]:
+        loc.observe(name, a, b)
+    moved = loc.corrected_task(task, robot)
+    for q_old, q_new in [(qs, moved.seated_q), (q_pre, moved.q_path[-1])] + list(zip(pass_q.reshape(-1, 7),
+                                                                                     moved.pass_q.reshape(-1, 7))):
+        p, z = _moved_pose(robot, q_old)
+        T = robot.tip_pose(q_new)
+        assert np.linalg.norm(T.translation - p) < 1e-8
+        assert np.linalg.norm(np.cross(T.rotation[:, 2], z)) < 1e-8 and T.rotation[:, 2] @ z > 0
+        # this far hole's nearly stretched arm needs about 0.15 rad for its 6 mm and 2 deg: not another posture
+        assert 0 < np.linalg.norm(q_new - q_old) < 0.3
+    np.testing.assert_array_equal(moved.q_path[0], task.q_path[0])
+    # the seat the moved seated posture reaches is the moved hole's (to the tip's standoff in the posture's own pose)
+    np.testing.assert_allclose(moved.seat, R_TRUE @ task.seat + P_TRUE, atol=1e-12)
+
+
 def test_the_controller_learns_the_part_from_a_seat_and_moves_the_next_task(robot, workpiece):
     """Seated at hole 1 with the part 2 mm off along e1 (the tip where the moved part puts the seat): the tip centre
     over the deburring steps is offered as the seat once the phase is over, and the localiser takes it; the next task's

@@ -12,7 +12,10 @@ pairs give its placement error as one rigid transform ``x_real = R x_model + p``
 
 A seat whose offset from the model exceeds ``max_offset_m`` is not taken at all (a tip far off its hole registered
 no seat of it). The holes of later tasks are then moved by the transform (:meth:`PartLocaliser.corrected_task`), so
-the tip goes to where the part is instead of where the model put it. A pure function of the seats given; no solver.
+the tip goes to where the part is instead of where the model put it, and so are their joint references (the end of
+the approach, the seated posture, the passes' joint path: :func:`follow_fit`, a few damped least-squares steps from
+each posture to the one whose tool pose the transform moved), so that no posture cost pulls the tip back towards
+the model's hole. A pure function of the seats given and the robot's kinematics; no solver.
 """
 
 from __future__ import annotations
@@ -23,6 +26,31 @@ import numpy as np
 
 COLLINEAR_M = 0.02  # [m] the seats span less than this across their best line: translation only
 MIN_ROTATION_SEATS = 3  # seats needed to fit a rotation
+FOLLOW_ITERS = 8  # damped least-squares steps of follow_fit (millimetre moves: two or three reach 1e-9 m)
+FOLLOW_DAMPING = 1e-6  # [-] of follow_fit's steps
+
+
+def follow_fit(robot, q: np.ndarray, R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """The configuration near ``q`` whose tool tip centre and tool axis are q's moved by x -> R x + p: damped
+    least-squares steps from q on the tip's Jacobian, the angular rows without their part about the tool axis (the
+    tool is round: its roll about its own axis is left as it was, which near the far holes' wrist postures would
+    otherwise cost tenths of a radian for a degree of the fit), the least joint motion for the rest, so the posture's
+    redundancy stays where it was; within the joint limits. ``robot``: a deburr.models.robot.RobotModel."""
+    q = np.asarray(q, dtype=float).copy()
+    data = robot.model.createData()
+    T0 = robot.tip_pose(q, data)
+    pos_goal, axis_goal = R @ T0.translation + p, R @ T0.rotation[:, 2]
+    for _ in range(FOLLOW_ITERS):
+        T = robot.tip_pose(q, data)
+        z = T.rotation[:, 2]
+        err = np.concatenate([pos_goal - T.translation, np.cross(z, axis_goal)])  # the axis error, ~ its angle
+        if np.max(np.abs(err)) < 1e-11:
+            break
+        J = robot.tip_jacobian(q, data, angular=True)
+        J[3:] -= np.outer(z, z @ J[3:])  # no roll about the tool axis
+        A = J @ J.T + FOLLOW_DAMPING * np.eye(6)
+        q = np.clip(q + J.T @ np.linalg.solve(A, err), robot.q_lower, robot.q_upper)
+    return q
 
 
 def rigid_fit(nominal: np.ndarray, measured: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -86,12 +114,26 @@ class PartLocaliser:
         """A point of the model's workpiece [m] where the fit puts it."""
         return self.R @ np.asarray(x, dtype=float) + self.p
 
-    def corrected_task(self, task):
-        """``task`` (a HoleTask) with its hole moved by the fit: centre and axis (the tool's reference frame with it);
-        the joint path, the pass plan and the timing unchanged. ``task`` itself when no seat is known yet."""
+    def corrected_task(self, task, robot=None):
+        """``task`` (a HoleTask) with its hole moved by the fit: centre and axis (the tool's reference frame with it).
+        With ``robot`` (a RobotModel) its joint references follow (:func:`follow_fit`): the approach's path by the
+        correction of its last posture, faded in from nothing at its start (a smoothstep over its time), and the
+        seated posture and every posture of the passes' joint path each by its own; without, they stay the model's.
+        The pass plan's tilts and the timing are unchanged. ``task`` itself when no seat is known yet."""
         if not self.used:
             return task
         hole = task.hole
         moved = replace(hole, center=self.apply(hole.center), axis=self.R @ np.asarray(hole.axis, dtype=float))
         tool_x = None if task.tool_x is None else self.R @ np.asarray(task.tool_x, dtype=float)
-        return replace(task, hole=moved, tool_x=tool_x)
+        if robot is None:
+            return replace(task, hole=moved, tool_x=tool_x)
+        q_path = np.asarray(task.q_path, dtype=float)
+        dq = follow_fit(robot, q_path[-1], self.R, self.p) - q_path[-1]
+        t = np.asarray(task.t_path, dtype=float)
+        s = (t - t[0]) / (t[-1] - t[0]) if t[-1] > t[0] else np.ones_like(t)
+        q_path = q_path + (s * s * (3.0 - 2.0 * s))[:, None] * dq
+        seated_q, pass_q = task.seated_q, task.pass_q
+        if seated_q is not None:
+            seated_q = follow_fit(robot, seated_q, self.R, self.p)
+            pass_q = np.array([[follow_fit(robot, q, self.R, self.p) for q in row] for row in task.pass_q])
+        return replace(task, hole=moved, tool_x=tool_x, q_path=q_path, seated_q=seated_q, pass_q=pass_q)

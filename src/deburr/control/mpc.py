@@ -780,7 +780,7 @@ class ForceFeedbackMPC:
         if self.localiser is None or not hasattr(task, "hole"):
             return task
         if self._localised_task is None or self._localised_task[0] is not task:
-            self._localised_task = (task, self.localiser.corrected_task(task))
+            self._localised_task = (task, self.localiser.corrected_task(task, self.robot))
             if self.localiser.used:  # the collision model's solids go with the holes
                 self.move_scene(self.localiser.R, self.localiser.p)
         return self._localised_task[1]
