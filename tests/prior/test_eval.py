@@ -156,3 +156,27 @@ def test_a_refined_candidate_ends_exact_with_its_roll_inside_the_limits():
         margin = min(q[-1, 6] - robot.q_lower[6], robot.q_upper[6] - q[-1, 6])
         assert margin >= ROLL_MARGIN - 1e-9
         assert np.all(np.abs(np.diff(q, axis=0)) < 0.5)  # blended, no jump
+
+
+def test_pinning_the_start_keeps_a_sample_within_the_joint_limits():
+    """A sample that runs along a joint limit (the training data reach the limits of joints 1, 3 and 7, and the
+    sampler's clip keeps a sample inside that range) stays within the limits when its start is pinned: the blended
+    start offset alone pushes it past (as it did for 3 % of the shipped prior's samples, by up to 4 mrad); the start is
+    still exactly q0 and the rest of the path unchanged where it was inside."""
+    from deburr.models.robot import build_robot
+    from deburr.prior.sampler import pin_start
+
+    robot = build_robot()
+    lo, hi = robot.q_lower, robot.q_upper
+    mid = 0.5 * (lo + hi)
+    path = np.tile(mid, (32, 1))
+    path[20:, 6] = hi[6]  # joint 7 on its upper limit late in the path
+    q0 = mid.copy()
+    q0[6] += 0.05  # the sampled start 0.05 rad below the measured one: the offset pushes joint 7 up
+    free = pin_start(path, q0)
+    assert np.max(free[:, 6] - hi[6]) > 1e-3  # without the limits it leaves them
+    q = pin_start(path, q0, lo, hi)
+    np.testing.assert_allclose(q[0], q0, atol=1e-15)
+    assert np.all(q >= lo) and np.all(q <= hi)
+    inside = np.all((free >= lo) & (free <= hi), axis=1)
+    np.testing.assert_array_equal(q[inside], free[inside])

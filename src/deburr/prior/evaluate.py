@@ -338,7 +338,7 @@ def evaluate(ckpt: str | Path | None = None, scene=None, n_queries: int = 40, se
         cands = prior.sample(qr.q0, qr.v0, qr.target_pos, qr.target_rot, n_samples=N_SAMPLES, steps=STEPS,
                              seed=seed * 100003 + k, hole_id=qr.hole_id)  # (n, T, 7)
         for c in cands:
-            q = pin_start(c, qr.q0)
+            q = pin_start(c, qr.q0, robot.q_lower, robot.q_upper)
             prior_recs.append({**check_path(robot, checker, q, qr.target_pos, axis, fk_data), **tag, "q_final": q[-1]})
         target = precontact_pose(qr.scene.holes[qr.hole_id], standoff)
         t0 = time.perf_counter()

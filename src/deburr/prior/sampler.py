@@ -108,9 +108,16 @@ class Prior:
         return m.denormalize_q(x0).double().numpy()  # (n, T, 7) [rad]
 
 
-def pin_start(q: np.ndarray, q0: np.ndarray) -> np.ndarray:
-    """A sampled path (T, 7) started exactly at q0: the start offset blended out linearly along the path."""
-    return q + np.linspace(1.0, 0.0, len(q))[:, None] * (q0 - q[0])
+def pin_start(q: np.ndarray, q0: np.ndarray, lower: np.ndarray | None = None,
+              upper: np.ndarray | None = None) -> np.ndarray:
+    """A sampled path (T, 7) started exactly at q0: the start offset blended out linearly along the path, and, with
+    the joint limits ``lower`` / ``upper`` [rad], kept within them. (The sampler's clipped prediction keeps a sample
+    inside its training data's range, which reaches the limits of joints 1, 3 and 7; the blended offset alone pushed
+    3 % of the shipped prior's samples up to 4 mrad past a limit, late in the path where the offset has faded.)"""
+    out = q + np.linspace(1.0, 0.0, len(q))[:, None] * (q0 - q[0])
+    if lower is not None or upper is not None:
+        out = np.clip(out, lower, upper)
+    return out
 
 
 # [rad] the end of a refined candidate keeps the last joint this far from its limits: the tool's roll about its axis
@@ -124,8 +131,9 @@ def refine_candidate(robot, q: np.ndarray, q_rest: np.ndarray, target) -> np.nda
     """A sampled path made exact at both ends, keeping its shape: the start pinned to the rest state
     (:func:`pin_start`), the end moved to the IK solution nearest to the sample's own last waypoint (a local solve
     from there, so the sample's approach strategy is kept), and its last joint (the tool's free roll) brought
-    ROLL_MARGIN inside its limits where it ended closer; those corrections blended in linearly."""
-    q = pin_start(np.asarray(q, dtype=float), q_rest)
+    ROLL_MARGIN inside its limits where it ended closer; those corrections blended in linearly, and the path kept
+    within the joint limits."""
+    q = pin_start(np.asarray(q, dtype=float), q_rest, robot.q_lower, robot.q_upper)
     n = len(q)
     q_end, ok = solve_ik(robot, target, q[-1], max_iter=50)
     if not ok:
@@ -134,7 +142,7 @@ def refine_candidate(robot, q: np.ndarray, q_rest: np.ndarray, target) -> np.nda
     if lo < hi:
         q_end[-1] = min(max(q_end[-1], lo), hi)
     q += np.linspace(0.0, 1.0, n)[:, None] * (q_end - q[-1])
-    return q
+    return np.clip(q, robot.q_lower, robot.q_upper)
 
 
 def flops_per_sample(prior: Prior, steps: int = 25, guidance: float | None = None, batch: int = 8) -> float:
