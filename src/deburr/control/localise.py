@@ -14,8 +14,8 @@ A seat whose offset from the model exceeds ``max_offset_m`` is not taken at all 
 no seat of it). The holes of later tasks are then moved by the transform (:meth:`PartLocaliser.corrected_task`), so
 the tip goes to where the part is instead of where the model put it, and so are their joint references (the end of
 the approach, the seated posture, the passes' joint path: :func:`follow_fit`, a few damped least-squares steps from
-each posture to the one whose tool pose the transform moved), so that no posture cost pulls the tip back towards
-the model's hole. A pure function of the seats given and the robot's kinematics; no solver.
+each posture to the one whose tip centre and tool axis the transform moved), so that no posture cost pulls the tip
+back towards the model's hole. A pure function of the seats given and the robot's kinematics; no solver.
 """
 
 from __future__ import annotations
