@@ -370,6 +370,7 @@ class ForceFeedbackMPC:
         self._localised_task: tuple | None = None
         self._seat_sum: list | None = None  # [task, sum of tip centres [m], steps] of the deburring under way
         self._fk_data = robot.model.createData()
+        self._tip_cache: tuple | None = None  # (q, tip centre) of the last _tip_position
         self.recovery_steps = 0  # steps with a pair inside its margin at the measured q (recovery bounds)
         self._recovering = False
         self._pair_d_prev: dict[int, tuple] = {}  # pair index -> (t, measured distance) of the last step, every slot pair
@@ -561,6 +562,14 @@ class ForceFeedbackMPC:
                        p_ref=refs.p_ref - depth[:, None] * n, f_ref=np.zeros_like(refs.f_ref),
                        in_contact=np.zeros_like(refs.in_contact))
 
+    def _tip_position(self, q: np.ndarray) -> np.ndarray:
+        """The tip centre [m] at q (forward kinematics), kept for the next call at the same q: the seat spring and the
+        part localisation both read it in a deburring step."""
+        c = self._tip_cache
+        if c is None or not np.array_equal(c[0], q):
+            c = self._tip_cache = (np.array(q, dtype=float), self.robot.tip_pose(q, self._fk_data).translation)
+        return c[1]
+
     def _seat_spring(self, q: np.ndarray, force_world: np.ndarray, task, refs: TaskRefs) -> np.ndarray:
         """The force the step regulates: the measured one, plus, while the contact model is on and once the task's
         seat is registered (its first deburring step after the touch), seat_stiffness x the tip's in-plane
@@ -573,7 +582,7 @@ class ForceFeedbackMPC:
         if self._seat is None and (refs.phase[0] != Phase.DEBURRING or self._touch_t is None):
             return force_world  # nothing registered yet: no forward kinematics needed
         n = np.asarray(task.n, dtype=float)
-        p = self.robot.tip_pose(q, self._fk_data).translation
+        p = self._tip_position(q)
         if self._seat is None:
             self._seat = (task, p)
             off = p - np.asarray(getattr(task, "seat", p), dtype=float)
@@ -818,7 +827,7 @@ class ForceFeedbackMPC:
         if deburring:
             if acc is None:
                 acc = self._seat_sum = [task, np.zeros(3), 0]
-            acc[1] = acc[1] + self.robot.tip_pose(q, self._fk_data).translation
+            acc[1] = acc[1] + self._tip_position(q)
             acc[2] += 1
 
     def _compute(self, t_in: float, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray,
