@@ -64,6 +64,7 @@ FLAGS = [
     (["scenario", "3", "--repetitions", "2"], "--repetitions"),
     (["scenario", "3", "--mpc", "paper"], "--mpc"),
     (["scenario", "1", "--compare"], "--compare"),
+    (["scenario", "2", "--order", "auto"], "--order"),
     (["campaign", "--scenario", "1", "--n", "2", "--mpc", "paper", "--out", "x"], "--mpc"),
     (["campaign", "--rerun", "somewhere", "--n", "3"], "--n"),
 ]

@@ -95,7 +95,8 @@ def _print_holes(metrics: dict) -> None:
     if "normal_force_rmse_N" in metrics:  # a single hole (--holes with one number)
         _print_summary({"hole": metrics})
         return
-    runs = [(k, v) for k, v in metrics.items() if isinstance(v, dict)] if "holes" not in metrics else [("run", metrics)]
+    runs = [(k, v) for k, v in metrics.items() if isinstance(v, dict) and "holes" in v] if "holes" not in metrics \
+        else [("run", metrics)]
     for name, m in runs:
         print(f"{name}: success rate {m['success_rate']:.2f}")
         _print_summary({h: hm for h, hm in zip(m.get("hole_names", range(len(m["holes"]))), m["holes"])})
@@ -136,7 +137,7 @@ SCENARIO_ONLY = {"--contact": ("contact", 1), "--obstacle/--no-obstacle": ("obst
                  "--assumed-stiffness": ("assumed_stiffness", 1), "--position-scale": ("position_scale", 1),
                  "--running-scale": ("running_scale", 1), "--dataset": ("dataset", 2), "--mpc": ("mpc", 2),
                  "--holes": ("holes", 2), "--no-prior": ("no_prior", 3), "--compare": ("compare", 3),
-                 "--ckpt": ("ckpt", 3)}
+                 "--ckpt": ("ckpt", 3), "--order": ("order", 3)}
 
 
 def _check_scenario_flags(args) -> None:
@@ -242,7 +243,8 @@ def _cmd_scenario(args) -> int:
         from deburr.scenarios.scenario3 import run_scenario3
 
         metrics = run_scenario3(out, use_prior=not args.no_prior, compare=args.compare, ckpt=args.ckpt,
-                                scene=scene, config=config, video=video, duration=args.duration)
+                                scene=scene, config=config, video=video, duration=args.duration,
+                                order_mode=args.order or "paper")
         _print_holes(metrics)
     else:
         from deburr.scenarios.scenario1 import run_condition, write_scenario1_report
@@ -413,6 +415,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-prior", action="store_true", help="scenario 3: baseline references instead of the prior")
     p.add_argument("--compare", action="store_true", help="scenario 3: run with and without the prior")
     p.add_argument("--ckpt", default=None, help="scenario 3: prior checkpoint (default: the shipped one)")
+    p.add_argument("--order", choices=["paper", "auto"], default=None,
+                   help="scenario 3: the paper's ad hoc hole order, back to rest between holes (default), or the "
+                        "order of least travel time, with straight motions between holes where the prior offers them")
     closed_loop_flags(p)
     p.set_defaults(func=_cmd_scenario)
 

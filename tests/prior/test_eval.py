@@ -158,6 +158,28 @@ def test_a_refined_candidate_ends_exact_with_its_roll_inside_the_limits():
         assert np.all(np.abs(np.diff(q, axis=0)) < 0.5)  # blended, no jump
 
 
+def test_a_candidate_refined_to_a_given_end_posture_ends_there():
+    """refine_candidate with ``q_end`` (a transition between two holes ending in the next hole's posture): both ends
+    exact, the blend without a jump."""
+    from deburr.models.robot import Q_HOME, build_robot
+    from deburr.models.scene import load_scene
+    from deburr.planning.ik import pose_errors, precontact_pose, solve_ik
+    from deburr.prior.sampler import refine_candidate
+
+    robot = build_robot()
+    target = precontact_pose(load_scene("workpiece").holes[1], 0.03)
+    q_goal, ok = solve_ik(robot, target, np.asarray(Q_HOME, float))
+    assert ok
+    q_from = np.asarray(Q_HOME, float) + 0.1
+    path = np.linspace(q_from, q_goal, 16) + 0.05  # a sample off at both ends
+    q = refine_candidate(robot, path, q_from, target, q_end=q_goal)
+    np.testing.assert_allclose(q[0], q_from, atol=1e-12)
+    np.testing.assert_allclose(q[-1], q_goal, atol=1e-12)
+    e_pos, e_axis, _ = pose_errors(robot, q[-1], target)
+    assert e_pos < 1e-4 and e_axis < 1e-3
+    assert np.all(np.abs(np.diff(q, axis=0)) < 0.5)
+
+
 def test_pinning_the_start_keeps_a_sample_within_the_joint_limits():
     """A sample that runs along a joint limit (the training data reach the limits of joints 1, 3 and 7, and the
     sampler's clip keeps a sample inside that range) stays within the limits when its start is pinned: the blended

@@ -515,7 +515,7 @@ def write_report(out_dir: str | Path, title: str,
                  extra_tables: Sequence[tuple[str, Sequence[str], Sequence[Sequence[Any]]]] = (),
                  figures: Sequence[tuple[str, str | Path]] = (),
                  description: str | None = None, trajectory_plane: str = "xy",
-                 manifest: dict | None = None) -> Path:
+                 manifest: dict | None = None, extra_metrics: dict | None = None) -> Path:
     """Write ``out_dir/metrics.json``, ``out_dir/figures/*.png`` and ``out_dir/report.html``.
 
     conditions: ``(name, log, metrics)`` with ``metrics`` from :func:`run_metrics` (or any dict
@@ -526,7 +526,8 @@ def write_report(out_dir: str | Path, title: str,
     figures: extra ``(caption, png_path)``; video: an MP4, referenced by its name relative to
     ``out_dir`` (copied there with its poster PNG if it lies elsewhere); trajectory_plane: "xy"
     (world x-y, the paper's view) or "hole" (plane orthogonal to each hole's axis); manifest: the
-    run manifest for the provenance footer (default: ``out_dir/manifest.json`` if present).
+    run manifest for the provenance footer (default: ``out_dir/manifest.json`` if present); extra_metrics: top-level
+    keys added to metrics.json (Scenario 3: ``route``).
     Returns the report path.
     """
     out = Path(out_dir)
@@ -534,7 +535,7 @@ def write_report(out_dir: str | Path, title: str,
     if not conditions:
         raise ValueError("write_report: no conditions")
     doc = conditions[0][2] if len(conditions) == 1 else {n: m for n, _, m in conditions}
-    doc = {"schema_version": METRICS_SCHEMA_VERSION, **doc}
+    doc = {"schema_version": METRICS_SCHEMA_VERSION, **doc, **(extra_metrics or {})}
     (out / "metrics.json").write_text(json.dumps(to_jsonable(doc), indent=2))
     if manifest is None:
         manifest = load_manifest(out)

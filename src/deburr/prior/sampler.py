@@ -127,20 +127,24 @@ def pin_start(q: np.ndarray, q0: np.ndarray, lower: np.ndarray | None = None,
 ROLL_MARGIN = 0.5
 
 
-def refine_candidate(robot, q: np.ndarray, q_rest: np.ndarray, target) -> np.ndarray:
+def refine_candidate(robot, q: np.ndarray, q_rest: np.ndarray, target, q_end: np.ndarray | None = None) -> np.ndarray:
     """A sampled path made exact at both ends, keeping its shape: the start pinned to the rest state
     (:func:`pin_start`), the end moved to the IK solution nearest to the sample's own last waypoint (a local solve
     from there, so the sample's approach strategy is kept), and its last joint (the tool's free roll) brought
     ROLL_MARGIN inside its limits where it ended closer; those corrections blended in linearly, and the path kept
-    within the joint limits."""
+    within the joint limits. ``q_end`` given (a configuration at ``target``): the path ends there instead (a
+    transition between two holes ending in the posture the arm deburrs the next hole in)."""
     q = pin_start(np.asarray(q, dtype=float), q_rest, robot.q_lower, robot.q_upper)
     n = len(q)
-    q_end, ok = solve_ik(robot, target, q[-1], max_iter=50)
-    if not ok:
-        q_end = q[-1].copy()
-    lo, hi = robot.q_lower[-1] + ROLL_MARGIN, robot.q_upper[-1] - ROLL_MARGIN
-    if lo < hi:
-        q_end[-1] = min(max(q_end[-1], lo), hi)
+    if q_end is not None:
+        q_end = np.asarray(q_end, dtype=float).copy()
+    else:
+        q_end, ok = solve_ik(robot, target, q[-1], max_iter=50)
+        if not ok:
+            q_end = q[-1].copy()
+        lo, hi = robot.q_lower[-1] + ROLL_MARGIN, robot.q_upper[-1] - ROLL_MARGIN
+        if lo < hi:
+            q_end[-1] = min(max(q_end[-1], lo), hi)
     q += np.linspace(0.0, 1.0, n)[:, None] * (q_end - q[-1])
     return np.clip(q, robot.q_lower, robot.q_upper)
 
