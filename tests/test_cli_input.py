@@ -205,3 +205,18 @@ def test_run_replaces_its_default_folder(tmp_path, monkeypatch):
     for _ in range(2):
         assert main(["run", "--duration", "0.02", "--no-video", "--solve-timing", "ideal"]) == 0
     assert (tmp_path / "runs" / "latest" / "manifest.json").is_file()
+
+
+def test_scenario3_runs_its_own_controller_changes_which_a_run_file_overrides(tmp_path):
+    """Scenario 3 is Scenario 2's preset with SCENARIO3_MPC_CHANGES (the passes' posture, part localisation), applied
+    before the scene's and the run file's sections, so a --config file still sets them."""
+    from deburr.scenarios.scenario3 import SCENARIO3_MPC_CHANGES
+
+    assert SCENARIO3_MPC_CHANGES == {"contact_posture": 50.0, "part_localisation": True}
+    cfg = tmp_path / "run.yaml"
+    cfg.write_text("mpc: {contact_posture: 0.0, solve_timing: ideal, solve_budget: 0.0}\n")
+    out = tmp_path / "s3"
+    assert main(["scenario", "3", "--no-video", "--no-prior", "--duration", "0.01", "--config", str(cfg),
+                 "--out", str(out)]) == 0
+    mpc = json.loads((out / "manifest.json").read_text())["config"]["mpc"]
+    assert mpc["part_localisation"] is True and mpc["contact_posture"] == 0.0 and mpc["rate_hz"] == 500.0

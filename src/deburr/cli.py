@@ -102,15 +102,16 @@ def _print_holes(metrics: dict) -> None:
         _print_summary({h: hm for h, hm in zip(m.get("hole_names", range(len(m["holes"]))), m["holes"])})
 
 
-def _run_config(args, preset: str, scene, collision: str = "paper"):
-    """The run configuration of a closed-loop command: the preset (with the scenario's collision model), then the
-    scene file's sections, then ``--config FILE``, then the flags (see deburr.scenarios.config)."""
+def _run_config(args, preset: str, scene, collision: str = "paper", mpc_changes: dict | None = None):
+    """The run configuration of a closed-loop command: the preset (with the scenario's collision model and its own
+    ``mpc_changes``), then the scene file's sections, then ``--config FILE``, then the flags (see
+    deburr.scenarios.config)."""
     from dataclasses import replace
 
     from deburr.scenarios.config import RunConfig
 
-    cfg = RunConfig.preset(preset, collision=collision).with_overrides(scene.run_config or None,
-                                                                       f"scene '{scene.source or scene.name}'")
+    cfg = RunConfig.preset(preset, collision=collision, **(mpc_changes or {})).with_overrides(
+        scene.run_config or None, f"scene '{scene.source or scene.name}'")
     if args.config:
         cfg = cfg.with_file(args.config)
     if args.solve_timing is not None:
@@ -216,14 +217,17 @@ def _cmd_scenario(args) -> int:
     scene = load_scene(args.scene or ("scenario1" if args.number == 1 else "workpiece"))
     # scenario 1 deburrs the first hole of its scene
     check_workspace(build_robot(), replace(scene, holes=scene.holes[:1]) if args.number == 1 else scene)
+    changes = None
     if args.number == 2:
         preset = "scenario2" if args.mpc == "paper" else "scenario1"
     elif args.number == 3:
+        from deburr.scenarios.scenario3 import SCENARIO3_MPC_CHANGES as changes
         from deburr.scenarios.scenario3 import SCENARIO3_PRESET as preset
     else:
         preset = "scenario1"
     # Scenarios 2 and 3 keep the whole arm and tool clear of the workpiece; Scenario 1 has the paper's single pair
-    config = _run_config(args, preset, scene, collision="paper" if args.number == 1 else "wholebody")
+    config = _run_config(args, preset, scene, collision="paper" if args.number == 1 else "wholebody",
+                         mpc_changes=changes)
     if args.number == 1:
         conds, options = _scenario1_conditions(args)
     if args.number == 3 and args.ckpt and not args.no_prior:

@@ -7,7 +7,8 @@ pre-contact pose) becomes the joint reference of the trajectory-following phase 
 see :func:`refine_candidate`), and the same path
 reversed brings the arm back to rest after the retract. With no candidate left, or with
 ``--no-prior``, the reference is the baseline: straight joint interpolation to an IK solution (and
-the report says so, per hole). The MPC (Scenario 2's controller, SCENARIO3_PRESET) still enforces dynamics, torque
+the report says so, per hole). The MPC (Scenario 2's controller, SCENARIO3_PRESET, with SCENARIO3_MPC_CHANGES) still
+enforces dynamics, torque
 limits, the whole-body collision constraints and the force objectives.
 
 The simulated workpiece is placed with a pose error the controller does not know (a few mm and a
@@ -51,6 +52,12 @@ SEQUENCE = [0, 3, 4, 1, 2]  # hole indices of the workpiece, in the order they a
 # the sequence with the prior: 2/5 (0/5 without the prior), and 0/5 with Scenario 1's preset (200 Hz, 300 ms, 150 QP),
 # which the sequence used before, when the 30 ms horizon did not yet follow the long approach motions (README).
 SCENARIO3_PRESET = "scenario2"
+# On top of it, Scenario 3's own: the passes' joint path tracked in the contact phases (MPCSettings.contact_posture)
+# and the part's placement learnt from the holes already deburred (MPCSettings.part_localisation), against the
+# workpiece's pose error the controller is not told. The paper's order, one run each: ideal timing 4/5 (holes 1, 4, 5,
+# 2) against 3/5 without them (twice: before and after the prior's references were timed by the planner's law),
+# measured timing on a 2-core host that misses most 2 ms deadlines 1/5 against 0/5, in the same hour (README).
+SCENARIO3_MPC_CHANGES = {"contact_posture": 50.0, "part_localisation": True}
 POSE_ERROR_SHIFT = np.array([0.002, -0.0015, 0.001])  # [m] of the simulated workpiece
 POSE_ERROR_YAW_DEG = 1.0  # [deg] about the vertical through the holes' centroid
 PUSH = dict(body="panda_link5", force=np.array([0.0, 20.0, 0.0]), duration=0.3)  # [N], [s]
@@ -338,7 +345,7 @@ def run_scenario3(out: Path, use_prior: bool = True, compare: bool = False, ckpt
     if order_mode not in ORDERS:
         raise ConfigError(f"unknown order '{order_mode}', allowed: {', '.join(ORDERS)}")
     order = order if order is not None else [i for i in SEQUENCE if i < len(scene.holes)]
-    config = config or RunConfig.preset(SCENARIO3_PRESET, collision="wholebody")
+    config = config or RunConfig.preset(SCENARIO3_PRESET, collision="wholebody", **SCENARIO3_MPC_CHANGES)
     modes = [True, False] if compare else [use_prior]
     runs, visit = {}, None
     for p in modes:
