@@ -100,3 +100,27 @@ def test_sampling_api_and_latency_measure():
     assert f == pytest.approx(analytic_flops_per_sample(prior, steps=25), rel=0.1)
     assert f / flops_per_sample(prior, steps=25, guidance=1.0) == pytest.approx(2.0, rel=0.05)
     assert count_parameters(prior.model) > 0
+
+
+def test_a_seed_gives_the_same_samples_whatever_the_process_thread_count():
+    """Prior.sample runs on one torch thread by default (the process's setting restored after it): the samples of a
+    seed differ with the thread count, which a library imported before deburr can change."""
+    import torch
+
+    from deburr.prior.checkpoint import shipped_checkpoint
+    from deburr.prior.sampler import Prior
+
+    prior = Prior.load(shipped_checkpoint())
+    q0, pos = prior.model.q_mean.double().numpy(), prior.model.pos_mean.double().numpy()
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        ref = prior.sample(q0, np.zeros(7), pos, np.eye(3), n_samples=8, seed=0)
+        torch.set_num_threads(2)
+        again = prior.sample(q0, np.zeros(7), pos, np.eye(3), n_samples=8, seed=0)
+        assert torch.get_num_threads() == 2  # restored
+        np.testing.assert_array_equal(again, ref)
+        with pytest.raises(ValueError, match="threads"):
+            prior.sample(q0, np.zeros(7), pos, np.eye(3), n_samples=2, seed=0, threads=0)
+    finally:
+        torch.set_num_threads(before)

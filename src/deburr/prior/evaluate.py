@@ -219,7 +219,7 @@ def prior_time_to_reference(prior, robot, checker, qr: Query, axis: np.ndarray, 
     target = precontact_pose(qr.scene.holes[qr.hole_id], GenConfig.standoff)
     t0 = time.perf_counter()
     cands = prior.sample(qr.q0, qr.v0, qr.target_pos, qr.target_rot, n_samples=N_SAMPLES, steps=STEPS, seed=seed,
-                         hole_id=qr.hole_id)
+                         hole_id=qr.hole_id, threads=None)  # the evaluation's --threads
     for k, c in enumerate(cands):
         q = refine_candidate(robot, c, qr.q0, target)
         if check_path(robot, checker, q, qr.target_pos, axis, data)["usable"]:
@@ -336,7 +336,7 @@ def evaluate(ckpt: str | Path | None = None, scene=None, n_queries: int = 40, se
         axis = precontact_pose(qr.scene.holes[qr.hole_id], standoff).rotation[:, 2]
         tag = {"source": qr.source, "hole": hole_names[qr.hole_id]}
         cands = prior.sample(qr.q0, qr.v0, qr.target_pos, qr.target_rot, n_samples=N_SAMPLES, steps=STEPS,
-                             seed=seed * 100003 + k, hole_id=qr.hole_id)  # (n, T, 7)
+                             seed=seed * 100003 + k, hole_id=qr.hole_id, threads=None)  # (n, T, 7), --threads
         for c in cands:
             q = pin_start(c, qr.q0, robot.q_lower, robot.q_upper)
             prior_recs.append({**check_path(robot, checker, q, qr.target_pos, axis, fk_data), **tag, "q_final": q[-1]})

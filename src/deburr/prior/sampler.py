@@ -52,7 +52,6 @@ class Prior:
     def n_waypoints(self) -> int:
         return self.model.cfg.n_waypoints
 
-    @torch.inference_mode()
     def sample(
         self,
         q0,  # (7,) [rad]
@@ -65,13 +64,31 @@ class Prior:
         seed: int | None = None,
         hole_id: int | None = None,
         eta: float | None = None,
+        threads: int | None = 1,
     ) -> np.ndarray:
         """``n_samples`` candidate joint trajectories (n_samples, T, 7) float64 [rad].
 
         ``steps`` DDIM steps (default: D_s of the config, 25); ``guidance`` classifier-free
         scale (default from the config; 1 = conditional only, skips the unguided pass);
-        ``seed`` makes the result reproducible (None: fresh randomness).
+        ``seed`` makes the result reproducible (None: fresh randomness); ``threads``: torch threads of this call,
+        the process's setting restored after it (None: the process's). The samples of one seed differ with the
+        thread count (by up to 4e-6 rad, float32 sums split differently), which a library imported before deburr
+        can change (pinocchio first: torch took 2 threads, and Scenario 3's references and its run changed), so
+        the default is one.
         """
+        if threads is None or threads == torch.get_num_threads():
+            return self._sample(q0, v0, target_pos, target_rot, n_samples, steps, guidance, seed, hole_id, eta)
+        if threads < 1:
+            raise ValueError(f"threads must be >= 1, got {threads}")
+        before = torch.get_num_threads()
+        torch.set_num_threads(int(threads))
+        try:
+            return self._sample(q0, v0, target_pos, target_rot, n_samples, steps, guidance, seed, hole_id, eta)
+        finally:
+            torch.set_num_threads(before)
+
+    @torch.inference_mode()
+    def _sample(self, q0, v0, target_pos, target_rot, n_samples, steps, guidance, seed, hole_id, eta) -> np.ndarray:
         if n_samples < 1:
             raise ValueError(f"n_samples must be >= 1, got {n_samples}")
         dcfg = self.diffusion.cfg
@@ -205,11 +222,11 @@ def measure_latency(
         torch.set_num_threads(threads)
     q0, v0, pos, rot = _dummy_query(prior)
     for i in range(warmup):
-        prior.sample(q0, v0, pos, rot, n_samples=batch, steps=steps, guidance=guidance, seed=i)
+        prior.sample(q0, v0, pos, rot, n_samples=batch, steps=steps, guidance=guidance, seed=i, threads=None)
     times = []
     for i in range(repeats):
         t0 = time.perf_counter()
-        prior.sample(q0, v0, pos, rot, n_samples=batch, steps=steps, guidance=guidance, seed=i)
+        prior.sample(q0, v0, pos, rot, n_samples=batch, steps=steps, guidance=guidance, seed=i, threads=None)
         times.append((time.perf_counter() - t0) * 1e3)
     ts = np.asarray(times)
     g = prior.diffusion.cfg.guidance if guidance is None else guidance
