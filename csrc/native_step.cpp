@@ -431,7 +431,9 @@ int ControllerStep::step(double t, const VectorXd& x_meas, bool contact, const M
   set_references(p_ref_used, R_ref, f_ref, x_ref, nu_);
   if (W.rows() > 0) set_weights(W);
   update_cone(contact, nu_);
-  if (dual_warm_start == DUALS_RESET)
+  // a cold start (the first step, or after reset()) starts the duals at zero too: the solver keeps its last QP's
+  // duals between solves, which after reset() belong to a problem long gone
+  if (dual_warm_start == DUALS_RESET || !has_prev_)
     for (VectorXd& y : solver_->y_) y.setZero();
   warm_start(t, x0);
   // a rejected solution is not kept: the next step starts again from the last accepted one and its duals

@@ -80,7 +80,7 @@ class ControllerStep {
            const VectorXd& f_ref, const MatrixXd& x_ref, const Vector3d& n, const MatrixXd& W, std::size_t max_iters);
   // CSQP from x0 with the warm start (xs_init, us_init); fills the solution fields below
   bool solve(const VectorXd& x0, std::size_t max_iters);
-  void reset() { has_prev_ = false; }
+  void reset() { has_prev_ = false; }  // the next step starts cold: the warm start and the duals
   // CSQP's initial ADMM penalty rho at the start of every solve (mim-solvers resets rho to this base value,
   // which its Python API does not expose; its default is 0.1)
   void set_rho_base(double rho);

@@ -292,6 +292,7 @@ def test_a_rejected_plan_leaves_no_trace(robot, cm, dpass, native_step, monkeypa
         rejecting, clean, cold = (ForceFeedbackMPC(robot, cm, replace(m.settings, native_step=False),
                                                    dpass.spline(dpass.t_start)) for m in (rejecting, clean, cold))
     (t0, q0, v0, f0), (t1, q1, v1, f1), (t2, q2, v2, f2) = steps
+    t2 = t1 + 0.002  # within the horizon of the plan of t0 (beyond it a step starts cold)
     assert rejecting.compute(t0, q0, v0, f0, dpass.task).plan is not None
     duals = [np.array(y) for y in rejecting.ocp.solver.y]
     assert max(np.max(np.abs(y)) for y in duals if y.size) > 1e-6
@@ -316,6 +317,27 @@ def test_a_rejected_plan_leaves_no_trace(robot, cm, dpass, native_step, monkeypa
     # which is not what a cold start gives
     c = cold.compute(t2, q2, v2, f2, dpass.task)
     assert np.max(np.abs(c.result.us - b.result.us)) > 1e-6
+
+
+@pytest.mark.parametrize("native_step", [True, False])
+def test_after_a_gap_longer_than_the_horizon_a_step_starts_cold(robot, cm, dpass, native_step):
+    """Once the last accepted plan's horizon is over (the arm held meanwhile: a reflex stop), a step solves as a fresh
+    controller does from the same state: no warm start, zero duals (the cone binds, so the kept ones are not)."""
+    kw = {"force_rate": SCENARIO2_FORCE_RATE, "friction_cone": True, "friction_cone_mu": 0.2}
+    (t0, q0, v0, f0), _, (t2, q2, v2, f2) = _switch_steps(dpass, tangential=0.5)[2:5]
+    stale, _ = _mpcs(robot, cm, dpass, "3d", **kw)
+    fresh, _ = _mpcs(robot, cm, dpass, "3d", **kw)
+    if not native_step:
+        stale, fresh = (ForceFeedbackMPC(robot, cm, replace(m.settings, native_step=False), dpass.spline(dpass.t_start))
+                        for m in (stale, fresh))
+    assert stale.compute(t0, q0, v0, f0, dpass.task).plan is not None
+    assert max(np.max(np.abs(y)) for y in stale.ocp.solver.y if y.size) > 1e-6
+    t_late = t2 + stale.settings.horizon_s + 0.01  # the plan of t0 no longer covers it
+    a = stale.compute(t_late, q2, v2, f2, dpass.task)
+    b = fresh.compute(t_late, q2, v2, f2, dpass.task)
+    assert a.plan is not None and b.plan is not None
+    np.testing.assert_allclose(a.result.xs, b.result.xs, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.result.us, b.result.us, rtol=0, atol=1e-12)
 
 
 def test_native_step_is_the_default_and_takes_every_feature():

@@ -595,6 +595,27 @@ class ForceFeedbackMPC:
             return force_world
         return force_world + k * (1.0 - free / r) * d
 
+    def _drop_stale_warm_start(self, t: float) -> None:
+        """What the steps carry from one to the next is dropped once the last accepted solution's horizon is over (the
+        arm was held in the meantime: a velocity reflex stop, a run of failed solves): the step then starts cold, as
+        the first step does, from the measured state, the torque reference and zero ADMM duals, and the collision
+        floors of pairs that were inside their margins (MPCSettings.collision_floor) are forgotten. The solver keeps
+        its last QP's duals from one solve to the next: after a reflex stop on Scenario 3's hole 1 (no prior), those of
+        the last plan before the stop started the next hole's first QPs 11.6 s later, from the stopped arm, and their
+        25 iterations ended at the full torque of joints 1, 3, 5 and 6 (the same state solved by a fresh controller: a
+        plan at the gravity torque); the reflex stopped the arm again within 14 ms, at that hole and at every one after
+        it. Zero duals: a plan at the gravity torque there too. (Shifted past its end, the old solution would also put
+        its last state, that of an arm in motion, on every node.)"""
+        if self._last is not None and t - self._last[0] > self.settings.horizon_s + 1e-12:
+            self._last = None
+            self._last_duals = None
+            if self._native_step is not None:
+                self._native_step.reset()  # its next step also starts the duals at zero
+            else:
+                _restore_duals(self, self.ocp.solver)  # zero, as before the first step
+            self._pair_floor = {}
+            self._pair_d_prev = {}
+
     def _warm_start(self, t: float, x0: np.ndarray):
         if self._last is None:
             return None, None
@@ -835,6 +856,7 @@ class ForceFeedbackMPC:
         given, task = task, self.solved_task(task)
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(np.isfinite(force_world))):
             return StepOutput(None, None, "non-finite measurement")
+        self._drop_stale_warm_start(t)
         lat = self.latency()
         U = self._committed(t, t + lat) if lat > 0 else None
         t_meas = t
