@@ -110,20 +110,9 @@ def check_candidate(robot: RobotModel, checker: CollisionChecker, q: np.ndarray,
 
 def prior_reference(prior, robot, checker, scene: Scene, hole_index: int, q_rest: np.ndarray, timing: TaskTiming,
                     n_candidates: int = 8, seed: int = 0) -> Reference:
-    hole = scene.holes[hole_index]
-    target = precontact_pose(hole, timing.standoff)
-    t0 = time.perf_counter()
-    cands = prior.sample(q_rest, np.zeros(7), target.translation, target.rotation, n_samples=n_candidates,
-                         seed=seed, hole_id=hole_index)  # (n, T, 7)
-    query_ms = (time.perf_counter() - t0) * 1e3
-    reasons = []
-    for k, q in enumerate(cands):
-        q = refine_candidate(robot, q, q_rest, target)
-        why = check_candidate(robot, checker, q, hole, timing.standoff)
-        if not why:
-            return Reference(q, _timed(q), "prior", f"candidate {k + 1} of {n_candidates}", query_ms, k)
-        reasons.append(why)
-    return Reference(np.empty((0, 7)), np.empty(0), "none", "; ".join(reasons), query_ms)
+    """The prior queried from rest (v0 = 0) for a hole's pre-contact pose: its first usable candidate (ends made
+    exact by :func:`refine_candidate`, checked by :func:`check_candidate`), or source "none" with the reasons."""
+    return _sampled_reference(prior, robot, checker, scene, hole_index, q_rest, timing, n_candidates, seed)
 
 
 def transition_reference(prior, robot, checker, scene: Scene, hole_index: int, q_from: np.ndarray,
@@ -134,11 +123,19 @@ def transition_reference(prior, robot, checker, scene: Scene, hole_index: int, q
     candidate's ends pinned to ``q_from`` and ``q_to`` (:func:`refine_candidate`), checked as :func:`prior_reference`
     checks; the shortest usable one (:func:`leg_duration`). Source "none" when no candidate is usable (the prior's
     motions start near rest poses: from a hole most candidates touch the part)."""
+    return _sampled_reference(prior, robot, checker, scene, hole_index, q_from, timing, n_candidates, seed, q_to,
+                              via)
+
+
+def _sampled_reference(prior, robot, checker, scene: Scene, hole_index: int, q_from: np.ndarray, timing: TaskTiming,
+                       n_candidates: int, seed: int, q_to: np.ndarray | None = None, via: str = "rest") -> Reference:
+    """Sample, refine and check the prior's candidates from ``q_from``: the first usable one, or with ``q_to`` (the
+    end posture given) the shortest."""
     hole = scene.holes[hole_index]
     target = precontact_pose(hole, timing.standoff)
     t0 = time.perf_counter()
     cands = prior.sample(q_from, np.zeros(7), target.translation, target.rotation, n_samples=n_candidates,
-                         seed=seed, hole_id=hole_index)
+                         seed=seed, hole_id=hole_index)  # (n, T, 7)
     query_ms = (time.perf_counter() - t0) * 1e3
     best, reasons = None, []
     for k, q in enumerate(cands):
@@ -146,7 +143,10 @@ def transition_reference(prior, robot, checker, scene: Scene, hole_index: int, q
         why = check_candidate(robot, checker, q, hole, timing.standoff)
         if why:
             reasons.append(why)
-        elif best is None or leg_duration(q) < leg_duration(best[1]):
+            continue
+        if q_to is None:
+            return Reference(q, _timed(q), "prior", f"candidate {k + 1} of {n_candidates}", query_ms, k, via=via)
+        if best is None or leg_duration(q) < leg_duration(best[1]):
             best = (k, q)
     if best is None:
         return Reference(np.empty((0, 7)), np.empty(0), "none", "; ".join(reasons), query_ms, via=via)
