@@ -603,9 +603,9 @@ class ForceFeedbackMPC:
         its last QP's duals from one solve to the next: after a reflex stop on Scenario 3's hole 1 (no prior), those of
         the last plan before the stop started the next hole's first QPs 11.6 s later, from the stopped arm, and their
         25 iterations ended at the full torque of joints 1, 3, 5 and 6 (the same state solved by a fresh controller: a
-        plan at the gravity torque); the reflex stopped the arm again within 14 ms, at that hole and at every one after
-        it. Zero duals: a plan at the gravity torque there too. (Shifted past its end, the old solution would also put
-        its last state, that of an arm in motion, on every node.)"""
+        calm plan, joint speeds under 0.1 rad/s over its horizon); the reflex stopped the arm again within 14 ms, at
+        that hole and at every one after it. With zero duals the plan there is the fresh controller's. (Shifted past
+        its end, the old solution would also put its last state, that of an arm in motion, on every node.)"""
         if self._last is not None and t - self._last[0] > self.settings.horizon_s + 1e-12:
             self._last = None
             self._last_duals = None
