@@ -604,7 +604,7 @@ class ForceFeedbackMPC:
         the last plan before the stop started the next hole's first QPs 11.6 s later, from the stopped arm, and their
         25 iterations ended at the full torque of joints 1, 3, 5 and 6 (the same state solved by a fresh controller: a
         calm plan, joint speeds under 0.1 rad/s over its horizon); the reflex stopped the arm again within 14 ms, at
-        that hole and at every one after it. With zero duals the plan there is the fresh controller's. (Shifted past
+        that hole and at every one after it. With zero duals the plan there is calm as well. (Shifted past
         its end, the old solution would also put its last state, that of an arm in motion, on every node.)"""
         if self._last is not None and t - self._last[0] > self.settings.horizon_s + 1e-12:
             self._last = None
