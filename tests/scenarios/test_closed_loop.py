@@ -238,6 +238,114 @@ def test_the_velocity_reflex_stops_the_arm_for_the_rest_of_the_hole():
     assert m["reflex_stop_s"] == t_stop and not m["success"]
 
 
+class FlailingWhile(SlowConstantController):
+    """Flails (as FlailingController) while ``flail(t)``, else holds gravity compensation; counts resume() calls."""
+
+    def __init__(self, robot, settings, flail):
+        super().__init__(robot, settings, sleep_s=0.0, offset=0.0)
+        self.flail = flail
+        self.resumes = 0
+
+    def resume(self):
+        self.resumes += 1
+
+    def compute(self, t, q, v, force, task):
+        out = super().compute(t, q, v, force, task)
+        if not self.flail(t):
+            return out
+        us = out.plan.us.copy()
+        us[:, 0] += 40.0
+        return StepOutput(replace(out.plan, us=us), None)
+
+
+SHORT = TaskTiming(approach=0.2, precontact=0.1, insertion=0.1, pass_duration=0.1, retract=1.5)
+
+
+def _reflex_run(flail):
+    robot = build_robot()
+    scene = load_scene("scenario1").without_tag("wall")
+    task = plan_hole(robot, scene, 0, Q_HOME, SHORT)
+    world = World(robot, scene, noise=SensorNoise.none())
+    world.reset(Q_HOME)
+    ctrl = FlailingWhile(robot, MPCSettings(solve_timing="ideal"), flail)
+    rec = RunLogRecorder()
+    rec.meta["holes"] = [{"name": task.hole.name, "axis": list(task.n)}]
+    run_closed_loop(world, ctrl, [task], rec, progress=False)
+    return task, rec.finish(), ctrl
+
+
+def test_after_a_reflex_stop_the_controller_takes_over_at_the_retract():
+    """After a reflex stop the arm is held through the hole's contact phases; in the retract, at least
+    REFLEX_RECOVERY_S after the stop, its force reference down and the arm at rest, the controller is resumed and
+    solves again (so the retract brings the arm to the posture the next hole's motion starts from); the hole has
+    failed all the same."""
+    from deburr.eval.metrics import hole_metrics
+    from deburr.scenarios.loop import REFLEX_RECOVERY_S, REFLEX_REST_SPEED
+
+    task, log, ctrl = _reflex_run(lambda t: t < 0.15)
+    t_stop, t_back = log.meta["reflex_stop_s"][0], log.meta["reflex_resumed_s"][0]
+    assert t_stop is not None and t_back is not None and ctrl.resumes == 1
+    assert t_back >= max(task.bounds[-2], t_stop + REFLEX_RECOVERY_S) - 1e-9
+    assert not task.at(task.t0 + t_back).in_contact  # the retract's force reference is down
+    assert np.abs(log.v[int(round(t_back / log.dt))]).max() < REFLEX_REST_SPEED
+    assert not np.any((log.solve_t > t_stop) & (log.solve_t < t_back - 1e-9))  # held in between
+    assert np.sum(log.solve_t >= t_back - 1e-9) > 10  # solving again
+    assert not hole_metrics(log, 0, include_unassigned=True)["success"]
+
+
+def test_a_second_reflex_stop_holds_the_arm_to_the_end_of_the_task():
+    from deburr.models.robot import VELOCITY_LIMIT
+
+    state = {"last": None, "back": None}
+
+    def flail(t):  # before the first stop, and again from 50 ms after the controller took over
+        if state["last"] is not None and t - state["last"] > 0.2:
+            state["back"] = t
+        state["last"] = t
+        return t < 0.15 or (state["back"] is not None and t > state["back"] + 0.05)
+
+    task, log, ctrl = _reflex_run(flail)
+    t_stop, t_back = log.meta["reflex_stop_s"][0], log.meta["reflex_resumed_s"][0]
+    assert t_back is not None and ctrl.resumes == 1
+    later = np.abs(log.v[int(round(t_back / log.dt)):]) / VELOCITY_LIMIT
+    t2 = int(np.flatnonzero(later.max(axis=1) > 1.0)[0]) * log.dt + t_back  # the second stop
+    assert log.meta["reflex_stop_s"][0] == t_stop  # the first stop stays the hole's
+    assert not np.any(log.solve_t > t2 + 1e-9)  # no solve after the second stop
+    assert later[-50:].max() < 0.2  # held
+
+
+def test_a_resumed_controller_anchors_the_tools_references_at_the_stopped_tool(robot):
+    """ForceFeedbackMPC.resume: the next anchored phase's tip position and orientation references start at the
+    measured tool (the joint reference at the measured q, as always) and fade into the task's; without resume only
+    the joint reference is anchored."""
+    from deburr.task.timeline import RETRACT
+
+    scene = load_scene("scenario1").without_tag("wall")
+    task = plan_hole(robot, scene, 0, Q_HOME, SHORT)
+    mpc = ForceFeedbackMPC(robot, build_collision_model(robot, scene), MPCSettings(solve_timing="ideal"), Q_HOME)
+    t = task.t0 + task.bounds[-2] + 0.6  # in the retract, its force down
+    assert task.phase_at(t) == RETRACT and not task.at(t).in_contact
+    q = np.asarray(Q_HOME, float) + 0.05  # a stopped arm, off the task's posture and its tool off the references
+    plain = mpc._refs_at(t, task)
+    before = mpc._anchored(t, q, task, plain)
+    np.testing.assert_allclose(before.q_ref[0], q, atol=1e-12)
+    np.testing.assert_allclose(before.p_ref, plain.p_ref, atol=1e-15)  # the tool's references untouched
+    mpc.resume()
+    after = mpc._anchored(t, q, task, mpc._refs_at(t, task))
+    M = robot.tip_pose(q)
+    np.testing.assert_allclose(after.q_ref[0], q, atol=1e-12)
+    np.testing.assert_allclose(after.p_ref[0], M.translation, atol=1e-12)
+    np.testing.assert_allclose(after.R_ref[0], M.rotation, atol=1e-9)
+    assert np.linalg.norm(M.translation - plain.p_ref[0]) > 0.01  # a real offset, fading along the horizon
+    d = np.linalg.norm(after.p_ref - plain.p_ref, axis=1)
+    assert np.all(np.diff(d) <= 1e-12) and d[-1] < d[0]
+    for R in after.R_ref:
+        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+    T = mpc._anchor[4]
+    late = mpc._anchored(t + T + 0.01, q, task, mpc._refs_at(t + T + 0.01, task))  # faded out
+    np.testing.assert_allclose(late.p_ref, mpc._refs_at(t + T + 0.01, task).p_ref, atol=1e-15)
+
+
 def test_a_compute_stall_delays_its_plan():
     """A stall of the controller's computer (ComputeStall) holds back the plan of the first step at or after its
     time by its duration, also with ideal timing, counted as a deadline miss; the previous plan runs on while its

@@ -75,6 +75,10 @@ ANCHORED_PHASES = (Phase.TRAJECTORY, Phase.RETRACT)
 DESCENT_DAMPING = 0.05  # [m] damping of the tip Jacobian's least-squares inverse (MPCSettings.descent_velocity)
 # [-] the largest share of a joint's speed limit the fading offset of an anchored reference may ask
 ANCHOR_SPEED_SHARE = 0.5
+# [m/s], [rad/s] the largest tip speed and tool rotation rate the fading offset of the tool's references may ask, when
+# they are anchored too (ForceFeedbackMPC.resume)
+ANCHOR_TIP_SPEED = 0.1
+ANCHOR_TIP_RATE = 0.5
 # [s] step of the latency prediction: the loop commands one torque per millisecond (1 kHz interpolation)
 PREDICT_STEP_S = 1e-3
 LOCATE_MIN_STEPS = 50  # MPCSettings.part_localisation: deburring steps a seat's mean needs to be offered
@@ -359,7 +363,9 @@ class ForceFeedbackMPC:
         self.ranker = PairRanker(robot, collision_model, s.collision_activation) if wholebody else None
         self.near: list[NearPair] = []  # the pairs of the last step's selection, nearest first
         self.slot_changes = 0  # steps whose selection changed the slots
-        self._anchor: tuple | None = None  # (task, t, q - q_ref) at the start of its trajectory-following phase
+        # (task, t, q - q_ref, phase, fade time, tool offset or None) at the start of an anchored phase (_anchored)
+        self._anchor: tuple | None = None
+        self._anchor_tip = False  # resume(): the next anchored phase anchors the tool's references too
         self.guarded_steps = 0  # contact-phase steps before the touch (guarded onset)
         self._contact_t0: float | None = None  # start of the current contact phase [s] (None: not in one)
         self._touch_t: float | None = None  # when the measured normal force reached contact_onset_N [s]
@@ -492,15 +498,37 @@ class ForceFeedbackMPC:
             # joint's speed limit (from an arm stopped 4.6 rad from its path, 1 s asked for 3 x the limits)
             vlim = np.asarray(self.robot.model.velocityLimit, dtype=float)
             T = max(T, float(np.max(1.5 * np.abs(dq) / (ANCHOR_SPEED_SHARE * vlim)))) if T > 0 else T
-            self._anchor = (task, t, dq, phase, T)
-        _, t_a, dq, _, T = self._anchor
+            tip = None
+            if self._anchor_tip and T > 0:  # after resume(): the tool's references start at the stopped tool too
+                M = self.robot.tip_pose(q, self._fk_data)
+                tip = (M.translation - refs.p_ref[0], pin.log3(M.rotation @ refs.R_ref[0].T))
+                T = max(T, 1.5 * float(np.linalg.norm(tip[0])) / ANCHOR_TIP_SPEED,
+                        1.5 * float(np.linalg.norm(tip[1])) / ANCHOR_TIP_RATE)
+            self._anchor_tip = False
+            self._anchor = (task, t, dq, phase, T, tip)
+        _, t_a, dq, _, T, tip = self._anchor
         if T <= 0 or t - t_a >= T:
             return refs
         s = np.clip((t + self._node_offsets - t_a) / T, 0.0, 1.0)
         w = 1.0 - s * s * (3.0 - 2.0 * s)
         dw = -6.0 * s * (1.0 - s) / T
         on = (refs.phase == phase)[:, None]
-        return replace(refs, q_ref=refs.q_ref + on * w[:, None] * dq, v_ref=refs.v_ref + on * dw[:, None] * dq)
+        out = replace(refs, q_ref=refs.q_ref + on * w[:, None] * dq, v_ref=refs.v_ref + on * dw[:, None] * dq)
+        if tip is not None:
+            wk = on[:, 0] * w
+            R = np.array([pin.exp3(wk[k] * tip[1]) @ refs.R_ref[k] for k in range(len(wk))])
+            out = replace(out, p_ref=refs.p_ref + wk[:, None] * tip[0], R_ref=R)
+        return out
+
+    def resume(self) -> None:
+        """The arm was stopped (the velocity reflex: the safe hold held it) and the controller takes over again: the
+        next step starts cold (no warm start, zero duals, no collision floors: :meth:`_cold_start`), and the
+        next phase whose joint reference is anchored at the measured configuration (ANCHORED_PHASES) anchors the
+        tool's position and orientation references at the stopped tool as well, so that every reference starts where
+        the arm is and fades into the task's."""
+        self._cold_start()
+        self._anchor = None
+        self._anchor_tip = True
 
     def _contact_posture(self, task) -> float:
         """The posture weight MPCSettings.contact_posture adds to the contact phases for ``task``: 0 for a task without
@@ -607,14 +635,18 @@ class ForceFeedbackMPC:
         that hole and at every one after it. With zero duals the plan there is calm as well. (Shifted past
         its end, the old solution would also put its last state, that of an arm in motion, on every node.)"""
         if self._last is not None and t - self._last[0] > self.settings.horizon_s + 1e-12:
-            self._last = None
-            self._last_duals = None
-            if self._native_step is not None:
-                self._native_step.reset()  # its next step also starts the duals at zero
-            else:
-                _restore_duals(self, self.ocp.solver)  # zero, as before the first step
-            self._pair_floor = {}
-            self._pair_d_prev = {}
+            self._cold_start()
+
+    def _cold_start(self) -> None:
+        """The next step starts as the first one does: no warm start, zero duals, no collision floors."""
+        self._last = None
+        self._last_duals = None
+        if self._native_step is not None:
+            self._native_step.reset()  # its next step also starts the duals at zero
+        else:
+            _restore_duals(self, self.ocp.solver)  # zero, as before the first step
+        self._pair_floor = {}
+        self._pair_d_prev = {}
 
     def _warm_start(self, t: float, x0: np.ndarray):
         if self._last is None:

@@ -41,7 +41,7 @@ from deburr.eval.seating import SeatMonitor, SeatSample, must_be_seated
 from deburr.models.robot import TORQUE_RATE_LIMIT, VELOCITY_LIMIT
 from deburr.sim.filters import Butterworth
 from deburr.sim.world import World
-from deburr.task.timeline import DEBURRING, INSERTION, HoleTask
+from deburr.task.timeline import DEBURRING, INSERTION, RETRACT, HoleTask
 
 
 class PairDistances:
@@ -74,6 +74,15 @@ class LoopStats:
 # from where the arm stopped; the hole fails (meta "reflex_stop_s"). Without it a controller that lost the seat drove
 # the arm at up to 20 x the limits into the next holes (Scenario 2, hole 2, ideal timing).
 REFLEX_SPEED_RATIO = 1.0
+# After a velocity reflex stop the controller takes over again in the hole's retract (a Panda is brought back from
+# such a stop by libfranka's automatic error recovery): once the retract's force reference is down (the contact model
+# off), at least REFLEX_RECOVERY_S [s] after the stop, and with every joint slower than REFLEX_REST_SPEED [rad/s]. It
+# resumes cold (ForceFeedbackMPC.resume: no warm start, zero duals, every reference anchored at the stopped arm and
+# tool), and the retract brings the arm to the hole's pre-contact posture, so the next hole starts where its motion
+# expects the arm. The hole has failed all the same (meta "reflex_stop_s"; "reflex_resumed_s": when the controller
+# took over); a second reflex in that hole holds the arm to the end of its task.
+REFLEX_RECOVERY_S = 0.5
+REFLEX_REST_SPEED = 0.05
 
 # [s] the longest a plan's torques run on after its solve when the next solves fail (Scenario 1's plans span
 # 300 ms: that long open loop is not a fallback)
@@ -151,6 +160,8 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} ms sim [{elapsed}<{remaining}, {rate_fmt}]")
     q_good, v_good = world.data.qpos.copy(), np.zeros(7)
     reflex: list[float | None] = [None for _ in tasks]  # per hole: when the velocity reflex stopped the arm [s]
+    resumed: list[float | None] = [None for _ in tasks]  # per hole: when the controller took over again [s]
+    held: list[bool] = [False for _ in tasks]  # per hole: held by a reflex stop now
     touched: list[float | None] = [None for _ in tasks]  # per hole: the tip's first touch of its countersink [s]
     ft_site = world.model.site("ft_site").id
     lever = world.robot.tool.shaft_length  # [m] tip centre -> sensor frame, along the tool axis
@@ -163,11 +174,20 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
         if np.all(np.isfinite(meas.q)) and np.all(np.isfinite(meas.v)):
             q_good, v_good = meas.q, meas.v  # the fallback acts on the last finite joint reading
         hi, task = _active_task(tasks, t)
-        if reflex[hi] is None and np.any(np.abs(v_good) > REFLEX_SPEED_RATIO * VELOCITY_LIMIT):
-            reflex[hi] = t  # the velocity reflex: the hold for the rest of this hole, no plan pending
+        if not held[hi] and np.any(np.abs(v_good) > REFLEX_SPEED_RATIO * VELOCITY_LIMIT):
+            # the velocity reflex: the hold, no plan pending (to the retract; after a second stop, to the task's end)
+            reflex[hi] = t if reflex[hi] is None else reflex[hi]
+            held[hi] = True
             plan = pending = None
             hold.engage(q_good)
-        stopped = reflex[hi] is not None
+        if (held[hi] and resumed[hi] is None and t - reflex[hi] >= REFLEX_RECOVERY_S
+                and task.phase_at(t) == RETRACT and not task.at(t).in_contact
+                and np.all(np.abs(v_good) < REFLEX_REST_SPEED)):
+            resumed[hi], held[hi] = t, False  # recovered: the controller solves the retract from here
+            next_solve = step
+            if hasattr(mpc, "resume"):
+                mpc.resume()
+        stopped = held[hi]
         # -- MPC ------------------------------------------------------------------------------
         # a plan due now reaches the motors before the next solve starts (that solve then runs while it applies)
         if pending is not None and step >= pending[0]:
@@ -248,6 +268,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     recorder.meta["seated_fraction"] = [m.seated_fraction for m in seat]
     recorder.meta["slip_episodes_s"] = [[(a * dt_sim, n * dt_sim) for a, n in m.episodes] for m in seat]
     recorder.meta["reflex_stop_s"] = [None if r is None else r - task.t0 for r, task in zip(reflex, tasks)]
+    recorder.meta["reflex_resumed_s"] = [None if r is None else r - task.t0 for r, task in zip(resumed, tasks)]
     recorder.meta["collision_bodies"] = [
         [{"robot": a, "other": b, "penetration_m": -d} for (a, b), d in sorted(c.items())] for c in collided
     ]
