@@ -70,9 +70,9 @@ class LoopStats:
 
 
 # The Panda's velocity reflex: a measured joint speed beyond this share of its limit stops the arm (libfranka aborts
-# the motion). Here the safe hold takes over for the rest of that hole's task, the MPC idle, and the next hole starts
-# from where the arm stopped; the hole fails (meta "reflex_stop_s"). Without it a controller that lost the seat drove
-# the arm at up to 20 x the limits into the next holes (Scenario 2, hole 2, ideal timing).
+# the motion). Here the safe hold takes over, the MPC idle, until the hole's retract (below); the hole fails (meta
+# "reflex_stop_s"). Without it a controller that lost the seat drove the arm at up to 20 x the limits into the next
+# holes (Scenario 2, hole 2, ideal timing).
 REFLEX_SPEED_RATIO = 1.0
 # After a velocity reflex stop the controller takes over again in the hole's retract (a Panda is brought back from
 # such a stop by libfranka's automatic error recovery): once the retract's force reference is down (the contact model
