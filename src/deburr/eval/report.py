@@ -579,16 +579,23 @@ def write_report(out_dir: str | Path, title: str,
 PAPER_REFERENCE: dict[int, dict] = {1: PAPER_SCENARIO1, 2: PAPER_SCENARIO2, 3: PAPER_SCENARIO3}
 
 
+def load_conditions(runs: dict[str, str | Path]) -> list[tuple[str, RunLog, dict]]:
+    """``(name, log, metrics)`` of each saved run (``{condition name: run directory}``), as :func:`write_report`
+    takes them."""
+    out = []
+    for name, d in runs.items():
+        log = RunLog.load(d)
+        out.append((name, log, run_metrics(log)))
+    return out
+
+
 def report_from_runs(out_dir: str | Path, title: str, runs: dict[str, str | Path],
                      paper_reference: dict | None = None, video: str | Path | None = None,
                      **kwargs) -> Path:
     """Load each saved run (``{condition name: run directory}``), compute :func:`run_metrics`
     and call :func:`write_report`. Without ``paper_reference`` the paper's numbers of the first
     run's ``meta["scenario"]`` are used (see :data:`PAPER_REFERENCE`)."""
-    conditions = []
-    for name, d in runs.items():
-        log = RunLog.load(d)
-        conditions.append((name, log, run_metrics(log)))
+    conditions = load_conditions(runs)
     if paper_reference is None and conditions:
         paper_reference = PAPER_REFERENCE.get(conditions[0][1].meta.get("scenario"))
     if kwargs.get("manifest") is None:

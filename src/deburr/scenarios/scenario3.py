@@ -26,9 +26,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from deburr.eval.metrics import run_metrics
-from deburr.eval.report import PAPER_SCENARIO3, load_manifest, write_report
-from deburr.eval.runlog import RunLog
+from deburr.eval.report import PAPER_SCENARIO3, load_conditions, load_manifest, write_report
 from deburr.models.errors import ConfigError
 from deburr.models.robot import FOREARM, Q_HOME, RobotModel, build_robot
 from deburr.models.scene import Scene, load_scene
@@ -352,10 +350,7 @@ def run_scenario3(out: Path, use_prior: bool = True, compare: bool = False, ckpt
         d, route = run_one(out, p, ckpt, scene, order, config, video, progress, duration, order_mode, visit)
         visit = route.order if order_mode == "auto" else None
         runs["prior" if p else "no_prior"] = str(d)
-    conditions = []
-    for name, d in runs.items():
-        log = RunLog.load(d)
-        conditions.append((name, log, run_metrics(log)))
+    conditions = load_conditions(runs)
     routes = {name: log.meta["route"] for name, log, _ in conditions}
     video_file = Path(runs[next(iter(runs))]) / "run.mp4"
     write_report(out, "Scenario 3: long sequence guided by the diffusion prior (simulated)", conditions,
