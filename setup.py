@@ -22,8 +22,8 @@ from setuptools.command.build_ext import build_ext
 
 ROOT = Path(__file__).resolve().parent
 SOURCES = ["csrc/soft_contact.cpp", "csrc/bindings.cpp", "csrc/native_step.cpp",
-           "csrc/collision_residual.cpp", "csrc/proximity.cpp"]
-HEADERS = ["csrc/soft_contact.hpp", "csrc/native_step.hpp"]
+           "csrc/collision_residual.cpp", "csrc/proximity.cpp", "csrc/fast_csqp.cpp"]
+HEADERS = ["csrc/soft_contact.hpp", "csrc/native_step.hpp", "csrc/fast_csqp.hpp"]
 
 # the compile definitions that the installed pinocchio / coal CMake targets export
 DEFINES = [

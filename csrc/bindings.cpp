@@ -12,6 +12,7 @@ namespace deburr {
 void expose_controller_step();  // native_step.cpp
 void expose_collision_residual();  // collision_residual.cpp
 void expose_proximity();  // proximity.cpp
+void expose_fast_csqp();  // fast_csqp.cpp
 }
 
 namespace bp = boost::python;
@@ -204,4 +205,5 @@ BOOST_PYTHON_MODULE(_native) {
   expose_controller_step();
   expose_collision_residual();
   expose_proximity();
+  expose_fast_csqp();
 }

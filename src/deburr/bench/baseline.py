@@ -34,7 +34,8 @@ class RigidBaselineMPC:
     def __init__(self, robot: RobotModel, n_nodes: int, dt: float, max_qp_iters: int, termination_tolerance: float,
                  max_sqp_iters: int = 3, eps_abs: float = 1e-4, eps_rel: float = 0.0,
                  weights: PhaseWeights = DEBURRING_WEIGHTS, q0: np.ndarray | None = None,
-                 collision_model=None, collision_pairs=(), collision_eps: float = 0.01):
+                 collision_model=None, collision_pairs=(), collision_eps: float = 0.01,
+                 qp_kernels: str = "fixed-size"):
         self.robot = robot
         self.N, self.dt, self.max_sqp_iters = int(n_nodes), float(dt), int(max_sqp_iters)
         self.collision_pairs = tuple(tuple(p) for p in collision_pairs)
@@ -43,7 +44,7 @@ class RigidBaselineMPC:
         # the classical controller's problem, without its joint limits, the pairs on the C++ residual
         self.ocp = RigidTrackingOCP(robot, self.N, self.dt, Q_HOME if q0 is None else np.asarray(q0, float), weights,
                                     collision_model=collision_model, collision_pairs=self.collision_pairs,
-                                    collision_eps=collision_eps, native_collision=True)
+                                    collision_eps=collision_eps, native_collision=True, qp_kernels=qp_kernels)
         self.ocp.configure_solver(max_qp_iters, termination_tolerance, eps_abs, eps_rel)
         self.state, self.nx = self.ocp.state, self.ocp.nx
         self.running_models, self.terminal_model = self.ocp.running_models, self.ocp.terminal_model

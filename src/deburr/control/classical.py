@@ -22,7 +22,6 @@ from dataclasses import replace
 from types import SimpleNamespace
 
 import crocoddyl
-import mim_solvers
 import numpy as np
 import pinocchio as pin
 
@@ -30,7 +29,7 @@ from deburr.contact.soft import NodeContext
 from deburr.control.mpc import ForceFeedbackMPC, MPCSettings, StepOutput, checked_plan, shifted_warm_start
 from deburr.models.errors import ConfigError
 from deburr.models.robot import RobotModel
-from deburr.ocp import PHASE_WEIGHTS, SolveResult, blend
+from deburr.ocp import PHASE_WEIGHTS, SolveResult, blend, make_csqp
 from deburr.ocp.constraints import BIG, CollisionConstraint
 from deburr.ocp.phases import PhaseWeights
 
@@ -87,7 +86,7 @@ class RigidTrackingOCP:
     def __init__(self, robot: RobotModel, n_nodes: int, dt: float, q0: np.ndarray, weights: PhaseWeights,
                  torque_limits: bool = True, joint_limits: bool = False, joint_limit_margin: float = 0.02,
                  collision_model=None, collision_pairs=(), collision_eps: float = 0.01, running_scale: float = 1.0,
-                 native_collision: bool = False):
+                 native_collision: bool = False, qp_kernels: str = "fixed-size"):
         if collision_pairs and collision_model is None:
             raise ConfigError("collision pairs given without a collision model")
         self.robot = robot
@@ -153,7 +152,7 @@ class RigidTrackingOCP:
         self.running_models = running
         self.problem = crocoddyl.ShootingProblem(x0, running, self.terminal_model)
         self.problem.nthreads = 1
-        self.solver = mim_solvers.SolverCSQP(self.problem)
+        self.solver = make_csqp(self.problem, qp_kernels)  # the soft-contact controller's QP kernels (deburr.ocp)
         self.solver.with_callbacks = False
         self.set_weights([weights] * (self.N + 1))
 
@@ -256,7 +255,7 @@ class ClassicalMPC:
         self.ocp = RigidTrackingOCP(robot, s.n_nodes, s.dt, q0, self._w(self.phase_weights[min(self.phase_weights)]),
                                     joint_limits=True, collision_model=collision_model,
                                     collision_pairs=tuple(s.collision_pairs), collision_eps=s.collision_eps,
-                                    running_scale=self.running_scale)
+                                    running_scale=self.running_scale, qp_kernels=s.qp_kernels)
         self.ocp.configure_solver(s.max_qp_iters, max_solve_time=s.budget_s)
         self._last: tuple[float, SolveResult] | None = None  # the last accepted solve (the next warm start)
         self._last_duals: list | None = None  # its ADMM duals

@@ -22,7 +22,7 @@ from deburr.control.localise import PartLocaliser
 from deburr.models.errors import ConfigError
 from deburr.models.proximity import NearPair, PairRanker, assign_slots
 from deburr.models.robot import RobotModel
-from deburr.ocp import OCPConfig, SolveResult, blend, build_ocp
+from deburr.ocp import QP_KERNELS, OCPConfig, SolveResult, blend, build_ocp
 from deburr.ocp.phases import (DEBURRING_WEIGHTS, FORCE_RATE, WEIGHT_COLUMNS, Phase, node_weight_matrix,
                                phase_weights)
 from deburr.task.timeline import TaskRef, TaskRefs
@@ -206,10 +206,15 @@ class MPCSettings:
     # the friction cone's switching and the whole-body slots (tests/control/test_native_step.py holds them equal);
     # with backend="python" (or without the compiled extension) the Python path serves
     native_step: bool = True
+    # with the native backend: "fixed-size" runs each QP's ADMM iterations in fixed-size kernels
+    # (deburr.native.FastCSQP, the same iterates as mim-solvers' CSQP up to rounding), "csqp" mim-solvers' own
+    qp_kernels: str = "fixed-size"
 
     def __post_init__(self) -> None:
         if self.contact not in ("1d", "3d"):
             raise ConfigError(f"MPC contact must be '1d' or '3d', got {self.contact!r}")
+        if self.qp_kernels not in QP_KERNELS:
+            raise ConfigError(f"MPC qp_kernels must be one of {list(QP_KERNELS)}, got {self.qp_kernels!r}")
         if self.backend not in ("native", "python"):
             raise ConfigError(f"MPC backend must be 'native' or 'python', got {self.backend!r}")
         if self.solve_timing not in ("measured", "ideal"):
@@ -341,7 +346,7 @@ class ForceFeedbackMPC:
             rho_update_interval=s.rho_update_interval, adaptive_rho_tolerance=s.adaptive_rho_tolerance, rho=s.rho,
             eps_abs=s.eps_abs,
             equality_qp_initial_guess=s.equality_qp_initial_guess, dual_warm_start=s.dual_warm_start,
-            backend=s.backend, threads=s.solver_threads,
+            backend=s.backend, threads=s.solver_threads, qp_kernels=s.qp_kernels,
             # the build-time weights carry this controller's force rate (the per-step weights scale it the same way)
             weights=replace(DEBURRING_WEIGHTS, force_rate=s.force_rate),
         )

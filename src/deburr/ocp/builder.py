@@ -24,6 +24,18 @@ from deburr.ocp.phases import DEBURRING_WEIGHTS, PhaseWeights
 from deburr.ocp.residuals import COST_TERMS
 
 
+QP_KERNELS = ("fixed-size", "csqp")
+
+
+def make_csqp(problem, qp_kernels: str = "fixed-size"):
+    """A CSQP solver of ``problem``: deburr.native.FastCSQP for "fixed-size" where the native extension is built,
+    else mim-solvers' SolverCSQP."""
+    native_ext = _native_ext()
+    if qp_kernels == "fixed-size" and native_ext is not None and hasattr(native_ext, "FastCSQP"):
+        return native_ext.FastCSQP(problem)
+    return mim_solvers.SolverCSQP(problem)
+
+
 @dataclass
 class OCPConfig:
     contact: str = "3d"  # "1d" | "3d"
@@ -64,10 +76,16 @@ class OCPConfig:
     friction_cone_faces: int = 8
     # threads of the problem's calc/calcDiff and of CSQP's parallel loops (Crocoddyl's OpenMP; 1: none)
     threads: int = 1
+    # the native backend's solver: "fixed-size" (deburr.native.FastCSQP: CSQP with its QP's ADMM iterations in
+    # fixed-size kernels, the same iterates up to rounding) or "csqp" (mim-solvers' SolverCSQP as it is). The
+    # Python backend, the reference, always runs mim-solvers' own.
+    qp_kernels: str = "fixed-size"
 
     def __post_init__(self) -> None:
         if self.contact not in ("1d", "3d"):
             raise ConfigError(f"OCPConfig.contact must be '1d' or '3d', got {self.contact!r}")
+        if self.qp_kernels not in QP_KERNELS:
+            raise ConfigError(f"OCPConfig.qp_kernels must be one of {list(QP_KERNELS)}, got {self.qp_kernels!r}")
         if not (isinstance(self.dt, (int, float)) and 0 < self.dt <= 1.0):
             raise ConfigError(f"OCPConfig.dt must be in (0, 1] [s], got {self.dt!r}")
         if not (isinstance(self.n_nodes, int) and 1 <= self.n_nodes <= 1000):
@@ -232,7 +250,7 @@ class OCP:
             raise ConfigError(f"OCPConfig.threads = {config.threads}: Crocoddyl runs this problem on one thread (its "
                               "multithreading is off for good in a process once a Python action model exists in "
                               "it: the Python backend, or any Python-backend OCP built before)")
-        self.solver = mim_solvers.SolverCSQP(self.problem)
+        self.solver = make_csqp(self.problem, config.qp_kernels if native is not None else "csqp")
         self.solver.max_qp_iters = config.max_qp_iters
         self.solver.termination_tolerance = config.termination_tolerance
         self.solver.eps_abs = config.eps_abs

@@ -1,0 +1,60 @@
+// deburr::FastCSQP: mim-solvers' CSQP with the ADMM iterations of its QP in fixed-size kernels.
+//
+// CSQP solves each SQP iteration's QP by ADMM: every QP iteration is a backward pass that reuses the last
+// factorisation (backwardPass_without_rho_update), a forward pass and the update of the ADMM variables
+// (update_lagrangian_parameters), all written for any problem size with dynamic Eigen matrices. For the
+// controller's sizes (a state tangent of 14, 15 or 17 and 7 torques) those small dynamic products cost more in
+// call and loop overhead than in arithmetic, and the constraint Jacobians are mostly zero (torque rows have no
+// state columns, joint and collision rows no control columns). FastCSQP runs the same iterations with
+// compile-time sizes and only the non-zero constraint rows; everything else (the linearisation, the backward
+// pass that factorises, rho's updates, the stopping tests, the line search) is CSQP's own code. Other sizes,
+// several threads or QP callbacks run CSQP's own computeDirection.
+//
+// Same algorithm, same order of operations per node, so the iterates equal CSQP's up to rounding (the tests hold
+// them to 1e-9 over whole solves).
+#pragma once
+
+#include <memory>
+#include <vector>
+
+#include <Eigen/Core>
+#include <mim_solvers/csqp.hpp>
+
+namespace deburr {
+
+class FastCSQP : public mim_solvers::SolverCSQP {
+ public:
+  EIGEN_MAKE_ALIGNED_OPERATOR_NEW
+  explicit FastCSQP(std::shared_ptr<crocoddyl::ShootingProblem> problem);
+
+  void computeDirection(const bool recalcDiff) override;
+
+  // whether the last computeDirection ran the fixed-size kernels (false: CSQP's own)
+  bool used_fixed_size() const { return used_fixed_; }
+  // the state tangent sizes with fixed-size kernels (the control size is 7)
+  static bool supports(std::size_t ndx, std::size_t nu);
+
+ private:
+  template <int NX>
+  void direction();
+  template <int NX>
+  void prepare();  // after each factorising backward pass: Vxx fs, the Cholesky factors, the constraint rows
+  template <int NX>
+  void backward();
+  template <int NX>
+  void forward();
+  template <int NX>
+  void update_lagrangian(int iter);
+
+  bool used_fixed_ = false;
+  // per node (T + 1): Vxx[t+1] fs[t+1] (running nodes), transposed constraint Jacobians and their non-zero rows
+  std::vector<Eigen::VectorXd> vxx_fs_;
+  std::vector<Eigen::MatrixXd> GxT_, GuT_;  // (ndx, ng), (nu, ng)
+  std::vector<std::vector<int>> rows_x_, rows_u_;
+  std::vector<int> lead_;  // per node: the leading columns of Gx that hold all its non-zeros (<= ndx)
+  std::vector<Eigen::MatrixXd> Qinv_;  // Quu^-1 of the last factorisation (nu, nu)
+  std::vector<Eigen::VectorXd> cdx_, dual_;  // G dx~ + G du~, y - rho z (ng)
+  Eigen::VectorXd tmp_vx_;
+};
+
+}  // namespace deburr
