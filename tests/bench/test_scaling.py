@@ -34,6 +34,18 @@ def test_quick_scaling_writes_json_and_figure(tmp_path):
             assert set(c[key]) == {"p50", "p90", "p99", "max"}
             assert all(math.isfinite(v) and v > 0 for v in c[key].values())
         assert c["solve_ms"]["p50"] <= c["step_ms"]["max"]
+        assert c["qp_kernels"] == "fixed-size"
+
+
+def test_scaling_interleaves_both_qp_kernels(tmp_path):
+    path = tmp_path / "scaling.json"
+    assert main(["bench", "mpc", "--scaling", "--quick", "--pairs", "1", "--qp-kernels", "fixed-size,csqp",
+                 "--json", str(path)]) == 0
+    r = json.loads(path.read_text())
+    assert r["qp_kernels"] == ["fixed-size", "csqp"]
+    rows = {(c["contact"], c["qp_kernels"]) for c in r["configs"]}
+    assert rows == {("3d", "fixed-size"), ("3d", "csqp"), ("rigid", "fixed-size")}
+    assert main(["bench", "mpc", "--qp-kernels", "csqp", "--quick"]) == 2  # --scaling only
 
 
 def test_baseline_collision_residual_is_the_signed_distance(robot):

@@ -39,6 +39,7 @@ def _write_json(path: Path, result: dict) -> None:
 def _cmd_bench_scaling(args) -> int:
     from deburr.bench.mpc import PATHS, SETTINGS
     from deburr.bench.scaling import plot_scaling, run_scaling
+    from deburr.ocp import QP_KERNELS
 
     steps = args.steps if args.steps is not None else (3 if args.quick else 100)
     kw = {"pairs": (0, 1), "nodes": (10,), "settings": ("scenario2",)} if args.quick else {}
@@ -51,7 +52,9 @@ def _cmd_bench_scaling(args) -> int:
     if args.settings is not None:
         kw["settings"] = _name_list(args.settings, SETTINGS, "--settings")
     paths = _name_list(args.paths, PATHS, "--paths")
-    result = run_scaling(steps=steps, warmup=2 if args.quick else 10, seed=args.seed, paths=paths, **kw)
+    kernels = _name_list(args.qp_kernels, QP_KERNELS, "--qp-kernels")
+    result = run_scaling(steps=steps, warmup=2 if args.quick else 10, seed=args.seed, paths=paths, kernels=kernels,
+                         **kw)
     figure = Path(args.figure) if args.figure else (Path(args.json).with_suffix(".png") if args.json
                                                     else Path("bench_scaling.png"))
     if args.json:
@@ -68,8 +71,8 @@ def _cmd_bench_mpc(args) -> int:
         return _cmd_bench_scaling(args)
     from deburr.bench.mpc import PATHS, run_benchmark, select_configs
 
-    if args.pairs is not None or args.nodes is not None or args.settings is not None:
-        raise ConfigError("--pairs, --nodes and --settings go with --scaling")
+    if args.pairs is not None or args.nodes is not None or args.settings is not None or args.qp_kernels != "fixed-size":
+        raise ConfigError("--pairs, --nodes, --settings and --qp-kernels go with --scaling")
     paths = _name_list(args.paths, PATHS, "--paths")
     if args.json:
         check_writable_file(args.json, "--json")
@@ -131,6 +134,10 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
                    help="--scaling: numbers of nodes, comma-separated (default 10,15,30,50)")
     m.add_argument("--settings", default=None, metavar="LIST",
                    help="--scaling: controller presets, comma-separated (default scenario1,scenario2)")
+    m.add_argument("--qp-kernels", default="fixed-size", metavar="LIST",
+                   help="--scaling: the controllers' QP kernels, comma-separated: fixed-size (deburr's FastCSQP, the "
+                        "default) and/or csqp (mim-solvers' own); several are interleaved step by step, the rigid "
+                        "baseline runs the first")
     m.add_argument("--figure", metavar="PNG", default=None,
                    help="figure of --scaling (default: the --json FILE with .png, else bench_scaling.png)")
     m.set_defaults(handler=_cmd_bench_mpc)

@@ -30,6 +30,7 @@ from deburr.models.errors import ConfigError
 from deburr.models.geometry import build_collision_model
 from deburr.models.robot import build_robot
 from deburr.models.scene import load_scene
+from deburr.ocp import QP_KERNELS
 from deburr.scenarios.config import MPC_PRESETS
 
 PAIRS = (0, 1, 4, 8, 16)
@@ -53,13 +54,19 @@ def _summary(step, solve, kkt) -> dict:
 
 
 def run_scaling(steps: int = 100, warmup: int = 10, pairs=PAIRS, nodes=NODES, settings=("scenario1", "scenario2"),
-                seed: int = 0, paths=("native",), log=print) -> dict:
-    """Run the scaling benchmark; returns the JSON-ready result (``configs``, ``machine``, ``note``)."""
+                seed: int = 0, paths=("native",), kernels=("fixed-size",), log=print) -> dict:
+    """Run the scaling benchmark; returns the JSON-ready result (``configs``, ``machine``, ``note``). ``kernels``:
+    the QP kernels of the controllers (MPCSettings.qp_kernels), each path with each interleaved step by step; the
+    rigid baseline runs the first."""
     if steps < 1 or warmup < 0:
         raise ConfigError("--steps must be >= 1 (and the warm-up >= 0)")
     paths = tuple(paths)
     if not paths or any(p not in PATHS for p in paths):
         raise ConfigError(f"--paths must name some of {list(PATHS)}, got {list(paths)}")
+    kernels = tuple(kernels)
+    if not kernels or any(k not in QP_KERNELS for k in kernels):
+        raise ConfigError(f"--qp-kernels must name some of {list(QP_KERNELS)}, got {list(kernels)}")
+    combos = [(p, k) for p in paths for k in kernels]
     robot = build_robot()
     scene = load_scene(SCENE)
     cm = build_collision_model(robot, scene)
@@ -77,20 +84,21 @@ def run_scaling(steps: int = 100, warmup: int = 10, pairs=PAIRS, nodes=NODES, se
                 kp = scene_pairs(cm, k)
                 st = replace(base_settings, contact="3d", n_nodes=int(nn), collision_pairs=kp)
                 mpcs = {}
-                for path in paths:
-                    mpc = ForceFeedbackMPC(robot, cm if k else None, replace(st, native_step=path == "native"),
-                                           rep.q[0])
+                for path, kern in combos:
+                    mpc = ForceFeedbackMPC(robot, cm if k else None,
+                                           replace(st, native_step=path == "native", qp_kernels=kern), rep.q[0])
                     if (mpc._native_step is not None) != (path == "native"):
                         raise RuntimeError(f"the {path} step path is not available (native extension missing?)")
                     mpc.ocp.solver.termination_tolerance = 0.0  # exactly max_sqp_iters
                     set_threads(mpc.ocp.problem, 1)
-                    mpcs[path] = mpc
+                    mpcs[(path, kern)] = mpc
                 base = RigidBaselineMPC(robot, st.n_nodes, st.dt, st.max_qp_iters, 0.0, max_sqp_iters=st.max_sqp_iters,
-                                        q0=rep.q[0], collision_model=cm if k else None, collision_pairs=kp)
+                                        q0=rep.q[0], collision_model=cm if k else None, collision_pairs=kp,
+                                        qp_kernels=kernels[0])
                 base.solver.rho_update_interval = st.rho_update_interval  # the same CSQP settings as the controller
                 base.solver.equality_qp_initial_guess = st.equality_qp_initial_guess
                 set_threads(base.problem, 1)
-                soft_t = {p: ([], [], []) for p in paths}  # step, solve, kkt
+                soft_t = {c: ([], [], []) for c in combos}  # step, solve, kkt
                 b_step, b_solve, b_kkt = [], [], []
                 for i in range(n):
                     t, q, v, f = float(rep.t[i]), rep.q[i], rep.v[i], rep.force_world[i]
@@ -117,18 +125,19 @@ def run_scaling(steps: int = 100, warmup: int = 10, pairs=PAIRS, nodes=NODES, se
                         b_kkt.append(b["kkt"])
                 common = {"pairs": int(k), "nodes": int(nn), "settings": sname, "sqp": "fixed3",
                           "max_qp_iters": int(st.max_qp_iters), "rho_update_interval": int(st.rho_update_interval)}
-                rigid = {"contact": "rigid", **common, **_summary(b_step, b_solve, b_kkt)}
-                for path in paths:
-                    soft = {"contact": "3d", "path": path, **common, **_summary(*soft_t[path])}
+                rigid = {"contact": "rigid", "qp_kernels": kernels[0], **common, **_summary(b_step, b_solve, b_kkt)}
+                for path, kern in combos:
+                    soft = {"contact": "3d", "path": path, "qp_kernels": kern, **common, **_summary(*soft_t[(path, kern)])}
                     soft["ratio_to_baseline"] = {p: soft["step_ms"][p] / rigid["step_ms"][p] for p in ("p50", "p99")}
                     out.append(soft)
-                    log(f"{sname}-N{nn}-k{k:<2} {path:<8}{'':<10} {soft['step_ms']['p50']:8.2f} "
+                    label = path if len(kernels) == 1 else f"{path}/{kern}"
+                    log(f"{sname}-N{nn}-k{k:<2} {label:<18} {soft['step_ms']['p50']:8.2f} "
                         f"{soft['step_ms']['p99']:7.2f} {soft['solve_ms']['p50']:9.2f} {soft['solve_ms']['p99']:7.2f} | "
                         f"{rigid['step_ms']['p50']:14.2f} {rigid['step_ms']['p99']:7.2f} "
                         f"{soft['ratio_to_baseline']['p50']:9.2f} {soft['ratio_to_baseline']['p99']:6.2f}")
                 out.append(rigid)
     return {"configs": out, "machine": machine_info()["text"], "scene": SCENE,
-            "paths": list(paths),
+            "paths": list(paths), "qp_kernels": list(kernels),
             "note": "pairs: the first k robot-scene pairs of the scene's collision model; the rigid baseline carries "
                     "the same pairs as signed-distance residual constraints; one thread; exactly 3 SQP iterations; "
                     "each configuration's steps (of every step path) interleaved with its baseline's"}
@@ -148,15 +157,20 @@ def plot_scaling(result: dict, path) -> None:
         preset_n = MPC_PRESETS[sname].n_nodes
         for col, (xkey, fixed_key, fixed) in enumerate((("pairs", "nodes", preset_n), ("nodes", "pairs", 0))):
             ax = axes[r][col]
-            lines = [("3d", p, "-" if p == "native" else "-.") for p in result.get("paths", ["native"])]
-            for contact, step_path, style in lines + [("rigid", None, "--")]:
+            kerns = result.get("qp_kernels", ["fixed-size"])
+            lines = [("3d", p, kern, ("-" if p == "native" else "-.") if kern == kerns[0] else ":")
+                     for p in result.get("paths", ["native"]) for kern in kerns]
+            for contact, step_path, kern, style in lines + [("rigid", None, kerns[0], "--")]:
                 rows = sorted((c for c in cfgs if c["settings"] == sname and c["contact"] == contact
-                               and c.get("path", "native") == (step_path or "native") and c[fixed_key] == fixed),
+                               and c.get("path", "native") == (step_path or "native")
+                               and c.get("qp_kernels", "fixed-size") == kern and c[fixed_key] == fixed),
                               key=lambda c: c[xkey])
                 if not rows:
                     continue
                 xs = [c[xkey] for c in rows]
                 name = "rigid" if contact == "rigid" else f"soft 3D ({step_path} step)"
+                if len(kerns) > 1:
+                    name += f", {kern} QP"
                 for pct, marker in (("p50", "o"), ("p99", "^")):
                     ax.plot(xs, [c["step_ms"][pct] for c in rows], style, marker=marker, label=f"{name} {pct}")
             ax.axhline(MPC_PRESETS[sname].period * 1e3, color="k", lw=0.8, ls=":", label="MPC period")
