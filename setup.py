@@ -46,6 +46,24 @@ LIBS = ["mim_solvers", "crocoddyl", "pinocchio_collision", "pinocchio_default", 
         f"boost_python{sys.version_info.major}{sys.version_info.minor}", "boost_serialization"]
 
 
+def _cpu_flags() -> set[str]:
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return set()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            return set(line.split(":", 1)[1].split())
+    return set()
+
+
+# The QP kernels (csrc/fast_csqp.cpp) use AVX2 and FMA where the building machine has them (the extension is built
+# on the machine that runs it). EIGEN_MAX_ALIGN_BYTES=16 keeps Eigen's memory layout and allocation that of the
+# SSE2 build of everything else (the pinned wheels included), as Eigen documents for mixing SIMD options.
+SIMD_FLAGS = ({"csrc/fast_csqp.cpp": ["-mavx2", "-mfma", "-DEIGEN_MAX_ALIGN_BYTES=16"]}
+              if {"avx2", "fma"} <= _cpu_flags() and not os.environ.get("DEBURR_NO_AVX") else {})
+
+
 def cmeel_prefix() -> Path:
     out = subprocess.run([sys.executable, "-m", "cmeel", "cmake"], check=True, capture_output=True, text=True)
     prefix = Path(out.stdout.strip().splitlines()[-1])
@@ -79,7 +97,7 @@ class NativeBuildExt(build_ext):
             newest_input = max((ROOT / f).stat().st_mtime for f in [src, *HEADERS])
             if obj.exists() and obj.stat().st_mtime > newest_input and not self.force:
                 continue  # up to date
-            cmd = [cxx, *flags, "-c", str(ROOT / src), "-o", str(obj)]
+            cmd = [cxx, *flags, *SIMD_FLAGS.get(src, []), "-c", str(ROOT / src), "-o", str(obj)]
             print("deburr:", shlex.join(cmd[:1] + [str(ROOT / src)]))
             procs.append((src, subprocess.Popen(cmd)))
         failed = [src for src, p in procs if p.wait() != 0]

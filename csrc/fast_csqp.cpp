@@ -3,6 +3,7 @@
 #include "fast_csqp.hpp"
 
 #include <algorithm>
+#include <iterator>
 #include <cmath>
 #include <limits>
 
@@ -81,8 +82,8 @@ template <int NX>
 void FastCSQP::direction() {
   reset_params();
   if (equality_qp_initial_guess_) {
-    backwardPass_without_constraints();
-    forwardPass_without_constraints();
+    factorise<NX>(false);
+    forward_unconstrained<NX>();
   }
   const double start = this->*member(StartTime());
   for (qp_iters_ = 1; qp_iters_ < max_qp_iters_ + 1; ++qp_iters_) {
@@ -92,8 +93,7 @@ void FastCSQP::direction() {
       break;
     }
     if (qp_iters_ % rho_update_interval_ == 1 || rho_update_interval_ == 1) {
-      backwardPass();  // CSQP's: it factorises with the current rho
-      prepare<NX>();
+      factorise<NX>(true);  // with the current rho
     } else {
       backward<NX>();
     }
@@ -114,7 +114,7 @@ void FastCSQP::direction() {
 }
 
 template <int NX>
-void FastCSQP::prepare() {
+void FastCSQP::detect() {
   const std::size_t T = problem_->get_T();
   const auto& datas = problem_->get_runningDatas();
   const auto& models = problem_->get_runningModels();
@@ -127,15 +127,10 @@ void FastCSQP::prepare() {
   lead_.resize(T + 1);
   cdx_.resize(T + 1);
   dual_.resize(T + 1);
-  tmp_vx_.resize(NX);
   for (std::size_t t = 0; t <= T; ++t) {
     const bool term = t == T;
     const auto& d = term ? problem_->get_terminalData() : datas[t];
     const std::size_t ng = term ? problem_->get_terminalModel()->get_ng() : models[t]->get_ng();
-    if (!term) {
-      vxx_fs_[t].noalias() = Vxx_[t + 1] * fs_[t + 1];  // as CSQP's backwardPass computes it
-      Qinv_[t] = Quu_llt_[t].solve(Eigen::MatrixXd::Identity(NU, NU));
-    }
     rows_x_[t].clear();
     rows_u_[t].clear();
     int lead = 0;
@@ -157,6 +152,143 @@ void FastCSQP::prepare() {
     }
     cdx_[t].resize(ng);
     dual_[t].resize(ng);
+  }
+}
+
+// out += sum over the rows i of G^T: rho_i a_i b_i^T, with a_i, b_i the columns i of AT, BT (fixed sizes RA, RB)
+template <int RA, int RB, typename Out>
+inline void add_rank1(const Eigen::MatrixXd& AT, const Eigen::MatrixXd& BT, const std::vector<int>& rows,
+                      const Eigen::VectorXd& rho, Out&& out) {
+  for (int i : rows) out.noalias() += (rho[i] * CVMap<RA>(AT.col(i).data())) * CVMap<RB>(BT.col(i).data()).transpose();
+}
+
+// SolverCSQP::backwardPass (constrained) and SolverCSQP::backwardPass_without_constraints
+template <int NX>
+void FastCSQP::factorise(const bool constrained) {
+  typedef Eigen::Matrix<double, NX, 1> VecX;
+  typedef Eigen::Matrix<double, NU, 1> VecU;
+  typedef Eigen::Matrix<double, NX, NX> MatXX;
+  typedef Eigen::Matrix<double, NU, NX> MatUX;
+  typedef Eigen::Matrix<double, NX, NU> MatXU;
+  typedef Eigen::Matrix<double, NU, NU> MatUU;
+  typedef Eigen::Map<MatXX> MXX;
+  if (constrained) detect<NX>();
+  const std::size_t T = problem_->get_T();
+  const auto& datas = problem_->get_runningDatas();
+  const auto& d_T = problem_->get_terminalData();
+  const std::size_t ngT = problem_->get_terminalModel()->get_ng();
+  {
+    MXX Vxx(Vxx_.back().data());
+    VMap<NX> Vx(Vx_.back().data());
+    Vxx = CMap<NX, NX>(d_T->Lxx.data());
+    Vx = CVMap<NX>(d_T->Lx.data());
+    if (constrained) {
+      Vxx.diagonal().array() += sigma_;
+      Vx.noalias() -= sigma_ * CVMap<NX>(dx_.back().data());
+      if (ngT) {
+        Eigen::VectorXd& dual = dual_.back();
+        dual = y_.back() - rho_vec_.back().cwiseProduct(z_.back());
+        const int lead = lead_.back();
+        if (lead == NQ)
+          add_rank1<NQ, NQ>(GxT_.back(), GxT_.back(), rows_x_.back(), rho_vec_.back(),
+                            Vxx.template topLeftCorner<NQ, NQ>());
+        else
+          add_rank1<NX, NX>(GxT_.back(), GxT_.back(), rows_x_.back(), rho_vec_.back(), Vxx);
+        add_GxT<NX>(GxT_.back(), lead, rows_x_.back(), dual, Vx);
+      }
+    }
+    if (!std::isnan(preg_)) Vxx.diagonal().array() += preg_;
+  }
+  for (int t = static_cast<int>(T) - 1; t >= 0; --t) {
+    const auto& d = datas[t];
+    const std::size_t ng = d->Gx.rows();
+    const CMap<NX, NX> Fx(d->Fx.data());
+    const CMap<NX, NU> Fu(d->Fu.data());
+    const CMap<NX, NX> Vxx_p(Vxx_[t + 1].data());
+    VecX vxx_fs = Vxx_p.lazyProduct(CVMap<NX>(fs_[t + 1].data()));
+    if (constrained) {
+      vxx_fs_[t].resize(NX);
+      VMap<NX>(vxx_fs_[t].data()) = vxx_fs;
+    }
+    const VecX vx = vxx_fs + CVMap<NX>(Vx_[t + 1].data());
+    const MatXX FxTVxx = Fx.transpose().lazyProduct(Vxx_p);
+    const MatUX FuTVxx = Fu.transpose().lazyProduct(Vxx_p);
+    VecX qx = CVMap<NX>(d->Lx.data());
+    MatXX qxx = CMap<NX, NX>(d->Lxx.data());
+    VecU qu = CVMap<NU>(d->Lu.data());
+    MatUU quu = CMap<NU, NU>(d->Luu.data());
+    MatXU qxu = CMap<NX, NU>(d->Lxu.data());
+    if (constrained) {
+      qx.noalias() -= sigma_ * CVMap<NX>(dx_[t].data());
+      qxx.diagonal().array() += sigma_;
+      qu.noalias() -= sigma_ * CVMap<NU>(du_[t].data());
+      quu.diagonal().array() += sigma_;
+      if (ng != 0) {
+        Eigen::VectorXd& dual = dual_[t];
+        dual = y_[t] - rho_vec_[t].cwiseProduct(z_[t]);
+        const Eigen::VectorXd& rho = rho_vec_[t];
+        if (t > 0) {
+          add_GxT<NX>(GxT_[t], lead_[t], rows_x_[t], dual, qx);
+          if (lead_[t] == NQ)
+            add_rank1<NQ, NQ>(GxT_[t], GxT_[t], rows_x_[t], rho, qxx.template topLeftCorner<NQ, NQ>());
+          else
+            add_rank1<NX, NX>(GxT_[t], GxT_[t], rows_x_[t], rho, qxx);
+          // Gx^T rho Gu: the rows with both a state and a control part
+          both_.clear();
+          std::set_intersection(rows_x_[t].begin(), rows_x_[t].end(), rows_u_[t].begin(), rows_u_[t].end(),
+                                std::back_inserter(both_));
+          if (lead_[t] == NQ)
+            add_rank1<NQ, NU>(GxT_[t], GuT_[t], both_, rho, qxu.template topRows<NQ>());
+          else
+            add_rank1<NX, NU>(GxT_[t], GuT_[t], both_, rho, qxu);
+        }
+        for (int i : rows_u_[t]) qu.noalias() += CVMap<NU>(GuT_[t].col(i).data()) * dual[i];
+        add_rank1<NU, NU>(GuT_[t], GuT_[t], rows_u_[t], rho, quu);
+      }
+    }
+    qx.noalias() += Fx.transpose().lazyProduct(vx);
+    qxx.noalias() += FxTVxx.lazyProduct(Fx);
+    qu.noalias() += Fu.transpose().lazyProduct(vx);
+    quu.noalias() += FuTVxx.lazyProduct(Fu);
+    if (!std::isnan(dreg_)) quu.diagonal().array() += dreg_;
+    qxu.noalias() += FxTVxx.lazyProduct(Fu);
+    VMap<NX>(Qx_[t].data()) = qx;
+    MXX(Qxx_[t].data()) = qxx;
+    VMap<NU>(Qu_[t].data()) = qu;
+    Eigen::Map<MatUU>(Quu_[t].data()) = quu;
+    Eigen::Map<MatXU>(Qxu_[t].data()) = qxu;
+    Eigen::Map<Eigen::Matrix<double, NU, NX, Eigen::RowMajor>>(FuTVxx_p_[t].data()) = FuTVxx;  // row-major there
+    computeGains(t);  // CSQP's: Quu's Cholesky factorisation (throws if it fails), K and k
+    const CMapRow<NU, NX> K(K_[t].data());
+    VecX vxt = qx;
+    vxt.noalias() -= K.transpose().lazyProduct(qu);
+    MatXX vxxt = qxx;
+    vxxt.noalias() -= qxu.lazyProduct(K);
+    VMap<NX>(Vx_[t].data()) = vxt;
+    MXX Vxx(Vxx_[t].data());
+    Vxx = 0.5 * (vxxt + vxxt.transpose());
+    if (!std::isnan(preg_)) Vxx.diagonal().array() += preg_;
+    if (constrained) Qinv_[t] = Quu_llt_[t].solve(Eigen::MatrixXd::Identity(NU, NU));
+  }
+}
+
+// SolverCSQP::forwardPass_without_constraints
+template <int NX>
+void FastCSQP::forward_unconstrained() {
+  typedef Eigen::Matrix<double, NX, 1> VecX;
+  typedef Eigen::Matrix<double, NU, 1> VecU;
+  const std::size_t T = problem_->get_T();
+  const auto& datas = problem_->get_runningDatas();
+  for (std::size_t t = 0; t < T; ++t) {
+    const auto& d = datas[t];
+    const VecX dx = CVMap<NX>(dx_[t].data());
+    VecU du = -CVMap<NU>(k_[t].data());
+    du.noalias() -= CMapRow<NU, NX>(K_[t].data()).lazyProduct(dx);
+    VMap<NU>(du_[t].data()) = du;
+    VecX next = CVMap<NX>(fs_[t + 1].data());
+    next.noalias() += CMap<NX, NX>(d->Fx.data()).lazyProduct(dx);
+    next.noalias() += CMap<NX, NU>(d->Fu.data()).lazyProduct(du);
+    VMap<NX>(dx_[t + 1].data()) = next;
   }
 }
 

@@ -1,14 +1,15 @@
 // deburr::FastCSQP: mim-solvers' CSQP with the ADMM iterations of its QP in fixed-size kernels.
 //
-// CSQP solves each SQP iteration's QP by ADMM: every QP iteration is a backward pass that reuses the last
-// factorisation (backwardPass_without_rho_update), a forward pass and the update of the ADMM variables
-// (update_lagrangian_parameters), all written for any problem size with dynamic Eigen matrices. For the
+// CSQP solves each SQP iteration's QP by ADMM: a backward pass that factorises (backwardPass, after each change of
+// rho; and backwardPass_without_constraints for the unconstrained initial guess), then per QP iteration a backward
+// pass that reuses the factorisation (backwardPass_without_rho_update), a forward pass and the update of the ADMM
+// variables (update_lagrangian_parameters), all written for any problem size with dynamic Eigen matrices. For the
 // controller's sizes (a state tangent of 14, 15 or 17 and 7 torques) those small dynamic products cost more in
 // call and loop overhead than in arithmetic, and the constraint Jacobians are mostly zero (torque rows have no
-// state columns, joint and collision rows no control columns). FastCSQP runs the same iterations with
-// compile-time sizes and only the non-zero constraint rows; everything else (the linearisation, the backward
-// pass that factorises, rho's updates, the stopping tests, the line search) is CSQP's own code. Other sizes,
-// several threads or QP callbacks run CSQP's own computeDirection.
+// state columns, joint and collision rows no control columns). FastCSQP runs the same passes with
+// compile-time sizes and only the non-zero constraint rows; everything else (the linearisation, the gains of a
+// factorising pass (computeGains: the Cholesky factorisation and its failure), rho's updates, the stopping tests,
+// the line search) is CSQP's own code. Other sizes, several threads or QP callbacks run CSQP's own computeDirection.
 //
 // Same algorithm, same order of operations per node, so the iterates equal CSQP's up to rounding (the tests hold
 // them to 1e-9 over whole solves).
@@ -38,7 +39,11 @@ class FastCSQP : public mim_solvers::SolverCSQP {
   template <int NX>
   void direction();
   template <int NX>
-  void prepare();  // after each factorising backward pass: Vxx fs, the Cholesky factors, the constraint rows
+  void detect();  // the non-zero constraint rows and the columns they touch, per node
+  template <int NX>
+  void factorise(bool constrained);  // backwardPass (constrained) / backwardPass_without_constraints
+  template <int NX>
+  void forward_unconstrained();  // forwardPass_without_constraints
   template <int NX>
   void backward();
   template <int NX>
@@ -54,6 +59,7 @@ class FastCSQP : public mim_solvers::SolverCSQP {
   std::vector<int> lead_;  // per node: the leading columns of Gx that hold all its non-zeros (<= ndx)
   std::vector<Eigen::MatrixXd> Qinv_;  // Quu^-1 of the last factorisation (nu, nu)
   std::vector<Eigen::VectorXd> cdx_, dual_;  // G dx~ + G du~, y - rho z (ng)
+  std::vector<int> both_;  // rows with a state and a control part (scratch)
   Eigen::VectorXd tmp_vx_;
 };
 
