@@ -1,10 +1,10 @@
 // Implementation of deburr::FastCSQP (see fast_csqp.hpp). Each kernel below mirrors the CSQP member function
-// named in its comment, node by node and term by term.
+// named in its comment, node by node and term by term (the zero terms of the constraint rows left out).
 #include "fast_csqp.hpp"
 
 #include <algorithm>
-#include <iterator>
 #include <cmath>
+#include <iterator>
 #include <limits>
 
 #include <Eigen/Cholesky>

@@ -11,8 +11,8 @@
 // factorising pass (computeGains: the Cholesky factorisation and its failure), rho's updates, the stopping tests,
 // the line search) is CSQP's own code. Other sizes, several threads or QP callbacks run CSQP's own computeDirection.
 //
-// Same algorithm, same order of operations per node, so the iterates equal CSQP's up to rounding (the tests hold
-// them to 1e-9 over whole solves).
+// The same algorithm and the same terms, summed in another order (and skipping the zero ones), so the iterates equal
+// CSQP's up to rounding: tests/native/test_fast_csqp.py holds them to 1e-9 over whole solves.
 #pragma once
 
 #include <memory>
