@@ -83,7 +83,7 @@ void FastCSQP::direction() {
   reset_params();
   if (equality_qp_initial_guess_) {
     factorise<NX>(false);
-    forward_unconstrained<NX>();
+    rollout<NX>(dx_, du_);
   }
   const double start = this->*member(StartTime());
   for (qp_iters_ = 1; qp_iters_ < max_qp_iters_ + 1; ++qp_iters_) {
@@ -97,7 +97,7 @@ void FastCSQP::direction() {
     } else {
       backward<NX>();
     }
-    forward<NX>();
+    rollout<NX>(dxtilde_, dutilde_);
     update_lagrangian<NX>(static_cast<int>(qp_iters_));
     update_rho_vec(static_cast<int>(qp_iters_));
     if (qp_iters_ % rho_update_interval_ == 0) {
@@ -272,26 +272,6 @@ void FastCSQP::factorise(const bool constrained) {
   }
 }
 
-// SolverCSQP::forwardPass_without_constraints
-template <int NX>
-void FastCSQP::forward_unconstrained() {
-  typedef Eigen::Matrix<double, NX, 1> VecX;
-  typedef Eigen::Matrix<double, NU, 1> VecU;
-  const std::size_t T = problem_->get_T();
-  const auto& datas = problem_->get_runningDatas();
-  for (std::size_t t = 0; t < T; ++t) {
-    const auto& d = datas[t];
-    const VecX dx = CVMap<NX>(dx_[t].data());
-    VecU du = -CVMap<NU>(k_[t].data());
-    du.noalias() -= CMapRow<NU, NX>(K_[t].data()).lazyProduct(dx);
-    VMap<NU>(du_[t].data()) = du;
-    VecX next = CVMap<NX>(fs_[t + 1].data());
-    next.noalias() += CMap<NX, NX>(d->Fx.data()).lazyProduct(dx);
-    next.noalias() += CMap<NX, NU>(d->Fu.data()).lazyProduct(du);
-    VMap<NX>(dx_[t + 1].data()) = next;
-  }
-}
-
 // SolverCSQP::backwardPass_without_rho_update
 template <int NX>
 void FastCSQP::backward() {
@@ -339,23 +319,23 @@ void FastCSQP::backward() {
   }
 }
 
-// SolverCSQP::forwardPass
+// SolverCSQP::forwardPass (into dx~, du~) and SolverCSQP::forwardPass_without_constraints (into dx, du)
 template <int NX>
-void FastCSQP::forward() {
+void FastCSQP::rollout(std::vector<Eigen::VectorXd>& dxs, std::vector<Eigen::VectorXd>& dus) {
   typedef Eigen::Matrix<double, NX, 1> VecX;
   typedef Eigen::Matrix<double, NU, 1> VecU;
   const std::size_t T = problem_->get_T();
   const auto& datas = problem_->get_runningDatas();
   for (std::size_t t = 0; t < T; ++t) {
     const auto& d = datas[t];
-    const VecX dx = CVMap<NX>(dxtilde_[t].data());
+    const VecX dx = CVMap<NX>(dxs[t].data());
     VecU du = -CVMap<NU>(k_[t].data());
     du.noalias() -= CMapRow<NU, NX>(K_[t].data()).lazyProduct(dx);
-    VMap<NU>(dutilde_[t].data()) = du;
+    VMap<NU>(dus[t].data()) = du;
     VecX next = CVMap<NX>(fs_[t + 1].data());
     next.noalias() += CMap<NX, NX>(d->Fx.data()).lazyProduct(dx);
     next.noalias() += CMap<NX, NU>(d->Fu.data()).lazyProduct(du);
-    VMap<NX>(dxtilde_[t + 1].data()) = next;
+    VMap<NX>(dxs[t + 1].data()) = next;
   }
 }
 

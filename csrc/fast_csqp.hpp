@@ -43,11 +43,9 @@ class FastCSQP : public mim_solvers::SolverCSQP {
   template <int NX>
   void factorise(bool constrained);  // backwardPass (constrained) / backwardPass_without_constraints
   template <int NX>
-  void forward_unconstrained();  // forwardPass_without_constraints
-  template <int NX>
   void backward();
   template <int NX>
-  void forward();
+  void rollout(std::vector<Eigen::VectorXd>& dx, std::vector<Eigen::VectorXd>& du);  // forwardPass(_without_constraints)
   template <int NX>
   void update_lagrangian(int iter);
 
