@@ -10,6 +10,7 @@ twin of an OCP node (which cost term maps to which C++ kind) is :mod:`deburr.ocp
 from __future__ import annotations
 
 import crocoddyl  # noqa: F401  (registers the base classes the native ones derive from)
+import mim_solvers  # noqa: F401  (after crocoddyl: registers SolverCSQP, which FastCSQP derives from)
 import numpy as np
 import pinocchio  # noqa: F401
 
