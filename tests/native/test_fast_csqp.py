@@ -94,3 +94,15 @@ def test_fast_csqp_equals_csqp_on_the_rigid_problem(robot, cm, qp_iters):
 def test_fast_csqp_sizes():
     assert _native.FastCSQP.supports(14, 7) and _native.FastCSQP.supports(15, 7) and _native.FastCSQP.supports(17, 7)
     assert not _native.FastCSQP.supports(16, 7) and not _native.FastCSQP.supports(17, 6)
+
+
+def test_the_native_extension_imports_alone():
+    """A fresh process importing the extension first (as setup.sh's check does): FastCSQP's base class,
+    mim-solvers' SolverCSQP, must be registered before the extension loads."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", "import deburr.native._native as n; print(n.FastCSQP.__name__)"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "FastCSQP"
