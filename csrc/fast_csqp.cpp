@@ -81,6 +81,7 @@ void FastCSQP::computeDirection(const bool recalcDiff) {
 template <int NX>
 void FastCSQP::direction() {
   reset_params();
+  detect<NX>();  // the constraint Jacobians stay as they are through the QP
   if (equality_qp_initial_guess_) {
     factorise<NX>(false);
     rollout<NX>(dx_, du_);
@@ -172,7 +173,6 @@ void FastCSQP::factorise(const bool constrained) {
   typedef Eigen::Matrix<double, NX, NU> MatXU;
   typedef Eigen::Matrix<double, NU, NU> MatUU;
   typedef Eigen::Map<MatXX> MXX;
-  if (constrained) detect<NX>();
   const std::size_t T = problem_->get_T();
   const auto& datas = problem_->get_runningDatas();
   const auto& d_T = problem_->get_terminalData();
