@@ -56,33 +56,6 @@ inline void add_GxT(const Eigen::MatrixXd& GT, int lead, const std::vector<int>&
 
 FastCSQP::FastCSQP(std::shared_ptr<crocoddyl::ShootingProblem> problem) : mim_solvers::SolverCSQP(problem) {}
 
-double FastCSQP::tryStep(const double steplength) {
-  tried_ = false;
-  const double merit = mim_solvers::SolverCSQP::tryStep(steplength);  // a throw leaves tried_ false
-  tried_ = true;
-  tried_start_ = this->*member(StartTime());
-  return merit;
-}
-
-void FastCSQP::calc(const bool recalc) {
-  const double start = this->*member(StartTime());
-  if (start != counted_start_) {
-    counted_start_ = start;
-    calcs_reused_ = 0;
-  }
-  bool same = reuse_calc && recalc && tried_ && tried_start_ == start;
-  for (std::size_t t = 0; same && t < xs_.size(); ++t) same = xs_[t] == xs_try_[t];
-  for (std::size_t t = 0; same && t < us_.size(); ++t) same = us_[t] == us_try_[t];
-  tried_ = false;
-  if (!same) {
-    mim_solvers::SolverCSQP::calc(recalc);
-    return;
-  }
-  cost_ = problem_->calcDiff(xs_, us_);
-  ++calcs_reused_;
-  mim_solvers::SolverCSQP::calc(false);  // the gaps and constraint norms from the datas, as after its own calc
-}
-
 bool FastCSQP::supports(std::size_t ndx, std::size_t nu) {
   return nu == static_cast<std::size_t>(NU) && (ndx == 14 || ndx == 15 || ndx == 17);
 }
@@ -439,10 +412,6 @@ void expose_fast_csqp() {
       "7 controls; other sizes, threads or QP callbacks run CSQP's own). Same iterates up to rounding.",
       bp::init<std::shared_ptr<crocoddyl::ShootingProblem>>(bp::args("self", "problem")))
       .add_property("used_fixed_size", &FastCSQP::used_fixed_size)
-      .def_readwrite("reuse_calc", &FastCSQP::reuse_calc,
-                     "reuse the line search's calc at the accepted point to linearise there (default true)")
-      .add_property("calcs_reused", &FastCSQP::calcs_reused,
-                    "linearisations of the last solve that reused the line search's calc at the accepted point")
       .def("supports", &FastCSQP::supports, bp::args("ndx", "nu"))
       .staticmethod("supports");
 }

@@ -29,19 +29,6 @@ class FastCSQP : public mim_solvers::SolverCSQP {
   explicit FastCSQP(std::shared_ptr<crocoddyl::ShootingProblem> problem);
 
   void computeDirection(const bool recalcDiff) override;
-  // CSQP's solve linearises each SQP iteration with problem->calc then problem->calcDiff at (xs, us); from the second
-  // iteration on, the line search has just run every node's calc at that very point (the accepted trial, copied into
-  // xs, us), so the datas already hold it and only calcDiff runs. The first linearisation of a solve (told by the
-  // solve's start time: the problem's parameters may have changed since the last line search), or a point the line
-  // search did not leave in the datas, gets CSQP's own calc.
-  void calc(const bool recalc = true) override;
-  double tryStep(const double steplength) override;
-  // the linearisations of the last solve that reused the line search's calc
-  std::size_t calcs_reused() const { return calcs_reused_; }
-  // off: every linearisation runs CSQP's calc. A calc whose collision distances start from the last query's
-  // solution (GJK's warm start) differs from a repeated one at the distance solver's tolerance (measured: 1e-7 m), so
-  // only with it off do the iterates equal CSQP's to rounding on a problem with collision pairs.
-  bool reuse_calc = true;
 
   // whether the last computeDirection ran the fixed-size kernels (false: CSQP's own)
   bool used_fixed_size() const { return used_fixed_; }
@@ -63,10 +50,6 @@ class FastCSQP : public mim_solvers::SolverCSQP {
   void update_lagrangian(int iter);
 
   bool used_fixed_ = false;
-  bool tried_ = false;  // the datas hold the calc of the last completed tryStep, at (xs_try_, us_try_)
-  double tried_start_ = -1.0;  // the start time of the solve that tryStep belonged to
-  double counted_start_ = -1.0;  // the solve calcs_reused_ counts for
-  std::size_t calcs_reused_ = 0;
   // per node (T + 1): Vxx[t+1] fs[t+1] (running nodes), transposed constraint Jacobians and their non-zero rows
   std::vector<Eigen::VectorXd> vxx_fs_;
   std::vector<Eigen::MatrixXd> GxT_, GuT_;  // (ndx, ng), (nu, ng)

@@ -26,17 +26,15 @@ def cm(robot):
     return build_collision_model(robot, parse_scene(SCENE))
 
 
-def soft_solve(robot, cm, kind, kernels, qp_iters, interval, guess, reuse=False, pairs=PAIRS):
+def soft_solve(robot, cm, kind, kernels, qp_iters, interval, guess):
     m = 1 if kind == "1d" else 3
     q0 = Q_HOME.copy()
     q0[3] = robot.q_upper[3] - 0.03  # within the joint-limit margin's reach
     x0 = np.concatenate([q0, np.zeros(7), np.zeros(m)])
     cfg = OCPConfig(contact=kind, dt=0.02, n_nodes=10, weights=INSERTION_WEIGHTS, max_qp_iters=qp_iters,
                     rho_update_interval=interval, equality_qp_initial_guess=guess, termination_tolerance=0.0,
-                    collision_pairs=pairs, collision_eps=0.05, qp_kernels=kernels)
+                    collision_pairs=PAIRS, collision_eps=0.05, qp_kernels=kernels)
     ocp = build_ocp(robot, cm, cfg, x0)
-    if kernels == "fixed-size":
-        ocp.solver.reuse_calc = reuse
     tip = robot.tip_pose(q0)
     # a tip reference 0.25 m away and 60 N: the plan asks for the torque limits
     ocp.set_references(p_ref=tip.translation + np.array([0.25, -0.1, -0.1]), R_ref=tip.rotation, f_ref=60.0,
@@ -77,8 +75,6 @@ def test_fast_csqp_equals_csqp_on_the_rigid_problem(robot, cm, qp_iters):
         ocp = RigidTrackingOCP(robot, 10, 0.02, q0, w, joint_limits=True, collision_model=cm,
                                collision_pairs=PAIRS, collision_eps=0.05, native_collision=True, qp_kernels=kernels)
         ocp.configure_solver(qp_iters, termination_tolerance=0.0)
-        if kernels == "fixed-size":
-            ocp.solver.reuse_calc = False  # the kernels alone (the calc's reuse: tests below)
         tip = robot.tip_pose(q0)
         n = ocp.N + 1
         x0 = np.concatenate([q0, np.zeros(7)])
@@ -93,44 +89,6 @@ def test_fast_csqp_equals_csqp_on_the_rigid_problem(robot, cm, qp_iters):
     np.testing.assert_allclose(u1, u0, atol=TOL * max(1.0, np.abs(u0).max()), rtol=0)
     np.testing.assert_allclose(x1, x0_, atol=TOL * max(1.0, np.abs(x0_).max()), rtol=0)
     assert abs(k1 - k0) <= TOL * max(1.0, abs(k0))
-
-
-def _close(fast, ref, tol):
-    assert (fast.iters, fast.qp_iters) == (ref.iters, ref.qp_iters)
-    np.testing.assert_allclose(fast.us, ref.us, atol=tol * max(1.0, np.abs(ref.us).max()), rtol=0)
-    np.testing.assert_allclose(fast.xs, ref.xs, atol=tol * max(1.0, np.abs(ref.xs).max()), rtol=0)
-
-
-@pytest.mark.parametrize("kind", ["1d", "3d"])
-def test_reusing_the_line_search_calc_gives_csqp_iterates(robot, cm, kind):
-    """The second and third linearisations reuse the line search's calc at the accepted point. Without collision
-    pairs a repeated calc is bitwise the same, so the iterates equal CSQP's to rounding; with pairs (whose distances
-    start from the last query's solution) to the distance solver's tolerance."""
-    for pairs, tol in (((), TOL), (PAIRS, 1e-6)):
-        _, ref = soft_solve(robot, cm, kind, "csqp", 25, 25, True, pairs=pairs)
-        fast_ocp, fast = soft_solve(robot, cm, kind, "fixed-size", 25, 25, True, reuse=True, pairs=pairs)
-        assert fast.iters == 3
-        assert fast_ocp.solver.calcs_reused == fast.iters - 1
-        _close(fast, ref, tol)
-    _, off = soft_solve(robot, cm, kind, "fixed-size", 25, 25, True, reuse=False)
-    assert fast_ocp.solver.reuse_calc and off.iters == 3
-
-
-def test_a_new_solve_never_reuses_the_last_line_search(robot, cm):
-    """A solve after the problem changed (new references, same warm start: the last accepted point, which the datas
-    still hold from the last line search) linearises afresh: equal to CSQP's solve of the same sequence."""
-    out = {}
-    for kernels in ("csqp", "fixed-size"):
-        ocp, res = soft_solve(robot, cm, "3d", kernels, 25, 25, True, reuse=True, pairs=())
-        tip = robot.tip_pose(Q_HOME)
-        ocp.set_references(p_ref=tip.translation + np.array([-0.1, 0.2, 0.05]), R_ref=tip.rotation, f_ref=20.0,
-                           n=[0.0, 0.0, 1.0])
-        xs, us = [np.array(x) for x in ocp.solver.xs], [np.array(u) for u in ocp.solver.us]
-        second = ocp.solve(xs[0], xs, us, max_sqp_iters=2)
-        out[kernels] = second
-        if kernels == "fixed-size":
-            assert second.iters == 2 and ocp.solver.calcs_reused == 1  # the first linearisation afresh
-    _close(out["fixed-size"], out["csqp"], TOL)
 
 
 def test_fast_csqp_sizes():
