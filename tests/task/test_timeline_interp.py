@@ -227,3 +227,35 @@ def test_a_bad_joint_path_of_the_passes_is_refused(task):
     bad[0, 3, 2] = np.nan
     with pytest.raises(ValueError, match="pass_q"):
         replace(tp, pass_q=bad)
+
+
+def test_tabulated_references_equal_the_computed_ones(task):
+    """After HoleTask.tabulate, times on its grid read the table: exactly the references of the grid time (a time
+    within REF_TABLE_SNAP of it, as a controller's t + k dt comes out of floating point); any other time, or one
+    beyond the table, is computed as before. A task copied with a moved hole has no table."""
+    from deburr.task.timeline import REF_TABLE_SNAP
+
+    tp = _posture_task(replace(task, t0=1.25))
+    step = 1e-3
+    k = np.arange(1250, int((1.25 + tp.duration) / step) + 5, 7)
+    grid = k * step
+    before = tp.at_many(grid)
+    tp.tabulate(step)
+    jitter = grid + np.where(k % 2 == 0, 0.4, -0.4) * REF_TABLE_SNAP  # within the snap of the grid
+    for ts in (grid, jitter):
+        got = tp.at_many(ts)
+        for name in ("phase", "prev_phase", "blend", "p_ref", "R_ref", "f_ref", "q_ref", "v_ref", "in_contact"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(before, name), err_msg=name)
+    # the table's rows come as copies
+    got = tp.at_many(grid[:3])
+    got.p_ref[:] = 0.0
+    np.testing.assert_array_equal(tp.at_many(grid[:3]).p_ref, before.p_ref[:3])
+    # off the grid, before t0 or past the margin: computed
+    for ts in (grid[:50] + 3e-4, grid[:5] - 0.01, np.array([1.25 + tp.duration + 1.5])):
+        ref = _posture_task(replace(task, t0=1.25)).at_many(ts)
+        got = tp.at_many(ts)
+        np.testing.assert_array_equal(got.q_ref, ref.q_ref)
+        np.testing.assert_array_equal(got.R_ref, ref.R_ref)
+    assert getattr(replace(tp, t0=1.25), "_ref_table", None) is None
+    with pytest.raises(ValueError):
+        tp.tabulate(0.0)

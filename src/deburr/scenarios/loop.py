@@ -152,6 +152,9 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     if collision_model is not None and watched:
         pair_distances = PairDistances(world.robot.model, collision_model, watched)
         pair_dist = np.full(len(watched), np.nan)
+    for task in tasks:  # a controller's node times fall on the physics step's grid: its references by one indexing
+        if hasattr(task, "tabulate"):
+            task.tabulate(dt_sim)
     # per hole: the slip / pass-completion rule, fed every physics step
     seat = [SeatMonitor(dt_sim, len(t.timing.tilts_deg)) for t in tasks]
     collided: list[dict] = [{} for _ in tasks]  # per hole: (robot geom, other geom) -> deepest penetration [m]

@@ -31,6 +31,8 @@ from deburr.ocp.phases import Phase
 TRAJECTORY, PRE_CONTACT, INSERTION, DEBURRING, RETRACT = Phase  # the phases, by their short names
 
 
+# [s] HoleTask.tabulate: a time this close to the table's grid reads the grid time's row
+REF_TABLE_SNAP = 1e-9
 POSTURE_TABLE_STEP = 1e-3  # [s] sampling of a task's tabulated deburring joint path (HoleTask.contact_posture)
 
 
@@ -314,8 +316,32 @@ class HoleTask:
         return TaskRef(phase, prev, blend, p, R, f, q_ref, v_ref, in_contact)
 
     def at_many(self, ts) -> "TaskRefs":
-        """:meth:`at` at every time of ``ts`` (M,) as arrays, vectorised (row k equals ``at(ts[k])``)."""
+        """:meth:`at` at every time of ``ts`` (M,) as arrays, vectorised (row k equals ``at(ts[k])``). After
+        :meth:`tabulate`, times on its grid read the table's rows instead."""
+        table = getattr(self, "_ref_table", None)
+        if table is not None:
+            step, i0, refs = table
+            ts = np.asarray(ts, dtype=float).reshape(-1)
+            x = ts / step
+            k = np.rint(x)
+            idx = k.astype(np.int64) - i0
+            if np.all(np.abs(x - k) <= REF_TABLE_SNAP / step) and idx.min() >= 0 and idx.max() < len(refs.f_ref):
+                return refs.take(idx)
         return _at_many(self, ts)
+
+    def tabulate(self, step: float, margin: float = 1.0) -> None:
+        """Compute :meth:`at_many` once on the grid of multiples of ``step`` [s] (absolute time) from ``t0`` to
+        ``margin`` [s] past the task's end (a controller's last horizons reach past it): afterwards at_many reads
+        the rows of times within REF_TABLE_SNAP of that grid (exactly the grid time's references) and computes any
+        other. A controller whose node times fall on the physics step's grid then builds its references by one
+        indexing instead of the vectorised evaluation (11 nodes: 0.15 ms in a Scenario 2 step). About 30 floats per
+        row (a 25 s task at 1 ms: 6 MB)."""
+        if not (math.isfinite(step) and step > 0):
+            raise ValueError(f"tabulate: step must be > 0 [s], got {step!r}")
+        self._ref_table = None
+        i0 = int(math.floor(self.t0 / step))
+        i1 = int(math.ceil((self.t0 + self.duration + margin) / step))
+        self._ref_table = (float(step), i0, _at_many(self, np.arange(i0, i1 + 1) * step))
 
 
 @dataclass(frozen=True)
@@ -334,6 +360,11 @@ class TaskRefs:
 
     def __len__(self) -> int:
         return int(self.f_ref.shape[0])
+
+    def take(self, idx: np.ndarray) -> "TaskRefs":
+        """The rows ``idx`` (copies)."""
+        return TaskRefs(self.phase[idx], self.prev_phase[idx], self.blend[idx], self.p_ref[idx], self.R_ref[idx],
+                        self.f_ref[idx], self.q_ref[idx], self.v_ref[idx], self.in_contact[idx])
 
     def row(self, k: int) -> TaskRef:
         """Row k as a :class:`TaskRef`."""
