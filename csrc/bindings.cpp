@@ -82,6 +82,11 @@ Eigen::Matrix3d dyn_B(const SoftContactDynamics& self) { return self.B; }
 Eigen::Vector3d dyn_n(const SoftContactDynamics& self) { return self.n; }
 Eigen::Vector3d dyn_anchor(const SoftContactDynamics& self) { return self.anchor; }
 double dyn_kappa(const SoftContactDynamics& self) { return self.kappa; }
+Eigen::VectorXd dyn_tau_ext(const SoftContactDynamics& self) { return self.tau_ext; }
+void dyn_set_tau_ext(SoftContactDynamics& self, const Eigen::VectorXd& tau) {
+  if (tau.size() != self.nv || !tau.allFinite()) throw std::invalid_argument("tau_ext must be a finite (nv,) vector");
+  self.tau_ext = tau;
+}
 
 // (pair_index, robot_geom, robot_first) of an active slot, None for an empty one
 bp::object collision_slot(const CollisionSet& self, std::size_t slot) {
@@ -146,6 +151,8 @@ BOOST_PYTHON_MODULE(_native) {
       .add_property("n", &dyn_n)
       .add_property("anchor", &dyn_anchor)
       .add_property("kappa", &dyn_kappa)
+      .add_property("tau_ext", &dyn_tau_ext, &dyn_set_tau_ext,
+                    "(nv,) [N m] known external joint torque added to the controls in the dynamics and the control cost")
       .def_readonly("nx", &SoftContactDynamics::nx)
       .def_readonly("m", &SoftContactDynamics::m)
       .def_readonly("frame_id", &SoftContactDynamics::frame_id)

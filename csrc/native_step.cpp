@@ -280,7 +280,7 @@ VectorXd ControllerStep::tau_ref(const VectorXd& x) const {
   Matrix6x J = Matrix6x::Zero(6, dyn.nv);
   pinocchio::getFrameJacobian(dyn.model, pdata_, dyn.frame_id, pinocchio::LOCAL_WORLD_ALIGNED, J);
   const VectorXd g = pinocchio::computeGeneralizedGravity(dyn.model, pdata_, q);
-  return g - J.topRows<3>().transpose() * f;
+  return g - J.topRows<3>().transpose() * f - dyn.tau_ext;
 }
 
 VectorXd ControllerStep::predict(const VectorXd& x, bool contact, const Vector3d& n_, const MatrixXd& U, double h) {

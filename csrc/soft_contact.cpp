@@ -54,6 +54,7 @@ SoftContactDynamics::SoftContactDynamics(const pinocchio::Model& model_, std::si
   n = Vector3d(0.0, 0.0, 1.0);
   S = MatrixXd::Identity(3, m);
   anchor.setZero();
+  tau_ext = VectorXd::Zero(nv);
   set_params(K, B, kappa, n, anchor);
 }
 
@@ -143,6 +144,7 @@ SoftContactActionData::SoftContactActionData(SoftContactActionModel* model)
   v = VectorXd::Zero(nv);
   lam = VectorXd::Zero(m);
   tau = VectorXd::Zero(nv);
+  tau_act = VectorXd::Zero(nv);
   a = VectorXd::Zero(nv);
   lamdot = VectorXd::Zero(m);
   f.setZero();
@@ -382,13 +384,14 @@ void SoftContactActionModel::dynamics(SoftContactActionData* d, const Eigen::Ref
   d->v = x.segment(dyn.nq, dyn.nv);
   d->lam = x.tail(dyn.m);
   d->tau = u;
+  d->tau_act = u + dyn.tau_ext;
   d->f = dyn.S * d->lam;
   pinocchio::computeJointJacobians(model, pd, d->q);
   pinocchio::updateFramePlacement(model, pd, dyn.frame_id);
   const Vector3d p_tip = pd.oMf[dyn.frame_id].translation();
   const pinocchio::Force f_world(d->f, p_tip.cross(d->f));
   d->fext[dyn.joint_id] = pd.oMi[dyn.joint_id].actInv(f_world);
-  d->a = pinocchio::aba(model, pd, d->q, d->v, d->tau, d->fext);
+  d->a = pinocchio::aba(model, pd, d->q, d->v, d->tau_act, d->fext);
   pinocchio::forwardKinematics(model, pd, d->q, d->v, d->a);
   frame_quantities(d);
   const pinocchio::Motion acc = pinocchio::getFrameAcceleration(model, pd, dyn.frame_id, LWA);
@@ -407,7 +410,7 @@ void SoftContactActionModel::dynamics_diff(SoftContactActionData* d) {
   pinocchio::Data& pd = d->pdata;
   const int nq = dyn.nq, nv = dyn.nv, m = dyn.m;
   const std::size_t fid = dyn.frame_id;
-  pinocchio::computeABADerivatives(model, pd, d->q, d->v, d->tau, d->fext);
+  pinocchio::computeABADerivatives(model, pd, d->q, d->v, d->tau_act, d->fext);
   MatrixXd& minv = d->minv;
   minv = pd.Minv;
   minv.triangularView<Eigen::StrictlyLower>() = minv.transpose().triangularView<Eigen::StrictlyLower>();
@@ -485,7 +488,7 @@ void SoftContactActionModel::eval(SoftContactActionData* d, bool terminal) {
         break;
       case COST_GRAVITY_CONTROL: {
         const VectorXd g = pinocchio::computeGeneralizedGravity(dyn.model, d->pdata, d->q);
-        r = d->tau - (g - d->J.topRows<3>().transpose() * d->f);
+        r = d->tau_act - (g - d->J.topRows<3>().transpose() * d->f);
         break;
       }
       case COST_FORCE_RATE:

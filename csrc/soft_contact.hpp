@@ -64,6 +64,10 @@ struct SoftContactDynamics {
   Vector3d n;
   MatrixXd S;  // (3, m): f = S lambda
   Vector3d anchor;
+  // (nv) [N m] a known external joint torque (a disturbance estimate, deburr.control.observer) acting with the controls:
+  // the dynamics integrate tau + tau_ext, and the control cost regularises that total about the gravity compensation
+  // (so cancelling a disturbance costs nothing); the torque limits stay on tau. Zero by default.
+  VectorXd tau_ext;
   // Within one solve (the parameters fixed) a node's calc at the (x, u) of its last calc can return at once: CSQP
   // calls it again at the start of each SQP iteration on the point its line search just evaluated. Only a caller
   // that owns the solve switches this on (deburr::ControllerStep::solve), with a fresh epoch for every solve.
@@ -138,6 +142,7 @@ struct SoftContactActionData : public crocoddyl::ActionDataAbstractTpl<double> {
 
   VectorXd q, v, lam, tau, a, lamdot;
   Vector3d f, p, vlin, omega, pdd;
+  VectorXd tau_act;  // tau + SoftContactDynamics::tau_ext, the joint torque the dynamics integrate
   Matrix3d R;
   Matrix6x J;  // LOCAL_WORLD_ALIGNED frame Jacobian
   // derivatives

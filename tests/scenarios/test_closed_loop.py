@@ -369,3 +369,33 @@ def test_a_compute_stall_delays_its_plan():
     assert np.all(np.abs(tau6[end:50] - ctrl.plans[k - 1][6]) > 1e-6)  # then the safe hold
     # the stalled plan reaches the motors at 10 + 40 ms, with the step made then (applied at once, ideal timing)
     assert abs(tau6[50] - ctrl.plans[k + 1][6]) < 1e-9
+
+
+def test_the_loop_feeds_the_disturbance_observer_every_physics_step():
+    """MPCSettings.disturbance_observer: the closed loop gives the observer every physics step's reading and the
+    torque of the step before, and each solve's model carries its estimate (SoftContactDynamics.tau_ext)."""
+    robot = build_robot()
+    scene = load_scene("scenario1").without_tag("wall")
+    task = plan_hole(robot, scene, 0, Q_HOME, TaskTiming())
+    world = World(robot, scene, noise=SensorNoise.none())
+    world.reset(Q_HOME)
+    mpc = ForceFeedbackMPC(robot, build_collision_model(robot, scene),
+                           MPCSettings(solve_timing="ideal", disturbance_observer=50.0), Q_HOME)
+    seen = []
+    real_compute = mpc.compute
+
+    def compute(*args, **kwargs):
+        out = real_compute(*args, **kwargs)
+        seen.append((np.asarray(mpc.ocp.dyn.tau_ext).copy(), mpc.observer.estimate.copy()))
+        return out
+
+    mpc.compute = compute
+    rec = RunLogRecorder()
+    run_closed_loop(world, mpc, [task], rec, duration=0.1, progress=False)
+    assert mpc.observer.samples == 99  # physics steps 1..99 (step 0 has no torque before it), the first sets p(0)
+    assert len(seen) >= 10
+    for used, est in seen[1:]:
+        np.testing.assert_array_equal(used, est)
+    # the world's friction and rotor inertia that the model lacks: a non-zero estimate, well within the limits
+    assert 0.0 < np.abs(seen[-1][1]).max() < 0.5 * np.max(robot.torque_limit)
+    np.testing.assert_array_equal(np.asarray(mpc.ocp.dyn.native.tau_ext), seen[-1][0])  # the native solve's copy

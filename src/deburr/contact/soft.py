@@ -77,7 +77,8 @@ class NodeContext:
     q: np.ndarray = None
     v: np.ndarray = None
     lam: np.ndarray = None
-    tau: np.ndarray = None
+    tau: np.ndarray = None  # (7,) the controls [N m]
+    tau_act: np.ndarray = None  # (7,) tau + SoftContactDynamics.tau_ext: the joint torque the dynamics integrate
     f: np.ndarray = None  # (3,) contact force in the world frame [N]
     a: np.ndarray = None  # (7,) joint acceleration [rad/s^2]
     p: np.ndarray = None  # (3,) contact point in the world [m]
@@ -121,6 +122,10 @@ class SoftContactDynamics:
         self.kappa = float(params.kappa)  # [1/s]
         self.set_normal(np.asarray(params.normal, dtype=float))
         self.anchor = np.zeros(3) if anchor is None else np.asarray(anchor, dtype=float).copy()  # [m] world
+        # (nv,) [N m] a known external joint torque acting with the controls (a disturbance estimate,
+        # deburr.control.observer): the dynamics integrate tau + tau_ext and the control cost regularises that total
+        # about the gravity compensation; the torque limits stay on tau. Zero by default.
+        self.tau_ext = np.zeros(self.nv)
 
     # ---------------------------------------------------------------------------------------------
     def set_normal(self, n: np.ndarray) -> None:
@@ -143,6 +148,12 @@ class SoftContactDynamics:
         if not np.all(np.isfinite(p_c)):
             raise ConfigError(f"contact anchor must be finite, got {p_c!r}")
         self.anchor = p_c.copy()
+
+    def set_tau_ext(self, tau: np.ndarray) -> None:
+        tau = np.asarray(tau, dtype=float).reshape(-1)
+        if tau.shape != (self.nv,) or not np.all(np.isfinite(tau)):
+            raise ConfigError(f"tau_ext must be a finite ({self.nv},) vector [N m], got {tau!r}")
+        self.tau_ext = tau.copy()
 
     def create_context(self) -> NodeContext:
         fext = pin.StdVec_Force()
@@ -202,6 +213,7 @@ class SoftContactDynamics:
         model, d = self.model, ctx.pdata
         q, v, lam = self.split(x)
         ctx.q, ctx.v, ctx.lam, ctx.tau = q, v, lam, u
+        ctx.tau_act = u + self.tau_ext
         f = self.S @ lam
         ctx.f = f
         # placements first (the external force must be expressed in the joint frame)
@@ -211,7 +223,7 @@ class SoftContactDynamics:
         # force f at the contact point -> spatial force in the world frame -> local joint frame
         f_world = pin.Force(f, np.cross(p_tip, f))
         ctx.fext[self.joint_id] = d.oMi[self.joint_id].actInv(f_world)
-        ctx.a = pin.aba(model, d, q, v, u, ctx.fext).copy()
+        ctx.a = pin.aba(model, d, q, v, ctx.tau_act, ctx.fext).copy()
         pin.forwardKinematics(model, d, q, v, ctx.a)
         self._frame_quantities(ctx)
         acc = pin.getFrameAcceleration(model, d, self.frame_id, LWA)
@@ -239,8 +251,8 @@ class SoftContactDynamics:
         """Derivatives of a and lambda_dot w.r.t. x = (q, v, lambda) and u = tau (after :meth:`calc`)."""
         model, d, fid = self.model, ctx.pdata, self.frame_id
         nq, nv, m = self.nq, self.nv, self.m
-        q, v, u, f = ctx.q, ctx.v, ctx.tau, ctx.f
-        da_dq, da_dv, minv = pin.computeABADerivatives(model, d, q, v, u, ctx.fext)
+        q, v, f = ctx.q, ctx.v, ctx.f
+        da_dq, da_dv, minv = pin.computeABADerivatives(model, d, q, v, ctx.tau_act, ctx.fext)
         minv = np.array(minv)
         minv = np.triu(minv) + np.triu(minv, 1).T
         J = ctx.J

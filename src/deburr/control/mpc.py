@@ -19,6 +19,7 @@ import pinocchio as pin
 from deburr.contact.soft import ContactParams
 from deburr.control.interp import TorquePlan
 from deburr.control.localise import PartLocaliser
+from deburr.control.observer import MomentumObserver
 from deburr.models.errors import ConfigError
 from deburr.models.proximity import NearPair, PairRanker, assign_slots
 from deburr.models.robot import RobotModel
@@ -64,6 +65,7 @@ TORQUE_REJECT_RATIO = 1.5
 CONE_TOL_N = 1e-3
 # [-] the solver's time is at least this share of the MPC period, whatever the step spent before it
 MIN_SOLVE_SHARE = 0.2
+DISTURBANCE_LIMIT_SHARE = 0.5  # [-] MPCSettings.disturbance_observer: the estimate within this share of each torque limit
 # [m] a pair inside its margin may come this much closer at nodes 0 and 1 than measured (see _recovery_bounds)
 COLLISION_RECOVERY_TOL = 5e-4
 # [m/s^2] deceleration of the distance a pair inside its margin that is still closing in is allowed (see _recovery_bounds)
@@ -153,6 +155,12 @@ class MPCSettings:
     # force).
     seat_stiffness: float = 5000.0
     seat_deadband: float = 5e-4  # [m] the seat spring acts only beyond this in-plane distance from the seat
+    # [1/s] Disturbance observer (deburr.control.observer.MomentumObserver): the bandwidth of the generalized-momentum
+    # estimate of the external joint torque beyond the measured contact force (a push on a link, unmodelled friction),
+    # fed every physics step by the closed loop (ForceFeedbackMPC.observe) and added to the model's controls in every
+    # step's solve (SoftContactDynamics.tau_ext), within DISTURBANCE_LIMIT_SHARE of the torque limits. 0: off (README,
+    # "Disturbance observer").
+    disturbance_observer: float = 0.0
     # Part localisation (deburr.control.localise): the tip centre averaged over each hole's deburring phase (forward
     # kinematics of the measured joints; the tip pivots in its seat there) is offered, when that phase ends, to a fit
     # of the workpiece's placement error (a rigid transform, from the model's seated tip centres to the measured ones),
@@ -237,6 +245,8 @@ class MPCSettings:
             raise ConfigError("MPC rate_hz, horizon_s and n_nodes must be positive")
         if self.friction_cone and self.contact != "3d":
             raise ConfigError("the friction cone needs the 3D contact model (contact='3d')")
+        if not (np.isfinite(self.disturbance_observer) and self.disturbance_observer >= 0):
+            raise ConfigError(f"MPC disturbance_observer must be a number >= 0 [1/s], got {self.disturbance_observer!r}")
         if not (np.isfinite(self.contact_posture) and self.contact_posture >= 0):
             raise ConfigError(f"MPC contact_posture must be a number >= 0 [1/(rad^2 s)], got {self.contact_posture!r}")
         if not (np.isfinite(self.reference_blend_s) and self.reference_blend_s >= 0):
@@ -378,6 +388,9 @@ class ForceFeedbackMPC:
         self.seat_offsets: list[list[float]] = []  # per registered seat: its in-plane offset from the nominal one [m]
         # MPCSettings.part_localisation: the fit, and (task given, the task solved for) of the task under way
         self.localiser = PartLocaliser() if s.part_localisation else None
+        self.observer = None if s.disturbance_observer <= 0 else MomentumObserver(
+            robot.model, self.ocp.dyn.frame_id, s.disturbance_observer,
+            limit=DISTURBANCE_LIMIT_SHARE * np.asarray(robot.torque_limit, dtype=float))
         self._localised_task: tuple | None = None
         self._seat_sum: list | None = None  # [task, sum of tip centres [m], steps] of the deburring under way
         self._fk_data = robot.model.createData()
@@ -831,6 +844,13 @@ class ForceFeedbackMPC:
             if self.settings.latency_adaptive:
                 self._step_s = self._step_s[-(LATENCY_WINDOW - 1):] + [time.perf_counter() - t_in]
 
+    def observe(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, force_world: np.ndarray, dt: float) -> None:
+        """Feed the disturbance observer (MPCSettings.disturbance_observer; nothing without it) one sensor sample: the
+        measured q, v and raw contact force (world, on the tool), and tau, the torque commanded since the last
+        sample, ``dt`` [s] before."""
+        if self.observer is not None:
+            self.observer.update(q, v, tau, force_world, dt)
+
     def latency(self) -> float:
         """[s] How far ahead of its measurement the next step solves: ``latency_s``, or with ``latency_adaptive`` (and
         measured timing) the median wall time of the last LATENCY_WINDOW steps rounded up to PREDICT_STEP_S if that is
@@ -902,6 +922,8 @@ class ForceFeedbackMPC:
             if self.settings.latency_adaptive:
                 self.latency_used[lat] = self.latency_used.get(lat, 0) + 1
         refs = self._task_refs(t, q, force_world, task)
+        if self.observer is not None:  # the plan and the latency prediction see the estimated disturbance
+            self.ocp.dyn.set_tau_ext(self.observer.estimate)
         if U is not None:
             contact = bool(refs.in_contact[0])
             x = self.predict(self.x0(q, v, force_world), contact, task.n, U, (t - t_meas) / len(U))

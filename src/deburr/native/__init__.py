@@ -32,9 +32,10 @@ def native_dynamics(dyn: SoftContactDynamics) -> NativeDynamics:
 
 
 def push_dynamics(dyn: SoftContactDynamics, ndyn: NativeDynamics) -> None:
-    """Copy K, B (in use), kappa, the unit normal and the anchor of ``dyn`` into ``ndyn``."""
+    """Copy K, B (in use), kappa, the unit normal, the anchor and tau_ext of ``dyn`` into ``ndyn``."""
     ndyn.set_params(np.asarray(dyn.K, dtype=float), np.asarray(dyn.B, dtype=float), float(dyn.kappa),
                     np.asarray(dyn.n, dtype=float), np.asarray(dyn.anchor, dtype=float))
+    ndyn.tau_ext = np.asarray(dyn.tau_ext, dtype=float)
 
 
 class LinkedDynamics(SoftContactDynamics):
@@ -60,3 +61,8 @@ class LinkedDynamics(SoftContactDynamics):
     def set_anchor(self, p_c) -> None:
         super().set_anchor(p_c)
         self._push()
+
+    def set_tau_ext(self, tau) -> None:
+        super().set_tau_ext(tau)
+        if getattr(self, "native", None) is not None:
+            self.native.tau_ext = np.asarray(self.tau_ext, dtype=float)

@@ -465,10 +465,10 @@ class OCP:
 
     # ---------------------------------------------------------------------------------------------
     def tau_ref(self, x: np.ndarray) -> np.ndarray:
-        """Gravity compensation of state x: g(q) - J^T f [N m]."""
+        """Gravity compensation of state x: g(q) - J^T f - tau_ext [N m] (the controls that hold it still)."""
         ctx = self.dyn.create_context()
         self.dyn.kinematics(ctx, self._check_x(x, "x"))
-        return self.nodes[0].control.tau_ref(ctx)
+        return self.nodes[0].control.tau_ref(ctx) - self.dyn.tau_ext
 
     def default_guess(self, x0: np.ndarray):
         u0 = self.tau_ref(x0)

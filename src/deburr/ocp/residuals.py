@@ -199,7 +199,8 @@ class StateResidual(Residual):
 
 
 class GravityControlResidual(Residual):
-    """u - tau_ref(q, lambda), tau_ref = g(q) - J(q)^T f (gravity compensation of the contact force)."""
+    """u + tau_ext - tau_ref(q, lambda), tau_ref = g(q) - J(q)^T f (gravity compensation of the contact force; tau_ext
+    the dynamics' known external torque, zero unless a disturbance observer sets it)."""
 
     name = "control"
     native_kind = "COST_GRAVITY_CONTROL"
@@ -212,7 +213,7 @@ class GravityControlResidual(Residual):
         return pin.computeGeneralizedGravity(self.dyn.model, ctx.pdata, ctx.q) - ctx.J[:3].T @ ctx.f
 
     def calc(self, ctx):
-        return ctx.tau - self.tau_ref(ctx)
+        return ctx.tau_act - self.tau_ref(ctx)
 
     def calc_diff(self, ctx):
         dyn = self.dyn

@@ -152,6 +152,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     if collision_model is not None and watched:
         pair_distances = PairDistances(world.robot.model, collision_model, watched)
         pair_dist = np.full(len(watched), np.nan)
+    observe = getattr(mpc, "observe", None)
     for task in tasks:  # a controller's node times fall on the physics step's grid: its references by one indexing
         if hasattr(task, "tabulate"):
             task.tabulate(dt_sim)
@@ -173,6 +174,8 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     for step in range(n_steps):
         t = step * dt_sim
         meas = world.measure()
+        if observe is not None and step > 0:  # the disturbance observer at the sensor rate (the torque of the last step)
+            observe(meas.q, meas.v, tau, meas.lambda_raw, dt_sim)
         lam = filt(meas.lambda_raw)
         if np.all(np.isfinite(meas.q)) and np.all(np.isfinite(meas.v)):
             q_good, v_good = meas.q, meas.v  # the fallback acts on the last finite joint reading
