@@ -19,11 +19,36 @@ class TorquePlan:
     t_solve: float  # [s] time of the state the plan was computed from
     dt: float  # [s] node spacing
     us: np.ndarray  # (N, 7) [N m]
+    # optional joint damping about the plan (command): the planned joint velocities at the nodes (N + 1, 7) [rad/s]
+    # and the gain [N m s/rad]; 0 or no velocities: the torques alone
+    vs: np.ndarray | None = None
+    kd: float = 0.0
 
     def __post_init__(self) -> None:
         self.us = np.asarray(self.us, dtype=float)
         if self.us.ndim != 2 or not np.all(np.isfinite(self.us)):
             raise ValueError("a torque plan must be a finite (N, nu) array")
+        if self.vs is not None:
+            self.vs = np.asarray(self.vs, dtype=float)
+            if self.vs.shape != (len(self.us) + 1, self.us.shape[1]) or not np.all(np.isfinite(self.vs)):
+                raise ValueError("a torque plan's velocities must be a finite (N + 1, nu) array")
+        if not (np.isfinite(self.kd) and self.kd >= 0):
+            raise ValueError(f"a torque plan's damping gain must be >= 0, got {self.kd!r}")
+
+    def velocity(self, t: float) -> np.ndarray:
+        """The planned joint velocity at t, linear between the nodes, held beyond the ends."""
+        s = min(max((t - self.t_solve) / self.dt, 0.0), float(len(self.vs) - 1))
+        k = min(int(s), len(self.vs) - 2)
+        a = s - k
+        return (1.0 - a) * self.vs[k] + a * self.vs[k + 1]
+
+    def command(self, t: float, v: np.ndarray) -> np.ndarray:
+        """The motors' torque at t given the measured joint velocity v: the plan's torque, plus kd (v_plan - v) when
+        the plan carries velocities and a gain (a non-finite v: the torque alone)."""
+        tau = self.torque(t)
+        if self.kd > 0 and self.vs is not None and np.all(np.isfinite(v)):
+            tau = tau + self.kd * (self.velocity(t) - np.asarray(v, dtype=float))
+        return tau
 
     @property
     def t_end(self) -> float:

@@ -161,6 +161,9 @@ class MPCSettings:
     # step's solve (SoftContactDynamics.tau_ext), within DISTURBANCE_LIMIT_SHARE of the torque limits. 0: off (README,
     # "Disturbance observer").
     disturbance_observer: float = 0.0
+    # [N m s/rad] joint damping about the plan at the motors' rate: each 1 kHz command is the plan's torque plus this
+    # gain times (planned - measured joint velocity) (TorquePlan.command). 0: the interpolated torques alone (the paper)
+    velocity_feedback: float = 0.0
     # Part localisation (deburr.control.localise): the tip centre averaged over each hole's deburring phase (forward
     # kinematics of the measured joints; the tip pivots in its seat there) is offered, when that phase ends, to a fit
     # of the workpiece's placement error (a rigid transform, from the model's seated tip centres to the measured ones),
@@ -245,6 +248,8 @@ class MPCSettings:
             raise ConfigError("MPC rate_hz, horizon_s and n_nodes must be positive")
         if self.friction_cone and self.contact != "3d":
             raise ConfigError("the friction cone needs the 3D contact model (contact='3d')")
+        if not (np.isfinite(self.velocity_feedback) and self.velocity_feedback >= 0):
+            raise ConfigError(f"MPC velocity_feedback must be a number >= 0 [N m s/rad], got {self.velocity_feedback!r}")
         if not (np.isfinite(self.disturbance_observer) and self.disturbance_observer >= 0):
             raise ConfigError(f"MPC disturbance_observer must be a number >= 0 [1/s], got {self.disturbance_observer!r}")
         if not (np.isfinite(self.contact_posture) and self.contact_posture >= 0):
@@ -322,7 +327,8 @@ def checked_plan(ctrl, t: float, solve, refs, solver=None) -> StepOutput:
     if solver is not None:
         ctrl._last_duals = [np.array(y) for y in solver.y]
     ctrl.clipped_plans += int(excess > 1.0)
-    return StepOutput(TorquePlan(t, ctrl.settings.dt, np.clip(res.us, -lim, lim)), res, "", refs)
+    return StepOutput(TorquePlan(t, ctrl.settings.dt, np.clip(res.us, -lim, lim), vs=np.asarray(res.xs)[:, 7:14],
+                                 kd=getattr(ctrl.settings, "velocity_feedback", 0.0)), res, "", refs)
 
 
 def _restore_duals(ctrl, solver) -> None:
@@ -780,7 +786,8 @@ class ForceFeedbackMPC:
         if self.ocp.cone_constraints and refs.in_contact[0]:
             self._count_cone(xs, n / np.linalg.norm(n))
         lim = self.robot.torque_limit
-        return StepOutput(TorquePlan(t, self.settings.dt, np.clip(us, -lim, lim)), res, "", refs)
+        return StepOutput(TorquePlan(t, self.settings.dt, np.clip(us, -lim, lim), vs=xs[:, 7:14],
+                                     kd=self.settings.velocity_feedback), res, "", refs)
 
     def _count_cone(self, xs: np.ndarray, n: np.ndarray | None = None) -> None:
         """The friction cone's statistics of an accepted in-contact plan (its predicted forces, nodes 1..N)."""

@@ -223,7 +223,7 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
         if plan is not None and t >= min(plan.t_end, plan.t_solve + STALE_PLAN_MAX_S) - 1e-12:
             plan = None  # no accepted plan covers t: hold where the arm is, from the last command (faded)
             hold.engage(q_good, t, limiter.prev)
-        tau = limiter(plan.torque(t) if plan is not None else hold.torque(q_good, v_good, t))
+        tau = limiter(plan.command(t, meas.v) if plan is not None else hold.torque(q_good, v_good, t))
         # -- record (state of this step, before it advances) ----------------------------------
         # the references the controller tracks (with MPCSettings.part_localisation, of the hole where it found the part)
         ref = (mpc.solved_task(task) if hasattr(mpc, "solved_task") else task).at(t)
