@@ -399,3 +399,22 @@ def test_the_loop_feeds_the_disturbance_observer_every_physics_step():
     # the world's friction and rotor inertia that the model lacks: a non-zero estimate, well within the limits
     assert 0.0 < np.abs(seen[-1][1]).max() < 0.5 * np.max(robot.torque_limit)
     np.testing.assert_array_equal(np.asarray(mpc.ocp.dyn.native.tau_ext), seen[-1][0])  # the native solve's copy
+
+
+@pytest.mark.parametrize("native_step", [True, False])
+def test_a_plan_carries_its_velocities_for_the_joint_damping(native_step):
+    """MPCSettings.velocity_feedback: each accepted plan carries the solution's joint velocities and the gain, so
+    the 1 kHz command damps about them (TorquePlan.command); 0 (the default) leaves the torques alone."""
+    robot = build_robot()
+    scene = load_scene("scenario1").without_tag("wall")
+    task = plan_hole(robot, scene, 0, Q_HOME, TaskTiming())
+    cm = build_collision_model(robot, scene)
+    for kd in (0.0, 1.5):
+        mpc = ForceFeedbackMPC(robot, cm, MPCSettings(solve_timing="ideal", velocity_feedback=kd,
+                                                      native_step=native_step), Q_HOME)
+        out = mpc.compute(0.0, Q_HOME, np.zeros(7), np.zeros(3), task)
+        assert out.plan is not None and out.plan.kd == kd
+        np.testing.assert_array_equal(out.plan.vs, np.asarray(out.result.xs)[:, 7:14])
+        v = np.full(7, 0.1)
+        expected = out.plan.torque(0.001) + kd * (out.plan.velocity(0.001) - v)
+        np.testing.assert_allclose(out.plan.command(0.001, v), expected)

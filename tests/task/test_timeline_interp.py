@@ -259,3 +259,22 @@ def test_tabulated_references_equal_the_computed_ones(task):
     assert getattr(replace(tp, t0=1.25), "_ref_table", None) is None
     with pytest.raises(ValueError):
         tp.tabulate(0.0)
+
+
+def test_torque_plan_command_damps_about_the_planned_velocity():
+    """TorquePlan.command: the interpolated torque plus kd (v_plan(t) - v); without velocities or gain, or with a
+    non-finite reading, the torque alone; malformed velocities are refused."""
+    us = np.array([[0.0] * 7, [1.0] * 7, [3.0] * 7])
+    vs = np.array([[0.0] * 7, [0.2] * 7, [0.4] * 7, [0.4] * 7])
+    plan = TorquePlan(1.0, 0.02, us, vs=vs, kd=2.0)
+    v = np.full(7, 0.05)
+    np.testing.assert_allclose(plan.velocity(1.01), 0.1)
+    np.testing.assert_allclose(plan.command(1.01, v), 0.5 + 2.0 * (0.1 - 0.05))
+    np.testing.assert_allclose(plan.velocity(9.0), 0.4)  # beyond the horizon: the last node's
+    np.testing.assert_allclose(plan.command(1.01, np.full(7, np.nan)), plan.torque(1.01))
+    np.testing.assert_allclose(TorquePlan(1.0, 0.02, us, vs=vs).command(1.01, v), plan.torque(1.01))
+    np.testing.assert_allclose(TorquePlan(1.0, 0.02, us).command(1.01, v), plan.torque(1.01))
+    with pytest.raises(ValueError):
+        TorquePlan(1.0, 0.02, us, vs=vs[:3])
+    with pytest.raises(ValueError):
+        TorquePlan(1.0, 0.02, us, vs=vs, kd=-1.0)
