@@ -853,8 +853,8 @@ class ForceFeedbackMPC:
 
     def observe(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, force_world: np.ndarray, dt: float) -> None:
         """Feed the disturbance observer (MPCSettings.disturbance_observer; nothing without it) one sensor sample: the
-        measured q, v and raw contact force (world, on the tool), and tau, the torque commanded since the last
-        sample, ``dt`` [s] before."""
+        measured q, v and the contact force the controller reads (world, on the tool; the closed loop gives the
+        filtered one), and tau, the torque commanded since the last sample, ``dt`` [s] before."""
         if self.observer is not None:
             self.observer.update(q, v, tau, force_world, dt)
 

@@ -14,7 +14,9 @@ horizon: it should not carry the sensor noise). The controller adds it to its mo
 to it until the error it causes is large enough for the cost to answer (README, "Disturbance observer").
 
 It runs at the sensor rate (every physics step of the closed loop) on the measured q, v, the torque the motors were
-commanded and the raw contact force; a non-finite reading leaves the estimate where it is.
+commanded and the contact force the controller reads (the 10 Hz-filtered one: with the raw, noisy force the estimate
+carried the sensor noise into the plans, and in worlds with a noisy sensor the tip rattled on its seat more; README,
+"Disturbance observer"); a non-finite reading leaves the estimate where it is.
 """
 
 from __future__ import annotations

@@ -174,9 +174,9 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     for step in range(n_steps):
         t = step * dt_sim
         meas = world.measure()
-        if observe is not None and step > 0:  # the disturbance observer at the sensor rate (the torque of the last step)
-            observe(meas.q, meas.v, tau, meas.lambda_raw, dt_sim)
         lam = filt(meas.lambda_raw)
+        if observe is not None and step > 0:  # the disturbance observer at the sensor rate: the torque of the last
+            observe(meas.q, meas.v, tau, lam, dt_sim)  # step and the force the controller reads (filtered)
         if np.all(np.isfinite(meas.q)) and np.all(np.isfinite(meas.v)):
             q_good, v_good = meas.q, meas.v  # the fallback acts on the last finite joint reading
         hi, task = _active_task(tasks, t)
