@@ -37,10 +37,7 @@ class TorquePlan:
 
     def velocity(self, t: float) -> np.ndarray:
         """The planned joint velocity at t, linear between the nodes, held beyond the ends."""
-        s = min(max((t - self.t_solve) / self.dt, 0.0), float(len(self.vs) - 1))
-        k = min(int(s), len(self.vs) - 2)
-        a = s - k
-        return (1.0 - a) * self.vs[k] + a * self.vs[k + 1]
+        return _row_at(self.vs, (t - self.t_solve) / self.dt)
 
     def command(self, t: float, v: np.ndarray) -> np.ndarray:
         """The motors' torque at t given the measured joint velocity v: the plan's torque, plus kd (v_plan - v) when
@@ -56,14 +53,18 @@ class TorquePlan:
         return self.t_solve + len(self.us) * self.dt
 
     def torque(self, t: float) -> np.ndarray:
-        s = (t - self.t_solve) / self.dt
-        if s <= 0.0:
-            return self.us[0].copy()
-        k = int(s)
-        if k >= len(self.us) - 1:
-            return self.us[-1].copy()
-        a = s - k
-        return (1.0 - a) * self.us[k] + a * self.us[k + 1]
+        return _row_at(self.us, (t - self.t_solve) / self.dt)
+
+
+def _row_at(rows: np.ndarray, s: float) -> np.ndarray:
+    """The rows (M, n) linearly interpolated at the fractional index s, held beyond both ends (a new array)."""
+    if s <= 0.0:
+        return rows[0].copy()
+    k = int(s)
+    if k >= len(rows) - 1:
+        return rows[-1].copy()
+    a = s - k
+    return (1.0 - a) * rows[k] + a * rows[k + 1]
 
 
 class SafeHold:

@@ -338,7 +338,6 @@ class HoleTask:
         row (a 25 s task at 1 ms: 6 MB)."""
         if not (math.isfinite(step) and step > 0):
             raise ValueError(f"tabulate: step must be > 0 [s], got {step!r}")
-        self._ref_table = None
         i0 = int(math.floor(self.t0 / step))
         i1 = int(math.ceil((self.t0 + self.duration + margin) / step))
         self._ref_table = (float(step), i0, _at_many(self, np.arange(i0, i1 + 1) * step))
