@@ -152,7 +152,8 @@ def run_closed_loop(world: World, mpc: ForceFeedbackMPC, tasks: list[HoleTask], 
     if collision_model is not None and watched:
         pair_distances = PairDistances(world.robot.model, collision_model, watched)
         pair_dist = np.full(len(watched), np.nan)
-    observe = getattr(mpc, "observe", None)
+    # the disturbance observer, only when the controller has one (no call per physics step otherwise)
+    observe = mpc.observe if getattr(mpc, "observer", None) is not None else None
     for task in tasks:  # a controller's node times fall on the physics step's grid: its references by one indexing
         if hasattr(task, "tabulate"):
             task.tabulate(dt_sim)
