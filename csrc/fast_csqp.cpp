@@ -62,7 +62,7 @@ bool FastCSQP::supports(std::size_t ndx, std::size_t nu) {
 
 void FastCSQP::computeDirection(const bool recalcDiff) {
   const std::size_t ndx = problem_->get_ndx();
-  bool fixed = !with_qp_callbacks_ && problem_->get_nthreads() <= 1 && supports(ndx, NU);
+  bool fixed = !with_qp_callbacks_ && supports(ndx, NU);
   for (const auto& m : problem_->get_runningModels()) fixed = fixed && m->get_nu() == static_cast<std::size_t>(NU);
   used_fixed_ = fixed;
   if (!fixed) {
@@ -87,8 +87,9 @@ void FastCSQP::direction() {
     rollout<NX>(dx_, du_);
   }
   const double start = this->*member(StartTime());
+  const std::size_t floor = iter_ == 0 ? min_qp_iters_ : 0;  // the first SQP iteration's guaranteed QP iterations
   for (qp_iters_ = 1; qp_iters_ < max_qp_iters_ + 1; ++qp_iters_) {
-    if (crocoddyl::getProfiler().take_time() - start >= get_max_solve_time()) {
+    if (qp_iters_ > floor && crocoddyl::getProfiler().take_time() - start >= get_max_solve_time()) {
       qp_iters_--;
       this->*member(TimeReached()) = true;
       break;
@@ -409,9 +410,12 @@ void expose_fast_csqp() {
   bp::class_<FastCSQP, bp::bases<mim_solvers::SolverCSQP>, std::shared_ptr<FastCSQP>, boost::noncopyable>(
       "FastCSQP",
       "mim_solvers.SolverCSQP with its QP's ADMM iterations in fixed-size kernels (state tangent 14, 15 or 17, "
-      "7 controls; other sizes, threads or QP callbacks run CSQP's own). Same iterates up to rounding.",
+      "7 controls; other sizes or QP callbacks run CSQP's own). Same iterates up to rounding.",
       bp::init<std::shared_ptr<crocoddyl::ShootingProblem>>(bp::args("self", "problem")))
       .add_property("used_fixed_size", &FastCSQP::used_fixed_size)
+      .add_property("min_qp_iters", &FastCSQP::get_min_qp_iters, &FastCSQP::set_min_qp_iters,
+                    "QP iterations the first SQP iteration of a solve runs whatever the time budget (0: the budget "
+                    "alone, CSQP's rule)")
       .def("supports", &FastCSQP::supports, bp::args("ndx", "nu"))
       .staticmethod("supports");
 }

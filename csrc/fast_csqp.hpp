@@ -9,7 +9,16 @@
 // state columns, joint and collision rows no control columns). FastCSQP runs the same passes with
 // compile-time sizes and only the non-zero constraint rows; everything else (the linearisation, the gains of a
 // factorising pass (computeGains: the Cholesky factorisation and its failure), rho's updates, the stopping tests,
-// the line search) is CSQP's own code. Other sizes, several threads or QP callbacks run CSQP's own computeDirection.
+// the line search) is CSQP's own code. Other sizes or QP callbacks run CSQP's own computeDirection; with several
+// threads the problem's calc / calcDiff and CSQP's line search run in parallel as usual and the QP's passes
+// (sequential over the nodes) run here.
+//
+// One change of behaviour, off by default: min_qp_iters. CSQP ends a QP when the solve's time budget is spent, the
+// first SQP iteration's QP too, even before its first ADMM iteration, and then returns the warm start untouched (a
+// plan that ignores the measurement, after a whole linearisation). With min_qp_iters = n > 0 the first SQP iteration
+// of a solve runs at least n QP iterations whatever the budget, so every solve that starts its first SQP iteration
+// answers its initial state (CSQP's check before the first linearisation stays: a budget spent before the solve
+// began still ends it at once; the controller never gives less than a fifth of its period).
 //
 // The same algorithm and the same terms, summed in another order (and skipping the zero ones), so the iterates equal
 // CSQP's up to rounding: tests/native/test_fast_csqp.py holds them to 1e-9 over whole solves.
@@ -32,6 +41,9 @@ class FastCSQP : public mim_solvers::SolverCSQP {
 
   // whether the last computeDirection ran the fixed-size kernels (false: CSQP's own)
   bool used_fixed_size() const { return used_fixed_; }
+  // QP iterations the first SQP iteration of a solve runs whatever the time budget (0: CSQP's rule, the budget alone)
+  std::size_t get_min_qp_iters() const { return min_qp_iters_; }
+  void set_min_qp_iters(std::size_t n) { min_qp_iters_ = n; }
   // the state tangent sizes with fixed-size kernels (the control size is 7)
   static bool supports(std::size_t ndx, std::size_t nu);
 
@@ -50,6 +62,7 @@ class FastCSQP : public mim_solvers::SolverCSQP {
   void update_lagrangian(int iter);
 
   bool used_fixed_ = false;
+  std::size_t min_qp_iters_ = 0;
   // per node (T + 1): Vxx[t+1] fs[t+1] (running nodes), transposed constraint Jacobians and their non-zero rows
   std::vector<Eigen::VectorXd> vxx_fs_;
   std::vector<Eigen::MatrixXd> GxT_, GuT_;  // (ndx, ng), (nu, ng)

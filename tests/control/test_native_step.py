@@ -36,8 +36,10 @@ def cm(robot):
 
 
 def _mpcs(robot, cm, dpass, contact, **kw):
-    # Scenario 2's controller without the solve budget (the wall time must not cut either solve), the wall pair
-    kw = {"collision_pairs": dpass.wall_pairs, "collision": "paper", "force_rate": 0.0, **kw}
+    # Scenario 2's controller without the solve budget (the wall time must not cut either solve), the wall pair, and
+    # the paper's 3 SQP x 25 QP iterations (several linearisations per solve: the preset runs one)
+    kw = {"collision_pairs": dpass.wall_pairs, "collision": "paper", "force_rate": 0.0, "max_sqp_iters": 3,
+          "max_qp_iters": 25, "solver_threads": 1, **kw}
     s = replace(MPC_PRESETS["scenario2"], contact=contact, solve_budget=0.0, native_step=True, **kw)
     q0 = dpass.spline(dpass.t_start)
     fast = ForceFeedbackMPC(robot, cm, s, q0)
@@ -95,6 +97,7 @@ def test_dual_warm_start_options_solve(robot, cm, dpass, dual_warm_start):
 
 
 _THREADS_CHECK = """
+import os
 from dataclasses import replace
 import numpy as np
 from deburr.bench.replay import deburring_pass
@@ -108,12 +111,14 @@ scene = load_scene("scenario1")
 dp = deburring_pass(robot, scene, window_s=0.1, offset_s=0.05)
 cm = build_collision_model(robot, scene)
 s = replace(MPC_PRESETS["scenario2"], contact="3d", solve_budget=0.0, collision="paper",
-            collision_pairs=dp.wall_pairs)
+            collision_pairs=dp.wall_pairs, solver_threads=1)
 q0 = dp.spline(dp.t_start)
 one = ForceFeedbackMPC(robot, cm, s, q0)
 two = ForceFeedbackMPC(robot, cm, replace(s, solver_threads=2, adaptive_rho_tolerance=10**9), q0)
 same = ForceFeedbackMPC(robot, cm, replace(s, solver_threads=2), q0)
+auto = ForceFeedbackMPC(robot, cm, replace(s, solver_threads=0), q0)
 assert one.ocp.problem.nthreads == 1 and two.ocp.problem.nthreads == 2
+assert auto.ocp.threads == min(2, os.cpu_count() or 1)
 assert one.ocp.solver.adaptive_rho_tolerance == 5 and two.ocp.solver.adaptive_rho_tolerance == 10**9
 rep = dp.replay(period=0.002, n=3, seed=0)
 for i in range(3):
@@ -121,6 +126,8 @@ for i in range(3):
     b = same.compute(float(rep.t[i]), rep.q[i], rep.v[i], rep.force_world[i], dp.task)
     assert a.plan is not None and b.plan is not None and a.result.iters == b.result.iters
     assert np.max(np.abs(a.result.us - b.result.us)) < 1e-8, np.max(np.abs(a.result.us - b.result.us))
+# the fixed-size QP kernels run with the threads too (the linearisation is what runs in parallel)
+assert same.ocp.solver.used_fixed_size
 print("ok")
 """
 
@@ -136,13 +143,17 @@ def test_solver_threads_and_fixed_rho_reach_the_solver():
 
 
 def test_solver_threads_are_refused_where_they_cannot_run(robot, cm, dpass):
-    for bad in ({"solver_threads": 0}, {"adaptive_rho_tolerance": 0}, {"solver_threads": 1.5}):
+    for bad in ({"solver_threads": -1}, {"adaptive_rho_tolerance": 0}, {"solver_threads": 1.5}):
         with pytest.raises(ConfigError):
             MPCSettings(**bad)
     s = replace(MPC_PRESETS["scenario2"], contact="3d", collision="paper", backend="python", native_step=False,
                 solver_threads=2)
     with pytest.raises(ConfigError, match="one thread"):
         ForceFeedbackMPC(robot, cm, s, dpass.spline(dpass.t_start))
+    # "auto" (0) falls back to one thread where the process cannot have more (a Python action model exists here)
+    auto = ForceFeedbackMPC(robot, cm, replace(s, backend="native", native_step=True, solver_threads=0),
+                            dpass.spline(dpass.t_start))
+    assert auto.ocp.threads == 1
 
 
 class _TiltedTask:
@@ -457,6 +468,8 @@ def test_calc_cache_changes_no_iterate_beyond_the_distance_tolerance(robot, cm, 
         off, _ = _mpcs(robot, cm, dpass, "3d", force_rate=SCENARIO2_FORCE_RATE, **kw)
         off._native_step.calc_cache = False
         assert on._native_step.calc_cache
+        for m in (on, off):  # every solve runs its three SQP iterations (a KKT residual near the tolerance may end
+            m.ocp.solver.termination_tolerance = 0.0  # one after two on some hosts, which would compare nothing)
         steps = _wholebody_steps(dpass) if kw else _steps(dpass)
         for t, q, v, f in steps:
             a, b = on.compute(t, q, v, f, dpass.task), off.compute(t, q, v, f, dpass.task)

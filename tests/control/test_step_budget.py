@@ -60,7 +60,8 @@ def test_iteration_fit_ends_a_solve_before_an_iteration_it_cannot_finish(robot):
     dpass = deburring_pass(robot, scene, window_s=0.1, offset_s=0.05)
     cm = build_collision_model(robot, scene)
     rep = dpass.replay(period=0.002, n=1, seed=0)
-    base = replace(MPC_PRESETS["scenario2"], collision="paper", collision_pairs=dpass.wall_pairs, solve_budget=0.0)
+    base = replace(MPC_PRESETS["scenario2"], collision="paper", collision_pairs=dpass.wall_pairs, solve_budget=0.0,
+                   max_sqp_iters=3, max_qp_iters=25)  # the paper's iterations: the rule acts between SQP iterations
     iters = {}
     for fit in (0.0, 1e9):
         m = ForceFeedbackMPC(robot, cm, replace(base, iteration_fit=fit), dpass.spline(dpass.t_start))

@@ -106,3 +106,43 @@ def test_the_native_extension_imports_alone():
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "FastCSQP"
+
+
+def _budget_solve(robot, cm, floor, budget_s=5e-5, threads=1):
+    """The soft-contact problem of soft_solve under a time budget the first linearisation alone spends."""
+    q0 = Q_HOME.copy()
+    x0 = np.concatenate([q0, np.zeros(7), np.zeros(3)])
+    cfg = OCPConfig(contact="3d", dt=0.02, n_nodes=10, weights=INSERTION_WEIGHTS, max_qp_iters=25,
+                    termination_tolerance=0.0, collision_pairs=PAIRS, collision_eps=0.05, max_solve_time=budget_s,
+                    min_qp_iters=floor, threads=threads)
+    ocp = build_ocp(robot, cm, cfg, x0)
+    tip = robot.tip_pose(q0)
+    ocp.set_references(p_ref=tip.translation + np.array([0.2, 0.0, -0.1]), R_ref=tip.rotation, f_ref=0.0,
+                       n=[0.0, 0.0, 1.0])
+    xs, us = ocp.default_guess(x0)
+    return ocp.solve(x0, xs, us, max_sqp_iters=3), np.array([np.array(u) for u in us])
+
+
+def test_min_qp_iters_gives_a_step_when_the_budget_is_spent_by_the_linearisation(robot, cm):
+    """CSQP's rule: a budget spent before the first QP iteration ends the solve with the warm start unchanged; the
+    floor runs its QP iterations and one line search, and no second SQP iteration."""
+    bare, us0 = _budget_solve(robot, cm, 0)
+    assert bare.qp_iters == 0
+    np.testing.assert_array_equal(bare.us, us0)  # nothing answered the problem
+    floored, _ = _budget_solve(robot, cm, 8)
+    assert floored.qp_iters == 8 and floored.iters == 1
+    assert np.abs(floored.us - us0).max() > 1e-3  # a step was taken towards the new tip reference
+    # without a budget the floor changes nothing
+    free0, _ = _budget_solve(robot, cm, 0, budget_s=float("inf"))
+    free8, _ = _budget_solve(robot, cm, 8, budget_s=float("inf"))
+    np.testing.assert_array_equal(free0.us, free8.us)
+    assert free0.qp_iters == free8.qp_iters == 25
+
+
+def test_min_qp_iters_is_checked():
+    from deburr.models.errors import ConfigError
+
+    for bad in (-1, 2.5):
+        with pytest.raises(ConfigError, match="min_qp_iters"):
+            OCPConfig(min_qp_iters=bad)
+

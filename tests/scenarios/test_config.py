@@ -15,8 +15,8 @@ from deburr.models.errors import ConfigError
 from deburr.models.mujoco_world import WorldParams
 from deburr.models.robot import Q_HOME, build_robot
 from deburr.models.scene import load_scene, parse_scene
-from deburr.scenarios.config import (MPC_PRESETS, SCENARIO1_STIFFNESS, SCENARIO2_LATENCY, SCENARIO2_STIFFNESS,
-                                     RunConfig)
+from deburr.scenarios.config import (MPC_PRESETS, SCENARIO1_STIFFNESS, SCENARIO2_LATENCY, SCENARIO2_NODES,
+                                     SCENARIO2_STIFFNESS, RunConfig)
 from deburr.scenarios.manifest import MANIFEST
 from deburr.scenarios.runner import run_episode
 from deburr.scenarios.scenario1 import plan_hole
@@ -29,9 +29,12 @@ MANIFEST_KEYS = {"config", "package_version", "git_commit", "git_dirty", "comman
 def test_presets_are_the_papers_controllers():
     s1, s2 = MPC_PRESETS["scenario1"], MPC_PRESETS["scenario2"]
     assert (s1.rate_hz, s1.horizon_s, s1.n_nodes, s1.max_sqp_iters, s1.max_qp_iters) == (200.0, 0.3, 15, 3, 150)
-    # the paper's Scenario 2 rate, horizon and iterations; its 30 ms over 10 nodes instead of 15 (SCENARIO2_NODES:
-    # measured, more second SQP iterations fit the 2 ms period)
-    assert (s2.rate_hz, s2.horizon_s, s2.n_nodes, s2.max_sqp_iters, s2.max_qp_iters) == (500.0, 0.03, 10, 3, 25)
+    # the paper's Scenario 2 rate and horizon; its 30 ms over 10 nodes instead of 15 (SCENARIO2_NODES: measured, more
+    # iterations fit the 2 ms period) and one SQP iteration with up to 150 QP iterations, never fewer than 25 under the
+    # budget, instead of 3 x 25 (SCENARIO2_SQP_ITERS: measured, ideal and measured timing)
+    assert (s2.rate_hz, s2.horizon_s, s2.n_nodes) == (500.0, 0.03, SCENARIO2_NODES) == (500.0, 0.03, 10)
+    assert (s2.max_sqp_iters, s2.max_qp_iters, s2.min_qp_iters) == (1, 150, 25)
+    assert s2.solver_threads == 0  # auto: two where the machine and the process allow it
     # the contact stiffnesses chosen by measurement (config.py): Scenario 1's by its campaign, Scenario 2's with the
     # latency compensation of one period
     assert s1.stiffness == SCENARIO1_STIFFNESS and s2.stiffness == SCENARIO2_STIFFNESS

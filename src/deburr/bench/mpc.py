@@ -53,13 +53,21 @@ PATHS = ("native", "python")  # controller step paths: MPCSettings.native_step T
 TOLERANCE = 1e-4  # KKT termination tolerance of the "tolerance" mode (OCPConfig's default)
 
 
+# The paper's iterations per solve (SQP, QP): the benchmark's named settings run them ("fixed3": exactly three SQP
+# iterations), also where the scenario's preset solves otherwise (Scenario 2's: one SQP iteration, up to 150 QP)
+PAPER_ITERATIONS = {"scenario1": (3, 150), "scenario2": (3, 25)}
+
+
 def mpc_settings(name: str) -> MPCSettings:
-    """The scenario's settings without the controller's solve-time budget: the benchmark measures
-    what the iterations cost (the budget would cut "exactly 3 SQP iterations" short)."""
+    """The scenario's settings with the paper's iterations (PAPER_ITERATIONS) on one thread, without the
+    controller's solve-time budget or QP floor: the benchmark measures what the iterations cost (the budget would cut
+    "exactly 3 SQP iterations" short)."""
     if name not in MPC_PRESETS:
         raise ConfigError(f"unknown settings '{name}', allowed: {list(SETTINGS)}")
+    sqp, qp = PAPER_ITERATIONS[name]
     # the paper's fixed pair (the configurations name it)
-    return replace(MPC_PRESETS[name], solve_budget=0.0, collision="paper")
+    return replace(MPC_PRESETS[name], solve_budget=0.0, collision="paper", max_sqp_iters=sqp, max_qp_iters=qp,
+                   min_qp_iters=0, solver_threads=1)
 
 
 @dataclass(frozen=True)

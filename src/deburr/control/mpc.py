@@ -188,6 +188,11 @@ class MPCSettings:
     # an iteration when the time used plus iteration_fit x that iteration's duration passes the budget
     # (deburr::ControllerStep::iteration_fit); 0: off, mim-solvers' budget alone
     iteration_fit: float = 0.0
+    # [QP iterations] the first SQP iteration of every solve runs at least this many QP iterations whatever the
+    # budget (deburr::FastCSQP::min_qp_iters), so that a step whose first linearisation spent the budget still
+    # answers its measurement instead of replaying the last plan; 0: the budget alone (then such a step returns
+    # the shifted warm start unchanged)
+    min_qp_iters: int = 0
     friction_cone: bool = False  # friction pyramid on the predicted force (3D model only)
     friction_cone_mu: float = CONE_SAFETY_FACTOR * 0.6  # [-] mu_c: the friction 0.6 times the safety factor 0.8
     # [s/N^2] force-rate weight of the contact phases (deburr.ocp.phases.FORCE_RATE, the published value,
@@ -209,8 +214,9 @@ class MPCSettings:
     dual_warm_start: str = "keep"  # "keep" | "shift" | "reset": the ADMM duals at the start of a step
     backend: str = "native"  # "native": C++ models | "python": the Python reference models
     # threads of the OCP's calc/calcDiff over the nodes and of CSQP's parallel loops (Crocoddyl's OpenMP, see
-    # deburr.ocp.OCPConfig.threads). 1: one thread. More only where the cores are the controller's: on shared cores
-    # OpenMP's threads stalled solves for seconds (README, "Solver threads")
+    # deburr.ocp.OCPConfig.threads). 1: one thread; 0: "auto", two where the machine has them and the process allows
+    # Crocoddyl's multithreading, else one (the Scenario 2 preset). More only where the cores are the controller's: on
+    # shared cores OpenMP's threads stalled solves for seconds (README, "Solver threads")
     solver_threads: int = 1
     # with the native backend: the whole step in one native call (the default; False: the Python path, the tested
     # reference, which sets every node's references and weights from Python). Both carry the force-rate weights,
@@ -236,8 +242,8 @@ class MPCSettings:
             raise ConfigError(f"MPC collision_slots must be an integer >= 1, got {self.collision_slots!r}")
         if self.dual_warm_start not in ("keep", "shift", "reset"):
             raise ConfigError(f"dual_warm_start must be 'keep', 'shift' or 'reset', got {self.dual_warm_start!r}")
-        if not (isinstance(self.solver_threads, int) and 1 <= self.solver_threads <= 64):
-            raise ConfigError(f"solver_threads must be an integer in [1, 64], got {self.solver_threads!r}")
+        if not (isinstance(self.solver_threads, int) and 0 <= self.solver_threads <= 64):
+            raise ConfigError(f"solver_threads must be an integer in [0, 64] (0: auto), got {self.solver_threads!r}")
         if not (isinstance(self.adaptive_rho_tolerance, int) and self.adaptive_rho_tolerance >= 1):
             raise ConfigError(f"adaptive_rho_tolerance must be an integer >= 1, got {self.adaptive_rho_tolerance!r}")
         if not (isinstance(self.rho_update_interval, int) and self.rho_update_interval >= 1):
@@ -357,7 +363,7 @@ class ForceFeedbackMPC:
             collision_pairs=() if wholebody else tuple(s.collision_pairs), collision_eps=s.collision_eps,
             collision_slots=s.collision_slots if wholebody else 0,
             max_sqp_iters=s.max_sqp_iters, max_qp_iters=s.max_qp_iters,
-            max_solve_time=s.budget_s,
+            max_solve_time=s.budget_s, min_qp_iters=s.min_qp_iters,
             friction_cone=s.friction_cone, friction_cone_mu=s.friction_cone_mu,
             rho_update_interval=s.rho_update_interval, adaptive_rho_tolerance=s.adaptive_rho_tolerance, rho=s.rho,
             eps_abs=s.eps_abs,
@@ -422,6 +428,7 @@ class ForceFeedbackMPC:
         self.predicted_steps = 0  # steps solved from the predicted state (latency_s)
         self._step_s: list[float] = []  # wall time [s] of the last LATENCY_WINDOW steps (latency_adaptive)
         self.latency_used: dict[float, int] = {}  # latency [s] -> steps predicted that far (latency_adaptive)
+        self._committed_plan = None  # (the last accepted SolveResult, its time, its saturated TorquePlan): _committed
 
     # ------------------------------------------------------------------------------------------
     def select_pairs(self, q: np.ndarray, hole: str | None, t: float | None = None) -> list[int | None]:
@@ -811,8 +818,12 @@ class ForceFeedbackMPC:
         t_last, res = self._last
         if t_plan > t_last + self.settings.horizon_s + 1e-12:
             return None
-        lim = self.robot.torque_limit
-        plan = TorquePlan(t_last, self.settings.dt, np.clip(res.us, -lim, lim))
+        cached = self._committed_plan
+        if cached is None or cached[0] is not res or cached[1] != t_last:  # one saturated plan per accepted solution
+            lim = self.robot.torque_limit
+            plan = TorquePlan(t_last, self.settings.dt, np.clip(res.us, -lim, lim))
+            cached = self._committed_plan = (res, t_last, plan)
+        plan = cached[2]
         k = max(1, math.ceil((t_plan - t) / PREDICT_STEP_S - 1e-9))
         return np.array([plan.torque(t + i * (t_plan - t) / k) for i in range(k)])
 

@@ -6,6 +6,7 @@ contact anchor (``set_anchor``) change in place, per node, without rebuilding th
 
 from __future__ import annotations
 
+import os
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -36,6 +37,10 @@ def make_csqp(problem, qp_kernels: str = "fixed-size"):
     return mim_solvers.SolverCSQP(problem)
 
 
+# threads of OCPConfig.threads = 0 ("auto"): the linearisation of a short horizon gains little beyond two
+AUTO_THREADS = 2
+
+
 @dataclass
 class OCPConfig:
     contact: str = "3d"  # "1d" | "3d"
@@ -59,6 +64,10 @@ class OCPConfig:
     eps_abs: float = 1e-4  # QP absolute tolerance
     eps_rel: float = 0.0  # QP relative tolerance
     max_solve_time: float = float("inf")  # [s] wall-time budget of one solve (the solver stops when reached)
+    # QP iterations the first SQP iteration of a solve runs whatever max_solve_time (at most max_qp_iters;
+    # "fixed-size" kernels only; 0: CSQP's rule, under which a budget spent by the first linearisation ends the solve
+    # with no step at all)
+    min_qp_iters: int = 0
     # CSQP's ADMM: it checks QP convergence (and may update rho) every rho_update_interval QP iterations
     rho_update_interval: int = 25
     # CSQP changes rho at such a check only when its estimate differs from rho by more than this factor
@@ -74,7 +83,9 @@ class OCPConfig:
     friction_cone: bool = False
     friction_cone_mu: float = 0.48  # [-] mu_c: the world's 0.6 times a safety factor 0.8
     friction_cone_faces: int = 8
-    # threads of the problem's calc/calcDiff and of CSQP's parallel loops (Crocoddyl's OpenMP; 1: none)
+    # threads of the problem's calc/calcDiff and of CSQP's parallel loops (Crocoddyl's OpenMP; 1: none). 0: "auto",
+    # AUTO_THREADS (at most the machine's cores) where this process allows Crocoddyl's multithreading, else one
+    # thread without complaint (OCP.threads says which); a number asked for explicitly is refused where it cannot be had
     threads: int = 1
     # the native backend's solver: "fixed-size" (deburr.native.FastCSQP: CSQP with its QP's ADMM iterations in
     # fixed-size kernels, the same iterates up to rounding) or "csqp" (mim-solvers' SolverCSQP as it is). The
@@ -90,10 +101,14 @@ class OCPConfig:
             raise ConfigError(f"OCPConfig.dt must be in (0, 1] [s], got {self.dt!r}")
         if not (isinstance(self.n_nodes, int) and 1 <= self.n_nodes <= 1000):
             raise ConfigError(f"OCPConfig.n_nodes must be an integer in [1, 1000], got {self.n_nodes!r}")
-        for name in ("max_sqp_iters", "max_qp_iters", "rho_update_interval", "threads", "adaptive_rho_tolerance"):
+        if not (isinstance(self.threads, int) and 0 <= self.threads <= 64):
+            raise ConfigError(f"OCPConfig.threads must be an integer in [0, 64] (0: auto), got {self.threads!r}")
+        for name in ("max_sqp_iters", "max_qp_iters", "rho_update_interval", "adaptive_rho_tolerance"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ConfigError(f"OCPConfig.{name} must be an integer >= 1, got {v!r}")
+        if not (isinstance(self.min_qp_iters, int) and self.min_qp_iters >= 0):
+            raise ConfigError(f"OCPConfig.min_qp_iters must be an integer >= 0, got {self.min_qp_iters!r}")
         if not (isinstance(self.max_solve_time, (int, float)) and self.max_solve_time > 0):
             raise ConfigError(f"OCPConfig.max_solve_time must be > 0 [s] (inf: no budget), got {self.max_solve_time!r}")
         for name in ("termination_tolerance", "eps_abs", "eps_rel", "collision_eps", "joint_limit_margin"):
@@ -245,17 +260,27 @@ class OCP:
         # One thread by default for calc/calcDiff and CSQP's backward pass: Crocoddyl's default (2 here) runs OpenMP
         # regions whose threads stalled solves for seconds when the cores were shared (measured). MPCSettings'
         # solver_threads sets more where the cores are the controller's.
-        self.problem.nthreads = config.threads
-        if self.problem.nthreads != config.threads:
+        want = config.threads
+        if want == 0:  # auto: Python action models run on one thread whatever Crocoddyl is told
+            want = 1 if native is None else max(1, min(AUTO_THREADS, os.cpu_count() or 1))
+        self.problem.nthreads = want
+        if self.problem.nthreads != want and config.threads > 0:
             raise ConfigError(f"OCPConfig.threads = {config.threads}: Crocoddyl runs this problem on one thread (its "
                               "multithreading is off for good in a process once a Python action model exists in "
                               "it: the Python backend, or any Python-backend OCP built before)")
+        self.threads = int(self.problem.nthreads)  # the threads the problem runs on
         self.solver = make_csqp(self.problem, config.qp_kernels if native is not None else "csqp")
         self.solver.max_qp_iters = config.max_qp_iters
         self.solver.termination_tolerance = config.termination_tolerance
         self.solver.eps_abs = config.eps_abs
         self.solver.eps_rel = config.eps_rel
         self.solver.max_solve_time = config.max_solve_time
+        if config.min_qp_iters:
+            if hasattr(self.solver, "min_qp_iters"):
+                self.solver.min_qp_iters = config.min_qp_iters
+            elif np.isfinite(config.max_solve_time):  # without a budget the floor changes nothing
+                raise ConfigError("OCPConfig.min_qp_iters under a time budget needs the native extension's "
+                                  "fixed-size QP kernels (backend='native', qp_kernels='fixed-size')")
         self.solver.rho_update_interval = config.rho_update_interval
         self.solver.adaptive_rho_tolerance = config.adaptive_rho_tolerance
         self.solver.equality_qp_initial_guess = config.equality_qp_initial_guess

@@ -6,7 +6,8 @@ world's physics (:class:`~deburr.models.mujoco_world.WorldParams`), the sensor n
 seed. Each of those dataclasses is the only home of its defaults; the named controller presets of the paper are
 :data:`MPC_PRESETS`. A configuration is resolved in this order, each step overriding the one before:
 
-1. the scenario's preset (``scenario1``: 200 Hz / 300 ms / 150 QP iterations, ``scenario2``: 500 Hz / 30 ms / 25);
+1. the scenario's preset (``scenario1``: 200 Hz / 300 ms / 3 SQP x 150 QP iterations, ``scenario2``: 500 Hz / 30 ms /
+   one SQP iteration x up to 150 QP iterations);
 2. the scene file's sections ``mpc:``, ``world:``, ``sensor:``, ``timing:`` (if any);
 3. a run file given with ``--config FILE`` (a YAML mapping with any of ``mpc``, ``world``, ``sensor``, ``timing``,
    ``seed``);
@@ -94,6 +95,18 @@ SCENARIO2_LATENCY = 0.002
 # 10 nodes 4/5, 2/5, 3/5, 15 nodes 1/5, 2/5, 2/5 (and 2/5 before this round): with fewer nodes more steps fit a
 # second SQP iteration into the budget (README, "Scenario 2 under measured timing").
 SCENARIO2_NODES = 10
+# Scenario 2's solve: one SQP iteration (one linearisation) whose QP runs up to 150 ADMM iterations, cut by the step
+# budget under measured timing but never below 25 (FastCSQP::min_qp_iters), on two solver threads where the machine
+# has them (the linearisation in parallel over the nodes), instead of the paper's 3 SQP x 25 QP on one thread. Ideal
+# timing, five holes: 5/5 with either, true-force RMSE 0.73 / 2.44 / 1.64 / 1.86 / 1.43 N against 1.04 / 2.45 / 1.64 /
+# 1.86 / 1.44 N (hole 1's QPs run to 150 for the 0.65 s from the last of the descent through the force ramp, 35-50
+# otherwise; with 75 the force never built at hole 1, 4/5). Measured timing, a slow host (the preset step 2.2-2.3 ms
+# at the median), the same evening: 4/5 and 2/5 against 0/5 for 3 x 25 on one thread (README, "One linearisation,
+# the QP to the budget").
+SCENARIO2_SQP_ITERS = 1
+SCENARIO2_QP_ITERS = 150
+SCENARIO2_MIN_QP_ITERS = 25
+SCENARIO2_SOLVER_THREADS = 0  # "auto": two where the machine and the process allow it
 # Scenario 2's pre-contact descent with a joint velocity reference (MPCSettings.descent_velocity): at the far holes the
 # zero velocity reference braked the 30 ms horizon's descent (Scenario 3, hole 2: the tip 6 mm behind and 3.8 mm
 # beside its reference at the touch; with it 3 mm and 2.6 mm). Ideal timing: Scenario 2 5/5 (RMSE within 0.05 N),
@@ -109,7 +122,10 @@ SCENARIO2_DESCENT_VELOCITY = True
 SCENARIO2_CONTACT_POSTURE = 0.0
 MPC_PRESETS: dict[str, MPCSettings] = {
     "scenario1": MPCSettings(native_step=True, stiffness=SCENARIO1_STIFFNESS),
-    "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, n_nodes=SCENARIO2_NODES, max_qp_iters=25, rho_update_interval=25,
+    "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, n_nodes=SCENARIO2_NODES,
+                         max_sqp_iters=SCENARIO2_SQP_ITERS, max_qp_iters=SCENARIO2_QP_ITERS,
+                         min_qp_iters=SCENARIO2_MIN_QP_ITERS, solver_threads=SCENARIO2_SOLVER_THREADS,
+                         rho_update_interval=25,
                          equality_qp_initial_guess=True, force_rate=SCENARIO2_FORCE_RATE, collision="wholebody",
                          native_step=True, solve_budget=SCENARIO2_STEP_BUDGET, latency_s=SCENARIO2_LATENCY,
                          stiffness=SCENARIO2_STIFFNESS, damping=SCENARIO2_DAMPING,
