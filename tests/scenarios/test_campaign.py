@@ -4,6 +4,7 @@ resume), its draws, the sensor dropout the trials carry, the Wilson interval."""
 import json
 import math
 import shlex
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from deburr.control.mpc import ForceFeedbackMPC
 from deburr.models.geometry import build_collision_model
 from deburr.models.robot import Q_HOME
 from deburr.models.scene import load_scene
-from deburr.scenarios.campaign import RANGES, base_config, draw_trial, summarise, survived, wilson
+from deburr.scenarios.campaign import RANGES, base_config, draw_trial, summarise, survived, trial_base, wilson
 from deburr.scenarios.config import RunConfig
 from deburr.scenarios.loop import ComputeStall
 from deburr.scenarios.perturb import WorldPerturbation
@@ -176,3 +177,13 @@ def test_a_perturbation_places_its_compute_stall_in_the_deburring_phase(robot):
             WorldPerturbation(**bad)
     with pytest.raises(ValueError, match="compute stall"):
         ComputeStall(1.0, float("nan"))
+
+
+def test_trials_run_on_one_solver_thread_where_the_preset_says_auto():
+    """Scenario 2's preset asks for "auto" threads; trials side by side on the workers get one each (and keep an
+    explicit number)."""
+    base = base_config(2)
+    assert base.mpc.solver_threads == 0
+    assert trial_base(base).mpc.solver_threads == 1
+    explicit = replace(base, mpc=replace(base.mpc, solver_threads=2))
+    assert trial_base(explicit).mpc.solver_threads == 2

@@ -356,6 +356,16 @@ def prepare_trial(out: Path, meta: dict, base: RunConfig, index: int, n_holes: i
     return spec
 
 
+def trial_base(base: RunConfig) -> RunConfig:
+    """The campaign's base configuration as its trials run it: "auto" solver threads (Scenario 2's preset) become one
+    thread per trial, since trials run side by side on the workers and OpenMP threads on shared cores stalled solves
+    for seconds (README, "Solver threads"); each trial's config.yaml and its rerun carry the one thread, whatever the
+    number of workers."""
+    if base.mpc.solver_threads == 0:
+        return replace(base, mpc=replace(base.mpc, solver_threads=1))
+    return base
+
+
 def run_campaign(out: str | Path, scenario: int, n: int, seed: int = 0, workers: int = 1, backend: str = "local",
                  duration: float | None = None, base: RunConfig | None = None, holes: list[int] | None = None,
                  progress: bool = True, ray_address: str | None = None) -> dict:
@@ -365,7 +375,7 @@ def run_campaign(out: str | Path, scenario: int, n: int, seed: int = 0, workers:
     if not isinstance(n, int) or n < 1:
         raise ConfigError(f"campaign: --n must be an integer >= 1, got {n!r}")
     out = Path(out)
-    base = base or base_config(scenario)
+    base = trial_base(base or base_config(scenario))
     started = utc_now()
     n_holes = len(holes) if holes else (1 if scenario == 1 else 5)
     meta = {"scenario": scenario, "seed": int(seed), "duration": duration, "holes": holes,
