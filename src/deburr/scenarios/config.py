@@ -98,7 +98,7 @@ SCENARIO2_NODES = 10
 # Scenario 2's solve: one SQP iteration (one linearisation) whose QP runs up to 150 ADMM iterations, cut by the step
 # budget under measured timing but never below 25 (FastCSQP::min_qp_iters), on two solver threads where the machine
 # has them (the linearisation in parallel over the nodes), instead of the paper's 3 SQP x 25 QP on one thread. Ideal
-# timing, five holes: 5/5 with either, true-force RMSE 0.73 / 2.44 / 1.64 / 1.86 / 1.43 N against 1.04 / 2.45 / 1.64 /
+# timing, five holes: 5/5 with either, true-force RMSE 0.73 / 2.44 / 1.64 / 1.86 / 1.43 N against 1.71 / 2.46 / 1.64 /
 # 1.86 / 1.44 N (hole 1's QPs run to 150 for the 0.65 s from the last of the descent through the force ramp, 35-50
 # otherwise; with 75 the force never built at hole 1, 4/5). Measured timing, a slow host (the preset step 2.2-2.3 ms
 # at the median), the same evening: 4/5 and 2/5 against 0/5 for 3 x 25 on one thread (README, "One linearisation,
