@@ -143,7 +143,8 @@ def test_solver_threads_and_fixed_rho_reach_the_solver():
 
 
 def test_solver_threads_are_refused_where_they_cannot_run(robot, cm, dpass):
-    for bad in ({"solver_threads": -1}, {"adaptive_rho_tolerance": 0}, {"solver_threads": 1.5}):
+    for bad in ({"solver_threads": -1}, {"adaptive_rho_tolerance": 0}, {"solver_threads": 1.5}, {"min_qp_iters": -3},
+                {"min_qp_iters": 2.5}):
         with pytest.raises(ConfigError):
             MPCSettings(**bad)
     s = replace(MPC_PRESETS["scenario2"], contact="3d", collision="paper", backend="python", native_step=False,

@@ -246,6 +246,8 @@ class MPCSettings:
             raise ConfigError(f"solver_threads must be an integer in [0, 64] (0: auto), got {self.solver_threads!r}")
         if not (isinstance(self.adaptive_rho_tolerance, int) and self.adaptive_rho_tolerance >= 1):
             raise ConfigError(f"adaptive_rho_tolerance must be an integer >= 1, got {self.adaptive_rho_tolerance!r}")
+        if isinstance(self.min_qp_iters, bool) or not (isinstance(self.min_qp_iters, int) and self.min_qp_iters >= 0):
+            raise ConfigError(f"min_qp_iters must be an integer >= 0, got {self.min_qp_iters!r}")
         if not (isinstance(self.rho_update_interval, int) and self.rho_update_interval >= 1):
             raise ConfigError(f"rho_update_interval must be an integer >= 1, got {self.rho_update_interval!r}")
         if not (self.rho > 0 and self.eps_abs >= 0):
