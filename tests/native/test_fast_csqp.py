@@ -108,13 +108,13 @@ def test_the_native_extension_imports_alone():
     assert out.stdout.strip() == "FastCSQP"
 
 
-def _budget_solve(robot, cm, floor, budget_s=5e-5, threads=1):
+def _budget_solve(robot, cm, floor, budget_s=5e-5):
     """The soft-contact problem of soft_solve under a time budget the first linearisation alone spends."""
     q0 = Q_HOME.copy()
     x0 = np.concatenate([q0, np.zeros(7), np.zeros(3)])
     cfg = OCPConfig(contact="3d", dt=0.02, n_nodes=10, weights=INSERTION_WEIGHTS, max_qp_iters=25,
                     termination_tolerance=0.0, collision_pairs=PAIRS, collision_eps=0.05, max_solve_time=budget_s,
-                    min_qp_iters=floor, threads=threads)
+                    min_qp_iters=floor)
     ocp = build_ocp(robot, cm, cfg, x0)
     tip = robot.tip_pose(q0)
     ocp.set_references(p_ref=tip.translation + np.array([0.2, 0.0, -0.1]), R_ref=tip.rotation, f_ref=0.0,
