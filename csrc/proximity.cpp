@@ -1,6 +1,6 @@
 // The distance pass of deburr.models.proximity.PairRanker.rank in one native call (the Python loop there stays the
 // reference; tests/ocp/test_collision_slots.py holds the two equal): per configuration, a lower bound on every
-// robot-scene pair's signed distance (bounding spheres, or the signed distance along a half-space's normal), then
+// robot-scene pair's signed distance (PairRanker.lower_bounds: bounding spheres and the shapes' projections), then
 // coal's exact distance for the pairs whose bound is below the activation distance. The grouping and the choice of
 // the nearest pairs stay in Python (a handful of entries).
 #include <cmath>
@@ -23,25 +23,34 @@ typedef Eigen::VectorXd VectorXd;
 typedef Eigen::MatrixXd MatrixXd;
 typedef Eigen::Vector3d Vector3d;
 
+// the scene side of a pair (deburr.models.proximity.BOUND_*): 0 = its bounding sphere alone
+constexpr int BOUND_PLANE = 1, BOUND_BOX = 2, BOUND_CAPSULE = 3;
+
 class PairDistancePass {
  public:
-  // robot_geoms (R,): geometry index of each robot body; robot_radius (R,): its bounding radius; pair_robot (P,): the
-  // local robot index of pair k; is_plane (P,): the scene side is a half-space; centre (P, 3): the scene side's
-  // bounding-sphere centre or plane point; normal (P, 3): a plane's normal; scene_radius (P,)
+  // robot_geoms (R,): geometry index of each robot body; robot_radius (R,): its bounding radius; robot_seg (R, 2): its
+  // segment's half-length along the local z and its radius; pair_robot (P,): the local robot index of pair k; kind
+  // (P,): the scene side's shape (BOUND_*); centre (P, 3): the scene side's bounding-sphere centre or plane point;
+  // normal (P, 3): a plane's normal; axes (P, 9): the scene side's rotation, row-major (a box's axes, a capsule's axis
+  // in column 2); half (P, 3): a box's half sides, a capsule's (0, radius, half-length); scene_radius (P,)
   PairDistancePass(const pinocchio::Model& model, const pinocchio::GeometryModel& gm,
-                   const Eigen::VectorXi& robot_geoms, const VectorXd& robot_radius, const Eigen::VectorXi& pair_robot,
-                   const Eigen::VectorXi& is_plane, const MatrixXd& centre, const MatrixXd& normal,
-                   const VectorXd& scene_radius)
+                   const Eigen::VectorXi& robot_geoms, const VectorXd& robot_radius, const MatrixXd& robot_seg,
+                   const Eigen::VectorXi& pair_robot, const Eigen::VectorXi& kind, const MatrixXd& centre,
+                   const MatrixXd& normal, const MatrixXd& axes, const MatrixXd& half, const VectorXd& scene_radius)
       : model_(model), gm_(gm), data_(model), gdata_(gm), robot_geoms_(robot_geoms), robot_radius_(robot_radius),
-        pair_robot_(pair_robot), is_plane_(is_plane), centre_(centre), normal_(normal), scene_radius_(scene_radius) {
+        robot_seg_(robot_seg), pair_robot_(pair_robot), kind_(kind), centre_(centre), normal_(normal), axes_(axes),
+        half_(half), scene_radius_(scene_radius) {
     const long P = static_cast<long>(gm.collisionPairs.size());
     const long R = robot_geoms.size();
-    if (robot_radius.size() != R || pair_robot.size() != P || is_plane.size() != P || centre.rows() != P ||
-        centre.cols() != 3 || normal.rows() != P || normal.cols() != 3 || scene_radius.size() != P)
+    if (robot_radius.size() != R || robot_seg.rows() != R || robot_seg.cols() != 2 || pair_robot.size() != P ||
+        kind.size() != P || centre.rows() != P || centre.cols() != 3 || normal.rows() != P || normal.cols() != 3 ||
+        axes.rows() != P || axes.cols() != 9 || half.rows() != P || half.cols() != 3 || scene_radius.size() != P)
       throw std::invalid_argument("PairDistancePass: one entry per robot body and one per collision pair");
-    for (long k = 0; k < P; ++k)
+    for (long k = 0; k < P; ++k) {
       if (pair_robot[k] < 0 || pair_robot[k] >= R)
         throw std::invalid_argument("PairDistancePass: robot index out of range");
+      if (kind[k] < 0 || kind[k] > BOUND_CAPSULE) throw std::invalid_argument("PairDistancePass: unknown shape kind");
+    }
     for (long i = 0; i < R; ++i)
       if (robot_geoms[i] < 0 || robot_geoms[i] >= static_cast<int>(gm.geometryObjects.size()))
         throw std::invalid_argument("PairDistancePass: geometry index out of range");
@@ -49,18 +58,41 @@ class PairDistancePass {
       if (gm.geometryObjects[g].parentJoint == 0) gdata_.oMg[g] = gm.geometryObjects[g].placement;
   }
 
-  // Lower bounds (P,) [m] at q.
+  // Lower bounds (P,) [m] at q: PairRanker.lower_bounds (the same formulas, in the same order).
   VectorXd lower_bounds(const VectorXd& q) {
     place(q);
     const long P = pair_robot_.size();
     VectorXd lb(P);
     for (long k = 0; k < P; ++k) {
       const long i = pair_robot_[k];
-      const Vector3d rc = gdata_.oMg[robot_geoms_[i]].translation();
-      if (is_plane_[k])
-        lb[k] = (rc - centre_.row(k).transpose()).dot(normal_.row(k).transpose()) - robot_radius_[i];
-      else
-        lb[k] = (rc - centre_.row(k).transpose()).norm() - robot_radius_[i] - scene_radius_[k];
+      const pinocchio::SE3& oMg = gdata_.oMg[robot_geoms_[i]];
+      const Vector3d rc = oMg.translation();
+      const Vector3d u = oMg.rotation().col(2);
+      const double L = robot_seg_(i, 0), r = robot_seg_(i, 1);
+      const Vector3d d = rc - centre_.row(k).transpose();
+      double b = d.norm() - robot_radius_[i] - scene_radius_[k];
+      if (kind_[k] == BOUND_PLANE) {
+        const Vector3d nrm = normal_.row(k).transpose();
+        b = d.dot(nrm) - L * std::abs(u.dot(nrm)) - r;
+      } else if (kind_[k] == BOUND_BOX) {
+        double gap = -std::numeric_limits<double>::infinity(), ext_u = 0.0;
+        for (int j = 0; j < 3; ++j) {
+          const Vector3d a(axes_(k, j), axes_(k, 3 + j), axes_(k, 6 + j));  // column j of the row-major rotation
+          const double ua = std::abs(u.dot(a));
+          gap = std::max(gap, std::abs(d.dot(a)) - L * ua - half_(k, j));
+          ext_u += half_(k, j) * ua;
+        }
+        gap = std::max(gap, std::abs(d.dot(u)) - L - ext_u);
+        b = std::max(b, gap - r);
+      } else if (kind_[k] == BOUND_CAPSULE) {
+        const Vector3d us(axes_(k, 2), axes_(k, 5), axes_(k, 8));
+        const double Ls = half_(k, 2), rs = half_(k, 1);
+        const double uu = std::abs(us.dot(u));
+        const double g1 = std::abs(d.dot(us)) - Ls - L * uu;
+        const double g2 = std::abs(d.dot(u)) - L - Ls * uu;
+        b = std::max(b, std::max(g1, g2) - r - rs);
+      }
+      lb[k] = b;
     }
     return lb;
   }
@@ -108,8 +140,9 @@ class PairDistancePass {
   pinocchio::GeometryData gdata_;
   Eigen::VectorXi robot_geoms_;
   VectorXd robot_radius_;
-  Eigen::VectorXi pair_robot_, is_plane_;
-  MatrixXd centre_, normal_;
+  MatrixXd robot_seg_;
+  Eigen::VectorXi pair_robot_, kind_;
+  MatrixXd centre_, normal_, axes_, half_;
   VectorXd scene_radius_;
 };
 
@@ -120,9 +153,10 @@ void expose_proximity() {
       "PairDistancePass",
       "The distance pass of deburr.models.proximity.PairRanker.rank (lower bounds, then coal for the near pairs).",
       bp::init<const pinocchio::Model&, const pinocchio::GeometryModel&, const Eigen::VectorXi&, const VectorXd&,
-               const Eigen::VectorXi&, const Eigen::VectorXi&, const MatrixXd&, const MatrixXd&, const VectorXd&>(
-          bp::args("self", "model", "geom_model", "robot_geoms", "robot_radius", "pair_robot", "is_plane", "centre",
-                   "normal", "scene_radius")))
+               const MatrixXd&, const Eigen::VectorXi&, const Eigen::VectorXi&, const MatrixXd&, const MatrixXd&,
+               const MatrixXd&, const MatrixXd&, const VectorXd&>(
+          bp::args("self", "model", "geom_model", "robot_geoms", "robot_radius", "robot_seg", "pair_robot", "kind",
+                   "centre", "normal", "axes", "half", "scene_radius")))
       .def("lower_bounds", &PairDistancePass::lower_bounds, bp::args("self", "q"))
       .def("rank", &PairDistancePass::rank, bp::args("self", "qs", "exempt", "activation"));
 }

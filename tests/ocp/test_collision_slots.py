@@ -81,6 +81,23 @@ def test_native_distance_pass_equals_the_python_ranking(robot, workpiece):
     assert ranked >= 12
 
 
+def test_the_bound_leaves_coal_only_the_pairs_that_are_near(robot, workpiece):
+    """Seated at the workpiece's first hole (the ribs and plates around the arm), the lower bound stays below every
+    exact distance and lets at most 30 % more pairs through to coal than lie within the activation distance (the
+    bounding spheres alone let 64 through where 20 were near)."""
+    from deburr.bench.replay import deburring_pass
+
+    scene, cm = workpiece
+    ranker = PairRanker(robot, cm, activation=0.08)
+    dp = deburring_pass(robot, scene, window_s=2.0)
+    for q in dp.spline(np.linspace(dp.t_start, dp.t_end, 5)):
+        lb, exact = ranker.lower_bounds(q), ranker.exact(q)
+        assert np.all(lb <= exact + 1e-9)
+        near = int(np.sum(exact < 0.08))
+        assert near >= 20
+        assert np.sum(lb < 0.08) <= 1.3 * near
+
+
 def test_tip_exempt_only_against_its_own_plate(robot, workpiece):
     _, cm = workpiece
     ranker = PairRanker(robot, cm)

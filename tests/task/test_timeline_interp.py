@@ -217,6 +217,39 @@ def test_contact_phases_follow_the_joint_path_of_the_passes(task):
     assert not task.has_contact_posture and tp.has_contact_posture
 
 
+def test_references_on_a_controller_grid_equal_at_many(task):
+    """HoleTask.at_grid(t, dt, m) (what a controller asks: its nodes t + k dt) gives at_many's rows, from the table by
+    one strided slice where t and dt fall on its grid (within REF_TABLE_SNAP), computed otherwise; copies either way."""
+    from deburr.task.timeline import REF_TABLE_SNAP
+
+    tp = _posture_task(replace(task, t0=1.25))
+    tp.tabulate(1e-3)
+    names = ("phase", "prev_phase", "blend", "p_ref", "R_ref", "f_ref", "q_ref", "v_ref", "in_contact")
+    cases = [(1.25 + 0.003 * j, 0.003, 11) for j in range(0, 6000, 97)]  # on the grid, 3 ms nodes
+    cases += [(2.0 + 0.4 * REF_TABLE_SNAP, 0.002, 16), (3.0004, 0.003, 11), (2.0, 0.0025, 11),  # snapped, off, off
+              (1.25 - 0.01, 0.003, 11), (1.25 + tp.duration + 0.99, 0.003, 11)]  # before t0, past the table
+    for t, dt, m in cases:
+        got, ref = tp.at_grid(t, dt, m), tp.at_many(t + dt * np.arange(m))
+        for name in names:
+            np.testing.assert_array_equal(getattr(got, name), getattr(ref, name), err_msg=f"{name} at {t}, {dt}")
+    before = tp.at_grid(2.0, 0.003, 3).p_ref.copy()
+    got = tp.at_grid(2.0, 0.003, 3)
+    got.p_ref[:] = 0.0
+    np.testing.assert_array_equal(tp.at_grid(2.0, 0.003, 3).p_ref, before)
+
+
+def test_task_refs_replaced_copies_only_the_changed_fields(task):
+    refs = task.at_many(task.t0 + 0.003 * np.arange(11))
+    f = np.ones(11)
+    out = refs.replaced(f_ref=f)
+    assert out.f_ref is f and out.p_ref is refs.p_ref and refs.f_ref is not f
+    slow = replace(refs, f_ref=f)
+    assert type(out) is type(refs)
+    assert all(getattr(out, k) is getattr(slow, k) for k in refs.__dataclass_fields__)
+    with pytest.raises(TypeError, match="no field"):
+        refs.replaced(force=f)
+
+
 def test_a_bad_joint_path_of_the_passes_is_refused(task):
     tp = _posture_task(task)
     with pytest.raises(ValueError, match="come together"):

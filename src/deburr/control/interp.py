@@ -26,11 +26,11 @@ class TorquePlan:
 
     def __post_init__(self) -> None:
         self.us = np.asarray(self.us, dtype=float)
-        if self.us.ndim != 2 or not np.all(np.isfinite(self.us)):
+        if self.us.ndim != 2 or not np.isfinite(self.us).all():
             raise ValueError("a torque plan must be a finite (N, nu) array")
         if self.vs is not None:
             self.vs = np.asarray(self.vs, dtype=float)
-            if self.vs.shape != (len(self.us) + 1, self.us.shape[1]) or not np.all(np.isfinite(self.vs)):
+            if self.vs.shape != (len(self.us) + 1, self.us.shape[1]) or not np.isfinite(self.vs).all():
                 raise ValueError("a torque plan's velocities must be a finite (N + 1, nu) array")
         if not (np.isfinite(self.kd) and self.kd >= 0):
             raise ValueError(f"a torque plan's damping gain must be >= 0, got {self.kd!r}")

@@ -85,6 +85,9 @@ ANCHOR_TIP_RATE = 0.5
 PREDICT_STEP_S = 1e-3
 LOCATE_MIN_STEPS = 50  # MPCSettings.part_localisation: deburring steps a seat's mean needs to be offered
 LATENCY_WINDOW = 25  # [steps] MPCSettings.latency_adaptive: the steps whose median wall time sets the latency
+# [steps] the solve budget: the steps whose median tail (from the solver's return to the step's end: the plan's checks
+# and wrapping, ~0.1-0.2 ms) the solver leaves to the step's end (MPCSettings.solve_budget)
+TAIL_WINDOW = 25
 # mu_c of the friction cone = this factor times the friction coefficient the controller is told (the paper's 0.6)
 CONE_SAFETY_FACTOR = 0.8
 
@@ -182,7 +185,8 @@ class MPCSettings:
     latency_adaptive: bool = False
     solve_timing: str = "measured"  # "measured": a plan reaches the motors after its solve time; "ideal": at once
     # [-] share of the MPC period the whole controller step may use: the solver stops at what the step has left of it
-    # when it starts (at least MIN_SOLVE_SHARE of the period); 0: no budget. Measured timing only (budget_s)
+    # when it starts, less what the step's end (after the solver returns) took in the last TAIL_WINDOW steps (median),
+    # and at least MIN_SOLVE_SHARE of the period; 0: no budget. Measured timing only (budget_s)
     solve_budget: float = 0.6
     # [-] with a budget, the native step does not start an SQP iteration that would not finish in it: it stops after
     # an iteration when the time used plus iteration_fit x that iteration's duration passes the budget
@@ -429,6 +433,8 @@ class ForceFeedbackMPC:
         self._predict_ctx = None  # Python path: the node context of predict
         self.predicted_steps = 0  # steps solved from the predicted state (latency_s)
         self._step_s: list[float] = []  # wall time [s] of the last LATENCY_WINDOW steps (latency_adaptive)
+        self._tail_s: list[float] = []  # [s] from the solver's return to the step's end, the last TAIL_WINDOW steps
+        self._t_solved: float | None = None  # perf_counter when this step's solver call returned
         self.latency_used: dict[float, int] = {}  # latency [s] -> steps predicted that far (latency_adaptive)
         self._committed_plan = None  # (the last accepted SolveResult, its time, its saturated TorquePlan): _committed
 
@@ -521,7 +527,7 @@ class ForceFeedbackMPC:
         phases do not hold the posture): from the path as it was, the posture weight switched on at once pulled the arm
         at 4-18 x the joint speed limits (Scenario 2, the starts of holes 3 and 5)."""
         T = self.settings.reference_blend_s
-        phase = refs.phase[0]
+        phase = int(refs.phase[0])  # a numpy int8 against the IntEnum members: 20-45 us a comparison
         if phase not in ANCHORED_PHASES and not (phase == Phase.INSERTION and self._contact_posture(task) > 0):
             self._anchor = None
             return refs
@@ -546,11 +552,11 @@ class ForceFeedbackMPC:
         w = 1.0 - s * s * (3.0 - 2.0 * s)
         dw = -6.0 * s * (1.0 - s) / T
         on = (refs.phase == phase)[:, None]
-        out = replace(refs, q_ref=refs.q_ref + on * w[:, None] * dq, v_ref=refs.v_ref + on * dw[:, None] * dq)
+        out = refs.replaced(q_ref=refs.q_ref + on * w[:, None] * dq, v_ref=refs.v_ref + on * dw[:, None] * dq)
         if tip is not None:
             wk = on[:, 0] * w
             R = np.array([pin.exp3(wk[k] * tip[1]) @ refs.R_ref[k] for k in range(len(wk))])
-            out = replace(out, p_ref=refs.p_ref + wk[:, None] * tip[0], R_ref=R)
+            out = out.replaced(p_ref=refs.p_ref + wk[:, None] * tip[0], R_ref=R)
         return out
 
     def resume(self) -> None:
@@ -582,7 +588,7 @@ class ForceFeedbackMPC:
         twist = np.zeros((len(dp), 6))
         twist[:, :3] = dp
         v = np.linalg.solve(A, twist.T).T @ J  # (N+1, 7)
-        return replace(refs, v_ref=np.where(pre[:, None], refs.v_ref + v, refs.v_ref))
+        return refs.replaced(v_ref=np.where(pre[:, None], refs.v_ref + v, refs.v_ref))
 
     def _guarded(self, t: float, force_world: np.ndarray, task, refs: TaskRefs) -> TaskRefs:
         """The task's references with the guarded contact onset applied (see MPCSettings.contact_onset_N)."""
@@ -609,19 +615,19 @@ class ForceFeedbackMPC:
             f_ref = np.minimum(refs.f_ref, timing.force_rate * np.maximum(since, 0.0))
             blending = refs.in_contact & (since < timing.blend)
             if not blending.any():
-                return replace(refs, f_ref=f_ref)
+                return refs.replaced(f_ref=f_ref)
             x = np.clip(since / timing.blend, 0.0, 1.0)
-            return replace(refs, f_ref=f_ref,
-                           prev_phase=np.where(blending, int(Phase.PRE_CONTACT), refs.prev_phase),
-                           blend=np.where(blending, x * x * (3.0 - 2.0 * x), refs.blend))
+            return refs.replaced(f_ref=f_ref,
+                                prev_phase=np.where(blending, int(Phase.PRE_CONTACT), refs.prev_phase),
+                                blend=np.where(blending, x * x * (3.0 - 2.0 * x), refs.blend))
         self.guarded_steps += 1
         # from where the pre-contact descent ended (approach_clearance above the seat) to guard_depth past the seat
         c = float(getattr(getattr(task, "timing", None), "approach_clearance", 0.0))
         depth = np.minimum(s.guard_speed * (ts - self._contact_t0), c + s.guard_depth) - c
         pre = np.full_like(refs.phase, int(Phase.PRE_CONTACT))
-        return replace(refs, phase=pre, prev_phase=pre, blend=np.ones_like(refs.blend),
-                       p_ref=refs.p_ref - depth[:, None] * n, f_ref=np.zeros_like(refs.f_ref),
-                       in_contact=np.zeros_like(refs.in_contact))
+        return refs.replaced(phase=pre, prev_phase=pre, blend=np.ones_like(refs.blend),
+                            p_ref=refs.p_ref - depth[:, None] * n, f_ref=np.zeros_like(refs.f_ref),
+                            in_contact=np.zeros_like(refs.in_contact))
 
     def _tip_position(self, q: np.ndarray) -> np.ndarray:
         """The tip centre [m] at q (forward kinematics), kept for the next call at the same q: the seat spring and the
@@ -640,7 +646,7 @@ class ForceFeedbackMPC:
             return force_world
         if self._seat is not None and self._seat[0] is not task:
             self._seat = None
-        if self._seat is None and (refs.phase[0] != Phase.DEBURRING or self._touch_t is None):
+        if self._seat is None and (int(refs.phase[0]) != Phase.DEBURRING or self._touch_t is None):
             return force_world  # nothing registered yet: no forward kinematics needed
         n = np.asarray(task.n, dtype=float)
         p = self._tip_position(q)
@@ -742,6 +748,8 @@ class ForceFeedbackMPC:
 
     def _refs_at(self, t: float, task):
         """The task's references at the N+1 nodes from t, as arrays (``TaskRefs``)."""
+        if hasattr(task, "at_grid"):
+            return task.at_grid(t, self.settings.dt, self.N + 1)
         ts = t + self._node_offsets
         if hasattr(task, "at_many"):
             return task.at_many(ts)
@@ -773,6 +781,7 @@ class ForceFeedbackMPC:
             status = step.step(t, x0, bool(refs.in_contact[0]), refs.p_ref,
                                refs.R_ref.reshape(self.N + 1, 9), refs.f_ref, x_ref, n, W,
                                int(self.settings.max_sqp_iters))
+            self._t_solved = time.perf_counter()
         except (RuntimeError, ValueError, ArithmeticError) as exc:
             # as checked_plan: the last accepted solution and its duals stay the next warm start (the native step
             # restored them); the weights are written again
@@ -795,8 +804,17 @@ class ForceFeedbackMPC:
         if self.ocp.cone_constraints and refs.in_contact[0]:
             self._count_cone(xs, n / np.linalg.norm(n))
         lim = self.robot.torque_limit
-        return StepOutput(TorquePlan(t, self.settings.dt, np.clip(us, -lim, lim), vs=xs[:, 7:14],
-                                     kd=self.settings.velocity_feedback), res, "", refs)
+        plan = TorquePlan(t, self.settings.dt, np.minimum(np.maximum(us, -lim), lim), vs=xs[:, 7:14],
+                          kd=self.settings.velocity_feedback)
+        self._committed_plan = (res, t, plan)  # the latency prediction's torques are this plan's (_committed)
+        return StepOutput(plan, res, "", refs)
+
+    def _solve_python(self, x0: np.ndarray, xs, us):
+        """The Python path's solve, its return time noted for the solve budget's tail (compute)."""
+        try:
+            return self.ocp.solve(x0, xs, us)
+        finally:
+            self._t_solved = time.perf_counter()
 
     def _count_cone(self, xs: np.ndarray, n: np.ndarray | None = None) -> None:
         """The friction cone's statistics of an accepted in-contact plan (its predicted forces, nodes 1..N)."""
@@ -808,7 +826,8 @@ class ForceFeedbackMPC:
         """Give the solver what the step started at ``t_in`` (perf_counter) has left of its budget."""
         s = self.settings
         if math.isfinite(s.budget_s):
-            left = s.budget_s - (time.perf_counter() - t_in)
+            tail = sorted(self._tail_s)[len(self._tail_s) // 2] if self._tail_s else 0.0  # (upper) median
+            left = s.budget_s - (time.perf_counter() - t_in) - tail
             self.ocp.solver.max_solve_time = max(left, MIN_SOLVE_SHARE * s.period)
 
     def _committed(self, t: float, t_plan: float) -> np.ndarray | None:
@@ -858,11 +877,15 @@ class ForceFeedbackMPC:
         it, a plan that reaches the motors a node late never applies its first control, which carries the feedback
         of the measurement (README, "Latency")."""
         t_in = time.perf_counter()
+        self._t_solved = None
         try:
             return self._compute(t_in, t, q, v, force_world, task)
         finally:
+            t_out = time.perf_counter()
             if self.settings.latency_adaptive:
-                self._step_s = self._step_s[-(LATENCY_WINDOW - 1):] + [time.perf_counter() - t_in]
+                self._step_s = self._step_s[-(LATENCY_WINDOW - 1):] + [t_out - t_in]
+            if self._t_solved is not None:
+                self._tail_s = self._tail_s[-(TAIL_WINDOW - 1):] + [t_out - self._t_solved]
 
     def observe(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, force_world: np.ndarray, dt: float) -> None:
         """Feed the disturbance observer (MPCSettings.disturbance_observer; nothing without it) one sensor sample: the
@@ -917,7 +940,7 @@ class ForceFeedbackMPC:
         """MPCSettings.part_localisation: sum the tip centre over ``task``'s deburring phase (after the touch) and
         offer the mean as that hole's seat once the phase is over (after at least LOCATE_MIN_STEPS steps)."""
         acc = self._seat_sum
-        deburring = refs.phase[0] == Phase.DEBURRING and bool(refs.in_contact[0]) and self._touch_t is not None
+        deburring = int(refs.phase[0]) == Phase.DEBURRING and bool(refs.in_contact[0]) and self._touch_t is not None
         if acc is not None and (acc[0] is not task or not deburring):
             if acc[2] >= LOCATE_MIN_STEPS:
                 self.localiser.observe(acc[0].hole.name, acc[0].seat, acc[1] / acc[2])
@@ -931,7 +954,7 @@ class ForceFeedbackMPC:
     def _compute(self, t_in: float, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray,
                  task) -> StepOutput:
         given, task = task, self.solved_task(task)
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(np.isfinite(force_world))):
+        if not (np.isfinite(q).all() and np.isfinite(v).all() and np.isfinite(force_world).all()):
             return StepOutput(None, None, "non-finite measurement")
         self._drop_stale_warm_start(t)
         lat = self.latency()
@@ -961,7 +984,7 @@ class ForceFeedbackMPC:
         x0 = self.x0(q, v, force_world if refs[0].in_contact else np.zeros(3))
         xs, us = self._warm_start(t, x0)
         self._budget_solver(t_in)
-        out = checked_plan(self, t, lambda: self.ocp.solve(x0, xs, us), refs, self.ocp.solver)
+        out = checked_plan(self, t, lambda: self._solve_python(x0, xs, us), refs, self.ocp.solver)
         if out.plan is not None and self.ocp.cone_constraints and refs[0].in_contact:
             self._count_cone(out.result.xs)
         return out

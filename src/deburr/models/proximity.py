@@ -3,8 +3,9 @@
 The whole-body collision constraint of the MPC holds a fixed number of slots; each control step,
 :class:`PairRanker` picks the pairs that go into them from the measured configuration:
 
-1. a cheap lower bound on every pair's distance (vectorised): the robot capsule's bounding sphere
-   against the scene solid's bounding sphere, or exactly its signed distance along a plane's normal;
+1. a cheap lower bound on every pair's distance (vectorised): exact against a plane; against a box or a
+   capsule the largest of the bounding spheres' bound and the shapes' separation along the box's axes and
+   the capsules' axes;
 2. coal's exact signed distance only for the pairs whose bound is below the activation distance;
 3. the nearest ``n`` of those within the activation distance, one per (robot body, scene part) (a plate's
    four boxes are one part), the tip sphere against the plate of the hole it works on exempt (the tip is
@@ -25,6 +26,10 @@ import pinocchio as pin
 from deburr.models.errors import ConfigError
 from deburr.models.geometry import TIP_GEOM, CollisionModel, robot_side
 from deburr.models.robot import RobotModel
+
+
+# the scene side of a pair, for PairRanker.lower_bounds (and the native pass): 0 = its bounding sphere alone
+BOUND_PLANE, BOUND_BOX, BOUND_CAPSULE = 1, 2, 3
 
 
 @dataclass(frozen=True)
@@ -54,11 +59,15 @@ class PairRanker:
         self._robot_objs = [(g, gm.geometryObjects[g].parentJoint, gm.geometryObjects[g].placement) for g in robot_ids]
         local = {g: i for i, g in enumerate(robot_ids)}
         self._robot_radius = np.array([self._bound_radius(gm.geometryObjects[g].geometry) for g in robot_ids])
+        # each robot body as a segment along its local z (half-length, 0 for a sphere) swept by a radius
+        self._robot_seg = np.array([self._segment(gm.geometryObjects[g].geometry) for g in robot_ids]).reshape(-1, 2)
         n = len(gm.collisionPairs)
         self._pr = np.empty(n, dtype=int)  # local robot index of each pair
-        self._is_plane = np.zeros(n, dtype=bool)
+        self._kind = np.zeros(n, dtype=int)  # scene side: BOUND_PLANE, BOUND_BOX, BOUND_CAPSULE or 0 (sphere only)
         self._c = np.zeros((n, 3))  # scene: bounding-sphere centre, or plane point
         self._nrm = np.zeros((n, 3))  # plane normal (occupied side behind it)
+        self._axes = np.zeros((n, 3, 3))  # a box's axes (columns; a capsule's axis in column 2), world
+        self._half = np.zeros((n, 3))  # a box's half sides; a capsule's (0, radius, half-length)
         self._sr = np.zeros(n)  # scene bounding radius
         self._scene_gid = np.zeros(n, dtype=int)  # geometry index of each pair's scene side
         self.robot_names, self.scene_names, self.hole_of = [], [], []
@@ -69,10 +78,17 @@ class PairRanker:
             go = gm.geometryObjects[gb]
             self._pr[k] = local[ga]
             self._scene_gid[k] = gb
-            if type(go.geometry).__name__ == "Halfspace":
-                self._is_plane[k] = True
+            shape = type(go.geometry).__name__
+            if shape == "Halfspace":
+                self._kind[k] = BOUND_PLANE
             else:
                 self._sr[k] = self._bound_radius(go.geometry)
+                if shape == "Box":
+                    self._kind[k] = BOUND_BOX
+                    self._half[k] = np.asarray(go.geometry.halfSide, dtype=float)
+                elif shape == "Capsule":
+                    self._kind[k] = BOUND_CAPSULE
+                    self._half[k] = (0.0, go.geometry.radius, go.geometry.halfLength)
             self.robot_names.append(gm.geometryObjects[ga].name)
             self.scene_names.append(go.name)
             solid = cm.solids.get(go.name)
@@ -86,6 +102,7 @@ class PairRanker:
         self.group = [(r, g) for r, g in zip(self.robot_names, part)]
         self._hole_of = np.array(self.hole_of)
         self._pass = None  # the native distance pass (attach_native), else the Python loop of rank
+        self._exempt_i32: dict = {}  # hole -> exempt_mask(hole) as int32, for the native pass
         self._pass_cls = None
         self.n_pairs = n
         self.refresh_scene()
@@ -93,6 +110,16 @@ class PairRanker:
         # exact distance [m] at the first ranked configuration (the measured one) of the pairs whose bound there was
         # below the activation distance (any other pair is at least that far)
         self.first_distances: dict[int, float] = {}
+
+    @staticmethod
+    def _segment(shape) -> tuple[float, float]:
+        """(half-length along local z, radius) of a robot body: a capsule, or a sphere (half-length 0)."""
+        name = type(shape).__name__
+        if name == "Capsule":
+            return float(shape.halfLength), float(shape.radius)
+        if name == "Sphere":
+            return 0.0, float(shape.radius)
+        raise ConfigError(f"robot collision bodies must be capsules or spheres, got a {name}")
 
     @staticmethod
     def _bound_radius(shape) -> float:
@@ -114,7 +141,8 @@ class PairRanker:
         for k in range(self.n_pairs):
             go = gm.geometryObjects[int(self._scene_gid[k])]
             self._c[k] = go.placement.translation
-            if self._is_plane[k]:
+            self._axes[k] = go.placement.rotation
+            if self._kind[k] == BOUND_PLANE:
                 self._nrm[k] = go.placement.rotation @ np.asarray(go.geometry.n, dtype=float)
         for gid, go in enumerate(gm.geometryObjects):  # the scene solids, fixed between moves
             if go.parentJoint == 0:
@@ -128,7 +156,8 @@ class PairRanker:
         two equal); the ranking's choice (groups, nearest first) stays here."""
         self._pass_cls = pass_cls
         self._pass = pass_cls(self.model, self.gm, np.array(self._robot_ids, dtype=np.int32), self._robot_radius,
-                              self._pr.astype(np.int32), self._is_plane.astype(np.int32), self._c, self._nrm, self._sr)
+                              self._robot_seg, self._pr.astype(np.int32), self._kind.astype(np.int32), self._c,
+                              self._nrm, self._axes.reshape(-1, 9), self._half, self._sr)
 
     def exempt_mask(self, hole: str | None) -> np.ndarray:
         """Pairs never constrained while working on ``hole``: the tip against that hole's plate (and the
@@ -138,19 +167,44 @@ class PairRanker:
         return self._skip | (self._tip & (self._hole_of == hole))
 
     def lower_bounds(self, q: np.ndarray) -> np.ndarray:
-        """A lower bound [m] on every pair's signed distance at q (one forward kinematics pass)."""
+        """A lower bound [m] on every pair's signed distance at q (one forward kinematics pass): the robot body is a
+        segment c +- L u swept by a radius r. Against a half-space it is exact, (c - p).n - L |u.n| - r; against a
+        box or a capsule it is the largest of the bounding spheres' bound and the gaps between the two shapes'
+        projections on the box's three axes and the segment's axis (or on the two segments' axes): distances
+        between convex sets are at least their separation along any direction. Only pairs whose bound is below
+        the activation distance get coal's exact distance (a seated Scenario 2 posture: 26 instead of 64). The
+        native pass computes the same (tests/ocp/test_collision_slots.py)."""
         pin.forwardKinematics(self.model, self.data, q)
         gd = self.gdata
         centres = np.empty((len(self._robot_ids), 3))
+        axes = np.empty((len(self._robot_ids), 3))
         for i, (g, joint, placement) in enumerate(self._robot_objs):
             oMg = self.data.oMi[joint] * placement
             gd.oMg[g] = oMg
             centres[i] = oMg.translation
-        rc = centres[self._pr]
-        rr = self._robot_radius[self._pr]
-        lb = np.linalg.norm(rc - self._c, axis=1) - rr - self._sr
-        plane = self._is_plane
-        lb[plane] = np.einsum("ij,ij->i", rc[plane] - self._c[plane], self._nrm[plane]) - rr[plane]
+            axes[i] = oMg.rotation[:, 2]
+        rc, u = centres[self._pr], axes[self._pr]
+        L, r = self._robot_seg[self._pr, 0], self._robot_seg[self._pr, 1]
+        d = rc - self._c
+        lb = np.linalg.norm(d, axis=1) - self._robot_radius[self._pr] - self._sr
+        plane = self._kind == BOUND_PLANE
+        lb[plane] = (np.einsum("ij,ij->i", d[plane], self._nrm[plane]) - L[plane]
+                     * np.abs(np.einsum("ij,ij->i", u[plane], self._nrm[plane])) - r[plane])
+        box = self._kind == BOUND_BOX
+        if box.any():
+            A, h, db, ub, Lb = self._axes[box], self._half[box], d[box], u[box], L[box]
+            ua = np.abs(np.einsum("pij,pi->pj", A, ub))  # |u . a_j|
+            gaps = np.abs(np.einsum("pij,pi->pj", A, db)) - Lb[:, None] * ua - h  # on the box's axes
+            on_u = np.abs(np.einsum("pi,pi->p", db, ub)) - Lb - np.einsum("pj,pj->p", h, ua)  # on the segment's
+            lb[box] = np.maximum(lb[box], np.maximum(gaps.max(axis=1), on_u) - r[box])
+        cap = self._kind == BOUND_CAPSULE
+        if cap.any():
+            us, dc, uc, Lc = self._axes[cap][:, :, 2], d[cap], u[cap], L[cap]
+            Ls, rs = self._half[cap, 2], self._half[cap, 1]
+            uu = np.abs(np.einsum("pi,pi->p", us, uc))
+            g1 = np.abs(np.einsum("pi,pi->p", dc, us)) - Ls - Lc * uu
+            g2 = np.abs(np.einsum("pi,pi->p", dc, uc)) - Lc - Ls * uu
+            lb[cap] = np.maximum(lb[cap], np.maximum(g1, g2) - r[cap] - rs)
         return lb
 
     def rank(self, q, hole: str | None = None, n: int | None = None) -> list[NearPair]:
@@ -160,13 +214,17 @@ class PairRanker:
         distance there, any other by its smallest over the rest (the exact distances of one step: 65 instead of 195
         at a seated posture, 0.44 -> 0.2 ms)."""
         qs = np.atleast_2d(np.asarray(q, dtype=float))
-        exempt = self.exempt_mask(hole)
         if self._pass is not None:
-            best_a, first_a, exact = self._pass.rank(qs, exempt.astype(np.int32), self.activation)
-            best = {int(k): float(best_a[k]) for k in np.flatnonzero(np.isfinite(best_a))}
-            self.first_distances = {int(k): float(first_a[k]) for k in np.flatnonzero(~np.isnan(first_a))}
+            exempt_i = self._exempt_i32.get(hole)
+            if exempt_i is None:  # once per hole (the mask compares strings)
+                exempt_i = self._exempt_i32[hole] = self.exempt_mask(hole).astype(np.int32)
+            best_a, first_a, exact = self._pass.rank(qs, exempt_i, self.activation)
+            near = np.flatnonzero(np.isfinite(best_a))
+            known = np.flatnonzero(~np.isnan(first_a))
+            self.first_distances = dict(zip(known.tolist(), first_a[known].tolist()))
             self.last_exact = int(exact)
-            return self._choose(best, n)
+            return self._choose_sorted(near[np.argsort(best_a[near], kind="stable")].tolist(), best_a, n)
+        exempt = self.exempt_mask(hole)
         best: dict[int, float] = {}
         exact = 0
         self.first_distances = {}
@@ -188,13 +246,21 @@ class PairRanker:
 
     def _choose(self, best: dict[int, float], n: int | None) -> list[NearPair]:
         """The near pairs of ``best`` (pair -> distance), nearest first, one per (robot body, scene part)."""
+        return self._choose_sorted(sorted(best, key=best.__getitem__), best, n)
+
+    def _choose_sorted(self, order: list[int], dist, n: int | None) -> list[NearPair]:
+        """:meth:`_choose` from the pairs ``order`` already sorted nearest first (ties in pair order), ``dist[k]``
+        their distances: the first of each (robot body, scene part), at most ``n``."""
         near, seen = [], set()
-        for k, d in sorted(best.items(), key=lambda kv: kv[1]):
-            if self.group[k] in seen:
+        for k in order:
+            g = self.group[k]
+            if g in seen:
                 continue
-            seen.add(self.group[k])
-            near.append(NearPair(k, d, self.robot_names[k], self.scene_names[k]))
-        return near if n is None else near[:n]
+            seen.add(g)
+            near.append(NearPair(k, float(dist[k]), self.robot_names[k], self.scene_names[k]))
+            if n is not None and len(near) == n:
+                break
+        return near
 
     def exact(self, q: np.ndarray) -> np.ndarray:
         """Every pair's exact signed distance [m] at q (for tests and checks)."""

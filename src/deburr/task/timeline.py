@@ -329,6 +329,23 @@ class HoleTask:
                 return refs.take(idx)
         return _at_many(self, ts)
 
+    def at_grid(self, t: float, dt: float, m: int) -> "TaskRefs":
+        """:meth:`at_many` at the m times t + k dt (k = 0 .. m-1), as a controller's nodes ask. After :meth:`tabulate`,
+        where t and dt fall on the table's grid (within REF_TABLE_SNAP over the m times), the table's rows by one
+        strided slice, checked with scalars (a Scenario 2 step: 11 nodes in a few microseconds instead of the tens
+        that at_many's array checks take); otherwise at_many's."""
+        table = getattr(self, "_ref_table", None)
+        if table is not None and m > 0:
+            step, i0, refs = table
+            x, s = t / step, dt / step
+            k, stride = round(x), round(s)
+            a = k - i0
+            b = a + stride * (m - 1)
+            tol = REF_TABLE_SNAP / step
+            if (stride >= 1 and abs(x - k) + (m - 1) * abs(s - stride) <= tol and a >= 0 and b < len(refs.f_ref)):
+                return refs.take(slice(a, b + 1, stride))
+        return self.at_many(t + dt * np.arange(m))
+
     def tabulate(self, step: float, margin: float = 1.0) -> None:
         """Compute :meth:`at_many` once on the grid of multiples of ``step`` [s] (absolute time) from ``t0`` to
         ``margin`` [s] past the task's end (a controller's last horizons reach past it): afterwards at_many reads
@@ -360,10 +377,24 @@ class TaskRefs:
     def __len__(self) -> int:
         return int(self.f_ref.shape[0])
 
-    def take(self, idx: np.ndarray) -> "TaskRefs":
-        """The rows ``idx`` (copies)."""
+    def take(self, idx) -> "TaskRefs":
+        """The rows ``idx`` (an index array or a slice; copies either way)."""
+        if isinstance(idx, slice):
+            return TaskRefs(*(a[idx].copy() for a in (self.phase, self.prev_phase, self.blend, self.p_ref, self.R_ref,
+                                                       self.f_ref, self.q_ref, self.v_ref, self.in_contact)))
         return TaskRefs(self.phase[idx], self.prev_phase[idx], self.blend[idx], self.p_ref[idx], self.R_ref[idx],
                         self.f_ref[idx], self.q_ref[idx], self.v_ref[idx], self.in_contact[idx])
+
+    def replaced(self, **changes) -> "TaskRefs":
+        """A copy with the fields ``changes`` replaced: dataclasses.replace without its per-call field machinery
+        (about 17 us a call on the project's machine; a controller step makes up to four)."""
+        unknown = changes.keys() - self.__dict__.keys()
+        if unknown:
+            raise TypeError(f"TaskRefs has no field {sorted(unknown)[0]!r}")
+        new = object.__new__(TaskRefs)
+        new.__dict__.update(self.__dict__)
+        new.__dict__.update(changes)
+        return new
 
     def row(self, k: int) -> TaskRef:
         """Row k as a :class:`TaskRef`."""
