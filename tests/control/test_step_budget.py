@@ -25,6 +25,28 @@ def test_solver_gets_what_the_step_has_left(mpc):
     assert mpc.ocp.solver.max_solve_time == pytest.approx(MIN_SOLVE_SHARE * period)
 
 
+def test_solver_leaves_the_steps_measured_tail(robot):
+    """The solver also leaves what the step's end took after it returned (the median over the last steps), so that
+    the whole step fits the budget: measured through compute, then applied by the budget."""
+    from deburr.bench.replay import deburring_pass
+    from deburr.control.mpc import TAIL_WINDOW
+
+    scene = load_scene("scenario1")
+    dp = deburring_pass(robot, scene, window_s=0.1, offset_s=0.05)
+    rep = dp.replay(period=0.002, n=3, seed=0)
+    m = ForceFeedbackMPC(robot, None, MPCSettings(rate_hz=500.0, horizon_s=0.03, solve_budget=0.8),
+                         dp.spline(dp.t_start))
+    for i in range(3):
+        assert m.compute(float(rep.t[i]), rep.q[i], rep.v[i], rep.force_world[i], dp.task).plan is not None
+    assert len(m._tail_s) == 3 and all(0.0 < x < 0.05 for x in m._tail_s)
+    m._tail_s = [0.3e-3, 0.2e-3, 5e-3] + [0.2e-3] * (TAIL_WINDOW - 3)  # one slow end among them: the median
+    period = m.settings.period
+    m._budget_solver(time.perf_counter() - 0.5e-3)
+    assert m.ocp.solver.max_solve_time == pytest.approx(0.8 * period - 0.5e-3 - 0.2e-3, abs=5e-5)
+    m.compute(float(rep.t[0]) + 0.002, rep.q[0], rep.v[0], rep.force_world[0], dp.task)
+    assert len(m._tail_s) == TAIL_WINDOW  # a window: the oldest went
+
+
 def test_no_budget_leaves_the_solver_alone(robot):
     scene = load_scene("workpiece")
     m = ForceFeedbackMPC(robot, None, MPCSettings(solve_budget=0.0), scene.start_q)

@@ -311,3 +311,16 @@ def test_torque_plan_command_damps_about_the_planned_velocity():
         TorquePlan(1.0, 0.02, us, vs=vs[:3])
     with pytest.raises(ValueError):
         TorquePlan(1.0, 0.02, us, vs=vs, kd=-1.0)
+
+
+def test_an_unchecked_torque_plan_commands_what_a_checked_one_does():
+    """TorquePlan.unchecked (for arrays the native step has checked) is the same plan without the constructor's
+    checks: equal fields, equal torques and commands."""
+    us = np.array([[0.0] * 7, [1.0] * 7, [3.0] * 7])
+    vs = np.array([[0.0] * 7, [0.2] * 7, [0.4] * 7, [0.4] * 7])
+    a, b = TorquePlan(1.0, 0.02, us, vs=vs, kd=2.0), TorquePlan.unchecked(1.0, 0.02, us, vs=vs, kd=2.0)
+    assert type(b) is TorquePlan and b.t_end == a.t_end
+    for t in (0.9, 1.0, 1.013, 1.05, 2.0):
+        np.testing.assert_array_equal(b.torque(t), a.torque(t))
+        np.testing.assert_array_equal(b.command(t, np.full(7, 0.05)), a.command(t, np.full(7, 0.05)))
+    assert TorquePlan.unchecked(1.0, 0.02, us).vs is None

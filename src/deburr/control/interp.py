@@ -35,6 +35,16 @@ class TorquePlan:
         if not (np.isfinite(self.kd) and self.kd >= 0):
             raise ValueError(f"a torque plan's damping gain must be >= 0, got {self.kd!r}")
 
+    @classmethod
+    def unchecked(cls, t_solve: float, dt: float, us: np.ndarray, vs: np.ndarray | None = None,
+                  kd: float = 0.0) -> "TorquePlan":
+        """A plan from arrays its caller has already checked (finite float arrays of the shapes above, kd >= 0: the
+        native controller step's verdict), without the constructor's checks, which cost tens of microseconds of a
+        500 Hz step."""
+        plan = object.__new__(cls)
+        plan.t_solve, plan.dt, plan.us, plan.vs, plan.kd = t_solve, dt, us, vs, kd
+        return plan
+
     def velocity(self, t: float) -> np.ndarray:
         """The planned joint velocity at t, linear between the nodes, held beyond the ends."""
         return _row_at(self.vs, (t - self.t_solve) / self.dt)

@@ -437,6 +437,7 @@ class ForceFeedbackMPC:
         self._t_solved: float | None = None  # perf_counter when this step's solver call returned
         self.latency_used: dict[float, int] = {}  # latency [s] -> steps predicted that far (latency_adaptive)
         self._committed_plan = None  # (the last accepted SolveResult, its time, its saturated TorquePlan): _committed
+        self._torque_limit = robot.torque_limit  # [N m] (the property copies it)
 
     # ------------------------------------------------------------------------------------------
     def select_pairs(self, q: np.ndarray, hole: str | None, t: float | None = None) -> list[int | None]:
@@ -803,9 +804,10 @@ class ForceFeedbackMPC:
         self.clipped_plans += int(excess > 1.0)
         if self.ocp.cone_constraints and refs.in_contact[0]:
             self._count_cone(xs, n / np.linalg.norm(n))
-        lim = self.robot.torque_limit
-        plan = TorquePlan(t, self.settings.dt, np.minimum(np.maximum(us, -lim), lim), vs=xs[:, 7:14],
-                          kd=self.settings.velocity_feedback)
+        # the native step checked the solution finite and its excess over the limits: saturate only where it exceeds
+        lim = self._torque_limit
+        sat = us if excess <= 1.0 else np.minimum(np.maximum(us, -lim), lim)
+        plan = TorquePlan.unchecked(t, self.settings.dt, sat, vs=xs[:, 7:14], kd=float(self.settings.velocity_feedback))
         self._committed_plan = (res, t, plan)  # the latency prediction's torques are this plan's (_committed)
         return StepOutput(plan, res, "", refs)
 
@@ -841,7 +843,7 @@ class ForceFeedbackMPC:
             return None
         cached = self._committed_plan
         if cached is None or cached[0] is not res or cached[1] != t_last:  # one saturated plan per accepted solution
-            lim = self.robot.torque_limit
+            lim = self._torque_limit
             plan = TorquePlan(t_last, self.settings.dt, np.clip(res.us, -lim, lim))
             cached = self._committed_plan = (res, t_last, plan)
         plan = cached[2]
