@@ -58,9 +58,10 @@ class PairRanker:
         self._robot_ids = [int(g) for g in robot_ids]
         self._robot_objs = [(g, gm.geometryObjects[g].parentJoint, gm.geometryObjects[g].placement) for g in robot_ids]
         local = {g: i for i, g in enumerate(robot_ids)}
-        self._robot_radius = np.array([self._bound_radius(gm.geometryObjects[g].geometry) for g in robot_ids])
-        # each robot body as a segment along its local z (half-length, 0 for a sphere) swept by a radius
+        # each robot body as a segment along its local z (half-length, 0 for a sphere) swept by a radius; its bounding
+        # sphere about the segment's centre has radius half-length + radius
         self._robot_seg = np.array([self._segment(gm.geometryObjects[g].geometry) for g in robot_ids]).reshape(-1, 2)
+        self._robot_radius = self._robot_seg.sum(axis=1)
         n = len(gm.collisionPairs)
         self._pr = np.empty(n, dtype=int)  # local robot index of each pair
         self._kind = np.zeros(n, dtype=int)  # scene side: BOUND_PLANE, BOUND_BOX, BOUND_CAPSULE or 0 (sphere only)
@@ -172,7 +173,7 @@ class PairRanker:
         box or a capsule it is the largest of the bounding spheres' bound and the gaps between the two shapes'
         projections on the box's three axes and the segment's axis (or on the two segments' axes): distances
         between convex sets are at least their separation along any direction. Only pairs whose bound is below
-        the activation distance get coal's exact distance (a seated Scenario 2 posture: 26 instead of 64). The
+        the activation distance get coal's exact distance (a seated Scenario 2 posture: 30 instead of 64). The
         native pass computes the same (tests/ocp/test_collision_slots.py)."""
         pin.forwardKinematics(self.model, self.data, q)
         gd = self.gdata
@@ -211,8 +212,9 @@ class PairRanker:
         """The pairs within the activation distance, nearest first (at most ``n``), the tip against
         ``hole``'s plate left out, one pair per (robot body, scene part). ``q``: one configuration, or
         several (rows; e.g. the measured one and states of the last plan): a pair near at the first is ranked by its
-        distance there, any other by its smallest over the rest (the exact distances of one step: 65 instead of 195
-        at a seated posture, 0.44 -> 0.2 ms)."""
+        distance there, any other by its smallest over the rest (at a seated posture, with lower_bounds' bound, 40
+        exact distances over the measured configuration and two of the last plan's, 30 at the measured one alone;
+        native pass and ranking together 0.11 ms)."""
         qs = np.atleast_2d(np.asarray(q, dtype=float))
         if self._pass is not None:
             exempt_i = self._exempt_i32.get(hole)

@@ -332,8 +332,8 @@ class HoleTask:
     def at_grid(self, t: float, dt: float, m: int) -> "TaskRefs":
         """:meth:`at_many` at the m times t + k dt (k = 0 .. m-1), as a controller's nodes ask. After :meth:`tabulate`,
         where t and dt fall on the table's grid (within REF_TABLE_SNAP over the m times), the table's rows by one
-        strided slice, checked with scalars (a Scenario 2 step: 11 nodes in a few microseconds instead of the tens
-        that at_many's array checks take); otherwise at_many's."""
+        strided slice, checked with scalars (the closed loop of Scenario 2's hole 1, 11 nodes: 0.04 ms a step at the
+        median against at_many's 0.09 ms, most of it array checks); otherwise at_many's."""
         table = getattr(self, "_ref_table", None)
         if table is not None and m > 0:
             step, i0, refs = table
