@@ -42,6 +42,7 @@ def _mpc(robot, cm, q0, **kw):
 
 def test_insertion_waits_for_the_touch_then_ramps_from_it(robot, workpiece, task):
     scene, cm = workpiece
+    q0 = np.asarray(scene.start_q, dtype=float)  # the tip far from the seat
     mpc = _mpc(robot, cm, scene.start_q)
     s = mpc.settings
     t_ins = task.t0 + task.bounds[Phase.INSERTION]
@@ -49,13 +50,13 @@ def test_insertion_waits_for_the_touch_then_ramps_from_it(robot, workpiece, task
     free = np.zeros(3)
     # before any contact phase: the task's references unchanged
     pre = mpc._refs_at(t_ins - 0.1, task)
-    assert mpc._guarded(t_ins - 0.1, free, task, pre) is pre
+    assert mpc._guarded(t_ins - 0.1, q0, free, task, pre) is pre
     # in the air at the start of the insertion: pre-contact weights, no contact model, no force reference, the
     # position reference going on at guard_speed from where the pre-contact descent ended (approach_clearance above
     # the seat) to guard_depth past the seat
     for dt_in in (0.0, 0.1, 0.3):
         t = t_ins + dt_in
-        refs = mpc._guarded(t, free, task, mpc._refs_at(t, task))
+        refs = mpc._guarded(t, q0, free, task, mpc._refs_at(t, task))
         assert np.all(refs.phase == Phase.PRE_CONTACT) and not refs.in_contact.any()
         assert np.all(refs.f_ref == 0.0)
         ts = t + np.arange(mpc.N + 1) * s.dt
@@ -67,40 +68,75 @@ def test_insertion_waits_for_the_touch_then_ramps_from_it(robot, workpiece, task
     assert mpc.guarded_steps == 3
     # a force below the onset changes nothing; at the onset the contact phase takes over, its ramp from the touch
     t = t_ins + 0.35
-    assert not mpc._guarded(t, 0.5 * s.contact_onset_N * n, task, mpc._refs_at(t, task)).in_contact.any()
+    assert not mpc._guarded(t, q0, 0.5 * s.contact_onset_N * n, task, mpc._refs_at(t, task)).in_contact.any()
     t_touch = t_ins + 0.4
     nominal = mpc._refs_at(t_touch, task)
-    refs = mpc._guarded(t_touch, s.contact_onset_N * n, task, nominal)
+    refs = mpc._guarded(t_touch, q0, s.contact_onset_N * n, task, nominal)
     assert refs.in_contact.all() and np.all(refs.phase == Phase.INSERTION)
     ts = t_touch + np.arange(mpc.N + 1) * s.dt
     np.testing.assert_allclose(refs.f_ref, task.timing.force_rate * (ts - t_touch), atol=1e-12)
     assert nominal.f_ref[0] == pytest.approx(task.timing.force_rate * 0.4)  # the timeline's ramp had gone on
     # latched: the force may drop (the tip bouncing) without going back to the guard
     t = t_touch + 0.1
-    assert mpc._guarded(t, free, task, mpc._refs_at(t, task)).in_contact.all()
+    assert mpc._guarded(t, q0, free, task, mpc._refs_at(t, task)).in_contact.all()
     # the next contact phase is guarded again
     t_out = task.t0 + task.duration - 0.01
     assert not mpc._refs_at(t_out, task).in_contact[0]
-    mpc._guarded(t_out, free, task, mpc._refs_at(t_out, task))
-    refs = mpc._guarded(t_ins, free, task, mpc._refs_at(t_ins, task))
+    mpc._guarded(t_out, q0, free, task, mpc._refs_at(t_out, task))
+    refs = mpc._guarded(t_ins, q0, free, task, mpc._refs_at(t_ins, task))
     assert not refs.in_contact.any()
 
 
 def test_touch_at_the_phase_start_keeps_the_timeline_ramp(robot, workpiece, task):
     scene, cm = workpiece
+    q0 = np.asarray(scene.start_q, dtype=float)  # the tip far from the seat
     mpc = _mpc(robot, cm, scene.start_q)
     t_ins = task.t0 + task.bounds[Phase.INSERTION]
     nominal = mpc._refs_at(t_ins, task)
-    refs = mpc._guarded(t_ins, 5.0 * task.n, task, nominal)
+    refs = mpc._guarded(t_ins, q0, 5.0 * task.n, task, nominal)
     assert refs is nominal
 
 
 def test_onset_zero_switches_with_the_phase(robot, workpiece, task):
     scene, cm = workpiece
+    q0 = np.asarray(scene.start_q, dtype=float)  # the tip far from the seat
     mpc = _mpc(robot, cm, scene.start_q, contact_onset_N=0.0)
     t_ins = task.t0 + task.bounds[Phase.INSERTION]
     nominal = mpc._refs_at(t_ins + 0.2, task)
-    assert mpc._guarded(t_ins + 0.2, np.zeros(3), task, nominal) is nominal
+    assert mpc._guarded(t_ins + 0.2, q0, np.zeros(3), task, nominal) is nominal
+
+
+def test_a_touch_at_the_seat_counts_at_the_lower_onset(robot, workpiece, task):
+    """Within contact_onset_seat_radius of the seat, contact_onset_seat_N is the touch; away from it, only
+    contact_onset_N is (the tip resting on its countersink at 1-2 N, Scenario 2's hole 1)."""
+    scene, cm = workpiece
+    mpc = _mpc(robot, cm, scene.start_q)
+    s = mpc.settings
+    assert 0.0 < s.contact_onset_seat_N < s.contact_onset_N
+    def tip_at(p, q):  # damped least squares on the tip position, from a seated configuration
+        for _ in range(50):
+            e = p - robot.tip_pose(q).translation
+            J = robot.tip_jacobian(q)
+            q = q + J.T @ np.linalg.solve(J @ J.T + 1e-8 * np.eye(3), e)
+        assert np.linalg.norm(p - robot.tip_pose(q).translation) < 1e-6
+        return q
+
+    q_seat = tip_at(task.seat, _inside_configuration())
+    q_above = tip_at(task.seat + 1.5 * s.contact_onset_seat_radius * task.n, q_seat)  # near, but outside the radius
+    q_far = np.asarray(scene.start_q, dtype=float)
+    t_ins = task.t0 + task.bounds[Phase.INSERTION]
+    t = t_ins + 0.3
+    f_low = 0.5 * (s.contact_onset_seat_N + s.contact_onset_N) * task.n  # between the two onsets
+    assert not mpc._guarded(t, q_far, f_low, task, mpc._refs_at(t, task)).in_contact.any()
+    assert not mpc._guarded(t, q_above, f_low, task, mpc._refs_at(t, task)).in_contact.any()
+    below = 0.9 * s.contact_onset_seat_N * task.n
+    assert not mpc._guarded(t, q_seat, below, task, mpc._refs_at(t, task)).in_contact.any()
+    t2 = t + 0.01
+    refs = mpc._guarded(t2, q_seat, f_low, task, mpc._refs_at(t2, task))
+    assert refs.in_contact.all() and mpc._touch_t == t2
+    # off: the seat does not lower the onset
+    mpc0 = _mpc(robot, cm, scene.start_q, contact_onset_seat_N=0.0)
+    assert not mpc0._guarded(t, q_seat, f_low, task, mpc0._refs_at(t, task)).in_contact.any()
 
 
 def _inside_configuration():
@@ -413,6 +449,7 @@ def test_a_tip_off_its_registered_seat_is_pushed_back_by_the_plan(robot, workpie
 
 def test_the_guard_goes_on_from_the_approach_clearance_to_guard_depth_past_the_seat(robot, workpiece, task):
     scene, cm = workpiece
+    q0 = np.asarray(scene.start_q, dtype=float)  # the tip far from the seat
     c = 0.005
     t5 = HoleTask(task.hole, task.tip_radius, task.q_path, task.t_path, TaskTiming(approach_clearance=c))
     mpc = _mpc(robot, cm, scene.start_q)
@@ -420,12 +457,12 @@ def test_the_guard_goes_on_from_the_approach_clearance_to_guard_depth_past_the_s
     t_ins = t5.t0 + t5.bounds[Phase.INSERTION]
     for dt_in in (0.0, 0.3, 2.0):
         t = t_ins + dt_in
-        refs = mpc._guarded(t, np.zeros(3), t5, mpc._refs_at(t, t5))
+        refs = mpc._guarded(t, q0, np.zeros(3), t5, mpc._refs_at(t, t5))
         ts = t + np.arange(mpc.N + 1) * s.dt
         depth = np.minimum(s.guard_speed * (ts - t_ins), c + s.guard_depth)
         np.testing.assert_allclose(refs.p_ref, t5.seat[None, :] + (c - depth)[:, None] * t5.n, atol=1e-12)
     # continuous with the pre-contact descent's end, and at most guard_depth past the seat
-    first = mpc._guarded(t_ins, np.zeros(3), t5, mpc._refs_at(t_ins, t5)).p_ref[0]
+    first = mpc._guarded(t_ins, q0, np.zeros(3), t5, mpc._refs_at(t_ins, t5)).p_ref[0]
     np.testing.assert_allclose(first, mpc._refs_at(t_ins - 1e-9, t5).p_ref[0], atol=1e-6)
     assert t5.n @ (refs.p_ref[-1] - t5.seat) == pytest.approx(-s.guard_depth)
 

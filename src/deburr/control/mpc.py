@@ -146,6 +146,15 @@ class MPCSettings:
     # tip off its seat (README, "The passes' joint path"). 0: off; tasks without a pass plan are not affected.
     contact_posture: float = 0.0
     contact_onset_N: float = 2.0
+    # [N], [m] A touch at the seat counts at a lower force: once the tip (forward kinematics of the measured q) is
+    # within contact_onset_seat_radius of the task's seat, a measured normal force of contact_onset_seat_N is the
+    # touch. On the workpiece the guarded descent can rest on its countersink at 1-2 N, the links' collision margins
+    # holding the arm back from pressing harder, below contact_onset_N: the model then never gets its contact and
+    # plans the guard's free descent, which the margins block, until the tip walks off the seat (Scenario 2, hole 1,
+    # measured timing: 4 of 9 runs; README, "The touch at the seat"). Away from the seat the onset stays
+    # contact_onset_N (lowered everywhere, a 1 N reading pressed hole 2 beside its hole). 0: off.
+    contact_onset_seat_N: float = 1.0
+    contact_onset_seat_radius: float = 0.0015
     guard_speed: float = 0.01
     guard_depth: float = 0.01
     # [N/m] Seat spring: at the first deburring step the tip's position (forward kinematics of the measured q) is
@@ -271,6 +280,9 @@ class MPCSettings:
         if not all(np.isfinite(x) and x >= 0 for x in (self.contact_onset_N, self.guard_speed, self.guard_depth)):
             raise ConfigError("MPC contact_onset_N, guard_speed and guard_depth must be numbers >= 0, got "
                               f"{self.contact_onset_N!r}, {self.guard_speed!r}, {self.guard_depth!r}")
+        if not all(np.isfinite(x) and x >= 0 for x in (self.contact_onset_seat_N, self.contact_onset_seat_radius)):
+            raise ConfigError("MPC contact_onset_seat_N and contact_onset_seat_radius must be numbers >= 0, got "
+                              f"{self.contact_onset_seat_N!r}, {self.contact_onset_seat_radius!r}")
         if not (np.isfinite(self.seat_stiffness) and self.seat_stiffness >= 0):
             raise ConfigError(f"MPC seat_stiffness must be a number >= 0 [N/m], got {self.seat_stiffness!r}")
         if not (np.isfinite(self.seat_deadband) and self.seat_deadband >= 0):
@@ -591,8 +603,9 @@ class ForceFeedbackMPC:
         v = np.linalg.solve(A, twist.T).T @ J  # (N+1, 7)
         return refs.replaced(v_ref=np.where(pre[:, None], refs.v_ref + v, refs.v_ref))
 
-    def _guarded(self, t: float, force_world: np.ndarray, task, refs: TaskRefs) -> TaskRefs:
-        """The task's references with the guarded contact onset applied (see MPCSettings.contact_onset_N)."""
+    def _guarded(self, t: float, q: np.ndarray, force_world: np.ndarray, task, refs: TaskRefs) -> TaskRefs:
+        """The task's references with the guarded contact onset applied (see MPCSettings.contact_onset_N and
+        contact_onset_seat_N; q, the measured configuration, places the tip against the seat)."""
         s = self.settings
         if not refs.in_contact[0]:
             self._contact_t0 = self._touch_t = None
@@ -602,8 +615,10 @@ class ForceFeedbackMPC:
             self._contact_t0 = t
         if s.contact_onset_N <= 0 and self._touch_t is None:
             self._touch_t = t
-        if self._touch_t is None and float(n @ force_world) >= s.contact_onset_N:
-            self._touch_t = t
+        if self._touch_t is None:
+            fn = float(n @ force_world)
+            if fn >= s.contact_onset_N or (0.0 < s.contact_onset_seat_N <= fn and self._at_seat(q, task)):
+                self._touch_t = t
         ts = t + self._node_offsets
         if self._touch_t is not None:
             timing = getattr(task, "timing", None)
@@ -629,6 +644,14 @@ class ForceFeedbackMPC:
         return refs.replaced(phase=pre, prev_phase=pre, blend=np.ones_like(refs.blend),
                             p_ref=refs.p_ref - depth[:, None] * n, f_ref=np.zeros_like(refs.f_ref),
                             in_contact=np.zeros_like(refs.in_contact))
+
+    def _at_seat(self, q: np.ndarray, task) -> bool:
+        """Whether the tip at q is within contact_onset_seat_radius of the task's seat (a task without one: no)."""
+        seat = getattr(task, "seat", None)
+        if seat is None:
+            return False
+        d = self._tip_position(q) - np.asarray(seat, dtype=float)
+        return float(d @ d) <= self.settings.contact_onset_seat_radius ** 2
 
     def _tip_position(self, q: np.ndarray) -> np.ndarray:
         """The tip centre [m] at q (forward kinematics), kept for the next call at the same q: the seat spring and the
@@ -697,7 +720,7 @@ class ForceFeedbackMPC:
     def _task_refs(self, t: float, q: np.ndarray, force_world: np.ndarray, task) -> TaskRefs:
         """The task's references at the N+1 nodes from t, anchored, guarded and with the descent's velocity (the
         references a step solves for)."""
-        return self._descent_velocity(q, self._guarded(t, force_world, task,
+        return self._descent_velocity(q, self._guarded(t, q, force_world, task,
                                                        self._anchored(t, q, task, self._refs_at(t, task))))
 
     def _set_references(self, t: float, q: np.ndarray, v: np.ndarray, force_world: np.ndarray, task,
