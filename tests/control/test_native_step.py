@@ -266,7 +266,7 @@ def _wholebody_steps(dpass):
 def test_native_step_equals_the_python_path_with_wholebody_slots(robot, cm, dpass):
     fast, ref = _mpcs(robot, cm, dpass, "3d", force_rate=SCENARIO2_FORCE_RATE, collision="wholebody",
                       collision_pairs=(), collision_slots=3, collision_activation=0.3, collision_eps_body=0.01,
-                      collision_eps_tool=0.004)
+                      collision_eps_tool=0.004, collision_rank_every=1)  # a ranking, and new slots, every step
     # the repeated-point calc skipped (calc_cache) changes coal's warm-started distance queries at the 1e-6 level
     # (test_calc_cache_changes_no_iterate_beyond_the_distance_tolerance): the step logic is compared without it
     fast._native_step.calc_cache = False

@@ -215,3 +215,68 @@ def test_controller_selects_the_nearest_pairs_each_step(robot, workpiece):
     assert seen > 4  # the configurations do bring pairs within reach
     assert mpc.ocp.problem is problem and list(mpc.ocp.native_models) == models
     assert [m.ng for m in models] == ng
+
+
+@pytest.mark.parametrize("native", [False, True])
+def test_distances_of_given_pairs_equal_coal(robot, workpiece, native):
+    """What a step between two rankings reads: the slots' exact distances at q (and nothing else computed)."""
+    scene, cm = workpiece
+    ranker = PairRanker(robot, cm, activation=0.10)
+    if native:
+        ranker.attach_native(pytest.importorskip("deburr.native._native").PairDistancePass)
+    rng = np.random.default_rng(11)
+    for _ in range(4):
+        q = scene.start_q + rng.normal(0, 0.4, 7)
+        exact = ranker.exact(q)
+        pairs = sorted(rng.choice(ranker.n_pairs, 5, replace=False).tolist())
+        d = ranker.distances(q, pairs)
+        assert list(d) == pairs and ranker.first_distances == d
+        np.testing.assert_allclose([d[k] for k in pairs], exact[pairs], rtol=0, atol=1e-9)
+        assert ranker.last_exact == len(pairs)
+
+
+def test_ranking_every_kth_step_keeps_the_slots_between(robot, workpiece):
+    """collision_rank_every = 3: steps 0, 3, 6 rank every pair (the slots follow the nearest ones); the steps between
+    keep the slots and refresh their distances at the measured q; a new hole ranks at once."""
+    pytest.importorskip("deburr.ocp.native_twin", reason="native extension not built")
+    from deburr.control.mpc import ForceFeedbackMPC, MPCSettings
+    from deburr.scenarios.scenario2 import load_motions, shipped_motions
+
+    scene, cm = workpiece
+    s = MPCSettings(collision="wholebody", collision_slots=4, collision_activation=0.10, collision_lookahead=False,
+                    collision_rank_every=3)
+    mpc = ForceFeedbackMPC(robot, cm, s, scene.start_q)
+    ranker = PairRanker(robot, cm, activation=0.10)
+    q_path = load_motions(shipped_motions(), scene, scene.start_q)[0]["q"]
+    qs = q_path[np.linspace(len(q_path) // 2, len(q_path) - 1, 7).astype(int)]  # towards the part
+    ranked_slots = None
+    for i, q in enumerate(qs):
+        slots = mpc.select_pairs(q, "hole1")
+        if i % 3 == 0:
+            expect = sorted(p.pair_index for p in ranker.rank(q, "hole1", 4))
+            assert sorted(k for k in slots if k is not None) == expect
+            ranked_slots = slots
+        else:
+            assert slots == ranked_slots  # kept
+            exact = ranker.exact(q)
+            live = [k for k in slots if k is not None]
+            assert set(mpc.ranker.first_distances) == set(live)
+            for k in live:
+                assert mpc.ranker.first_distances[k] == pytest.approx(exact[k], abs=1e-9)
+    assert any(k is not None for k in ranked_slots)
+    # another hole: ranked at once (its own plate exempt, the others' not)
+    q = qs[-1]
+    mpc.select_pairs(q, "hole1")  # step 7: between rankings
+    assert mpc._rank_age == 1
+    slots = mpc.select_pairs(q, "hole4")
+    assert mpc._rank_age == 0
+    assert sorted(k for k in slots if k is not None) == sorted(p.pair_index for p in ranker.rank(q, "hole4", 4))
+
+
+def test_rank_every_must_be_a_positive_integer():
+    from deburr.control.mpc import MPCSettings
+    from deburr.models.errors import ConfigError
+
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(ConfigError, match="collision_rank_every"):
+            MPCSettings(collision_rank_every=bad)

@@ -110,6 +110,10 @@ class MPCSettings:
     collision_slots: int = 8
     collision_activation: float = 0.08  # [m]
     collision_lookahead: bool = True  # also rank at the middle and last states of the previous plan
+    # rank every robot-scene pair at every k-th step only; the steps between keep the slots' pairs and refresh only
+    # their distances at the measured q (which the recovery bounds need). A pair outside the slots then joins them up
+    # to k - 1 periods late, at the activation distance, far outside any margin (README, "Ranking every k-th step")
+    collision_rank_every: int = 1
     collision_eps_body: float = 0.005  # [m] "wholebody" margin of the links and the sensor (the wrist works
     # in a channel about 2 cm wider than itself on each side; seated there, IK postures keep 5-7 mm)
     collision_eps_tool: float = 0.003  # [m] "wholebody" margin of the tool shaft and tip (seated: 7-9 mm)
@@ -253,6 +257,9 @@ class MPCSettings:
             raise ConfigError(f"MPC collision must be 'paper' or 'wholebody', got {self.collision!r}")
         if self.collision == "wholebody" and not (isinstance(self.collision_slots, int) and self.collision_slots >= 1):
             raise ConfigError(f"MPC collision_slots must be an integer >= 1, got {self.collision_slots!r}")
+        if not (isinstance(self.collision_rank_every, int) and not isinstance(self.collision_rank_every, bool)
+                and self.collision_rank_every >= 1):
+            raise ConfigError(f"MPC collision_rank_every must be an integer >= 1, got {self.collision_rank_every!r}")
         if self.dual_warm_start not in ("keep", "shift", "reset"):
             raise ConfigError(f"dual_warm_start must be 'keep', 'shift' or 'reset', got {self.dual_warm_start!r}")
         if not (isinstance(self.solver_threads, int) and 0 <= self.solver_threads <= 64):
@@ -406,7 +413,9 @@ class ForceFeedbackMPC:
         self.n = np.array([0.0, 0.0, 1.0])
         # whole-body collision avoidance: the pairs of the slots, chosen every step
         self.ranker = PairRanker(robot, collision_model, s.collision_activation) if wholebody else None
-        self.near: list[NearPair] = []  # the pairs of the last step's selection, nearest first
+        self.near: list[NearPair] = []  # the pairs of the last ranking's selection, nearest first
+        # steps since the last ranking, and its hole (MPCSettings.collision_rank_every): a new hole ranks at once
+        self._rank_age, self._rank_hole = 0, object()
         self.slot_changes = 0  # steps whose selection changed the slots
         # (task, t, q - q_ref, phase, fade time, tool offset or None) at the start of an anchored phase (_anchored)
         self._anchor: tuple | None = None
@@ -459,13 +468,22 @@ class ForceFeedbackMPC:
         returns the slots. ``t`` [s], the measurement's time: with it, a pair inside its margin also gets the
         distance rate since the last step (see :meth:`_recovery_bounds`)."""
         n = self.settings.collision_slots
-        qs = [np.asarray(q, dtype=float)]
-        if self.settings.collision_lookahead and self._last is not None:
-            xs = self._last[1].xs
-            qs += [xs[len(xs) // 2, :7], xs[-1, :7]]
-        self.near = self.ranker.rank(np.array(qs), hole, n)
-        slots = assign_slots(self.ocp.collision_slots(), [p.pair_index for p in self.near])
-        changed = slots != self.ocp.collision_slots()
+        q = np.asarray(q, dtype=float)
+        if self._rank_age < self.settings.collision_rank_every - 1 and hole == self._rank_hole:
+            # between two rankings (collision_rank_every): the slots' pairs, their distances at q
+            self._rank_age += 1
+            slots = self.ocp.collision_slots()
+            self.ranker.distances(q, [k for k in slots if k is not None])
+            changed = False
+        else:
+            qs = [q]
+            if self.settings.collision_lookahead and self._last is not None:
+                xs = self._last[1].xs
+                qs += [xs[len(xs) // 2, :7], xs[-1, :7]]
+            self.near = self.ranker.rank(np.array(qs), hole, n)
+            self._rank_age, self._rank_hole = 0, hole
+            slots = assign_slots(self.ocp.collision_slots(), [p.pair_index for p in self.near])
+            changed = slots != self.ocp.collision_slots()
         eps = [self.settings.collision_eps_body if k is None else float(self._pair_eps[k]) for k in slots]
         bounds = self._recovery_bounds(slots, eps, t)
         if bounds is not None or changed or self._recovering:
@@ -710,6 +728,7 @@ class ForceFeedbackMPC:
             _restore_duals(self, self.ocp.solver)  # zero, as before the first step
         self._pair_floor = {}
         self._pair_d_prev = {}
+        self._rank_hole = object()  # the next step ranks every pair
 
     def _warm_start(self, t: float, x0: np.ndarray):
         if self._last is None:
@@ -960,6 +979,7 @@ class ForceFeedbackMPC:
             self.ocp.set_scene_placement(gid, M)
         if self.ranker is not None:
             self.ranker.refresh_scene()
+            self._rank_hole = object()  # the next step ranks every pair against the moved solids
 
     def _locate(self, task, q: np.ndarray, refs: TaskRefs) -> None:
         """MPCSettings.part_localisation: sum the tip centre over ``task``'s deburring phase (after the touch) and

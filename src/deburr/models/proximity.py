@@ -104,6 +104,7 @@ class PairRanker:
         self._hole_of = np.array(self.hole_of)
         self._pass = None  # the native distance pass (attach_native), else the Python loop of rank
         self._exempt_i32: dict = {}  # hole -> exempt_mask(hole) as int32, for the native pass
+        self._only_i32: dict = {}  # pairs -> int32 mask exempting every other pair (distances)
         self._pass_cls = None
         self.n_pairs = n
         self.refresh_scene()
@@ -245,6 +246,30 @@ class PairRanker:
             exact += len(cand)
         self.last_exact = exact
         return self._choose(best, n)
+
+    def distances(self, q: np.ndarray, pairs) -> dict[int, float]:
+        """The exact signed distances [m] of ``pairs`` (pair indices) at q, as ``first_distances`` (which it also
+        sets): what a step between two rankings needs of its slots (ForceFeedbackMPC.select_pairs with
+        ``collision_rank_every``). The native pass computes them with every other pair exempt."""
+        pairs = tuple(int(k) for k in pairs)
+        q = np.asarray(q, dtype=float)
+        if self._pass is not None:
+            mask = self._only_i32.get(pairs)
+            if mask is None:
+                if len(self._only_i32) > 64:
+                    self._only_i32.clear()
+                mask = np.ones(self.n_pairs, dtype=np.int32)
+                mask[list(pairs)] = 0
+                self._only_i32[pairs] = mask
+            _, first_a, exact = self._pass.rank(q[None, :], mask, np.inf)
+            out = dict(zip(pairs, first_a[list(pairs)].tolist()))
+        else:
+            self.lower_bounds(q)  # places the robot's geometries
+            out = {k: float(pin.computeDistance(self.gm, self.gdata, k).min_distance) for k in pairs}
+            exact = len(pairs)
+        self.first_distances = out
+        self.last_exact = int(exact)
+        return out
 
     def _choose(self, best: dict[int, float], n: int | None) -> list[NearPair]:
         """The near pairs of ``best`` (pair -> distance), nearest first, one per (robot body, scene part)."""

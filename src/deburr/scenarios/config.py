@@ -120,6 +120,11 @@ SCENARIO2_DESCENT_VELOCITY = True
 # preset's 4/5): 3/5, 0/5, against 1/5 without it in the same hour (README, "The passes' joint path"). Off until it
 # measures better where it counts.
 SCENARIO2_CONTACT_POSTURE = 0.0
+# Scenario 2 ranks every robot-scene pair at every 4th step (MPCSettings.collision_rank_every); the three steps between
+# keep the slots' pairs and refresh their distances only. Hole 1 alone, ideal timing, all 8394 steps of the run: pair
+# selection p50 0.28 -> 0.14 ms, mean 0.33 -> 0.19 ms, and the same run to the last reported digit (the slots held
+# the same pairs). A pair joins the slots up to 6 ms late, at the 8 cm activation distance (3 mm of travel at 0.5 m/s).
+SCENARIO2_RANK_EVERY = 4
 MPC_PRESETS: dict[str, MPCSettings] = {
     "scenario1": MPCSettings(native_step=True, stiffness=SCENARIO1_STIFFNESS),
     "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, n_nodes=SCENARIO2_NODES,
@@ -129,7 +134,8 @@ MPC_PRESETS: dict[str, MPCSettings] = {
                          equality_qp_initial_guess=True, force_rate=SCENARIO2_FORCE_RATE, collision="wholebody",
                          native_step=True, solve_budget=SCENARIO2_STEP_BUDGET, latency_s=SCENARIO2_LATENCY,
                          stiffness=SCENARIO2_STIFFNESS, damping=SCENARIO2_DAMPING,
-                         descent_velocity=SCENARIO2_DESCENT_VELOCITY, contact_posture=SCENARIO2_CONTACT_POSTURE),
+                         descent_velocity=SCENARIO2_DESCENT_VELOCITY, contact_posture=SCENARIO2_CONTACT_POSTURE,
+                         collision_rank_every=SCENARIO2_RANK_EVERY),
 }
 
 SECTIONS = ("mpc", "world", "sensor", "timing")
