@@ -125,6 +125,15 @@ SCENARIO2_CONTACT_POSTURE = 0.0
 # selection p50 0.28 -> 0.14 ms, mean 0.33 -> 0.19 ms, and the same run to the last reported digit (the slots held
 # the same pairs). A pair joins the slots up to 6 ms late, at the 8 cm activation distance (3 mm of travel at 0.5 m/s).
 SCENARIO2_RANK_EVERY = 4
+# Scenario 2's initial ADMM penalty: 0.01 instead of mim-solvers' 0.1. The budget cuts the QP to its floor of 25
+# iterations where the step is slow, and rho changes only at the checks every rho_update_interval = 25 iterations, so
+# such a QP runs at the initial rho alone. At 0.1 it under-solves the descent into hole 1 (the collision rows of the
+# links near the ribs active): ideal timing with the QP held at 25 iterations, the tip froze while its reference went
+# down, lagged it by 19.5 mm, then fell at 117 mm/s and hit the seat with 107 N (measured timing: 12-19 mm, up to 212
+# mm/s and 106 N in 14 runs); five holes at 25 iterations 0/5. At 0.01: a 6.3 mm lag, 82 mm/s, 30 N, and 4/5; at
+# 0.003 5.9 mm and 69 mm/s (hole 1 only); at 1.0 the plan lost the arm. With the preset's 150 iterations, ideal
+# timing: 5/5 at 0.01 (true-force RMSE 2.67 / 2.44 / 1.64 / 1.86 / 1.44 N; README, "The descent's QP at its floor").
+SCENARIO2_RHO = 0.01
 MPC_PRESETS: dict[str, MPCSettings] = {
     "scenario1": MPCSettings(native_step=True, stiffness=SCENARIO1_STIFFNESS),
     "scenario2": replace(MPCSettings(), rate_hz=500.0, horizon_s=0.03, n_nodes=SCENARIO2_NODES,
@@ -135,7 +144,7 @@ MPC_PRESETS: dict[str, MPCSettings] = {
                          native_step=True, solve_budget=SCENARIO2_STEP_BUDGET, latency_s=SCENARIO2_LATENCY,
                          stiffness=SCENARIO2_STIFFNESS, damping=SCENARIO2_DAMPING,
                          descent_velocity=SCENARIO2_DESCENT_VELOCITY, contact_posture=SCENARIO2_CONTACT_POSTURE,
-                         collision_rank_every=SCENARIO2_RANK_EVERY),
+                         collision_rank_every=SCENARIO2_RANK_EVERY, rho=SCENARIO2_RHO),
 }
 
 SECTIONS = ("mpc", "world", "sensor", "timing")
