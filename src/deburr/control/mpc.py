@@ -466,7 +466,9 @@ class ForceFeedbackMPC:
         last states of the previous plan: the arm may be fast) and put the nearest ones (within the
         activation distance, the tip against ``hole``'s plate exempt) into the OCP's collision slots;
         returns the slots. ``t`` [s], the measurement's time: with it, a pair inside its margin also gets the
-        distance rate since the last step (see :meth:`_recovery_bounds`)."""
+        distance rate since the last step (see :meth:`_recovery_bounds`). With ``collision_rank_every`` = k > 1 the
+        ranking runs at every k-th step (and at once for a new hole, after a cold start or a moved scene); the steps
+        between keep the slots and refresh only their pairs' distances at q."""
         n = self.settings.collision_slots
         q = np.asarray(q, dtype=float)
         if self._rank_age < self.settings.collision_rank_every - 1 and hole == self._rank_hole:

@@ -129,8 +129,8 @@ SCENARIO2_RANK_EVERY = 4
 # iterations where the step is slow, and rho changes only at the checks every rho_update_interval = 25 iterations, so
 # such a QP runs at the initial rho alone. At 0.1 it under-solves the descent into hole 1 (the collision rows of the
 # links near the ribs active): ideal timing with the QP held at 25 iterations, the tip froze while its reference went
-# down, lagged it by 19.5 mm, then fell at 117 mm/s and hit the seat with 107 N (measured timing: 12-19 mm, up to 212
-# mm/s and 106 N in 14 runs); five holes at 25 iterations 0/5. At 0.01: a 6.3 mm lag, 82 mm/s, 30 N, and 4/5; at
+# down, lagged it by 19.5 mm, then fell at 117 mm/s and hit the seat with 107 N (measured timing, 13 of 14 runs: 10-19
+# mm, 117-212 mm/s, up to 106 N); five holes at 25 iterations 0/5. At 0.01: a 6.3 mm lag, 82 mm/s, 30 N, and 4/5; at
 # 0.003 5.9 mm and 69 mm/s (hole 1 only); at 1.0 the plan lost the arm. With the preset's 150 iterations, ideal
 # timing: 5/5 at 0.01 (true-force RMSE 2.67 / 2.44 / 1.64 / 1.86 / 1.44 N; README, "The descent's QP at its floor").
 SCENARIO2_RHO = 0.01
