@@ -104,7 +104,6 @@ class PairRanker:
         self._hole_of = np.array(self.hole_of)
         self._pass = None  # the native distance pass (attach_native), else the Python loop of rank
         self._exempt_i32: dict = {}  # hole -> exempt_mask(hole) as int32, for the native pass
-        self._only_i32: dict = {}  # pairs -> int32 mask exempting every other pair (distances)
         self._pass_cls = None
         self.n_pairs = n
         self.refresh_scene()
@@ -251,20 +250,15 @@ class PairRanker:
         """The exact signed distances [m] of ``pairs`` (pair indices) at q, as ``first_distances`` (which it also
         sets): what a step between two rankings needs of its slots (ForceFeedbackMPC.select_pairs with
         ``collision_rank_every``). The native pass computes them with every other pair exempt."""
-        pairs = tuple(int(k) for k in pairs)
+        pairs = [int(k) for k in pairs]
         q = np.asarray(q, dtype=float)
         if self._pass is not None:
-            mask = self._only_i32.get(pairs)
-            if mask is None:
-                if len(self._only_i32) > 64:
-                    self._only_i32.clear()
-                mask = np.ones(self.n_pairs, dtype=np.int32)
-                mask[list(pairs)] = 0
-                self._only_i32[pairs] = mask
-            _, first_a, exact = self._pass.rank(q[None, :], mask, np.inf)
-            out = dict(zip(pairs, first_a[list(pairs)].tolist()))
+            exempt = np.ones(self.n_pairs, dtype=np.int32)
+            exempt[pairs] = 0
+            _, first_a, exact = self._pass.rank(q[None, :], exempt, np.inf)
+            out = dict(zip(pairs, first_a[pairs].tolist()))
         else:
-            self.lower_bounds(q)  # places the robot's geometries
+            pin.updateGeometryPlacements(self.model, self.data, self.gm, self.gdata, q)
             out = {k: float(pin.computeDistance(self.gm, self.gdata, k).min_distance) for k in pairs}
             exact = len(pairs)
         self.first_distances = out
